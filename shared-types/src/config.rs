@@ -1,0 +1,642 @@
+//! The one config schema of a robot's service set, read from TOML.
+//!
+//! Defaults are the paper's experiment on the reference world of
+//! `shared/paper/REFERENCE-MODEL.md`; every number of that model is a field here. The launcher
+//! resolves defaults, the robot's TOML file and command-line overrides into one
+//! [`RobotConfig`], writes it to the run folder, and every process of the set reads that file,
+//! so all of them see the same values.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use crate::names;
+use crate::payloads::CHANNEL_NAMES;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Robot name: `[A-Za-z0-9-]`, names every service and the iceoryx2 prefix.
+    pub robot: String,
+    pub run: RunConfig,
+    pub world: WorldConfig,
+    pub sensor: SensorConfig,
+    pub learner: LearnerConfig,
+    pub actuator: ActuatorConfig,
+    pub watchdog: WatchdogConfig,
+    pub ipc: IpcConfig,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            robot: "robot1".into(),
+            run: RunConfig::default(),
+            world: WorldConfig::default(),
+            sensor: SensorConfig::default(),
+            learner: LearnerConfig::default(),
+            actuator: ActuatorConfig::default(),
+            watchdog: WatchdogConfig::default(),
+            ipc: IpcConfig::default(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// Frame n+1 is produced only once frame n is answered: as fast as the processes go,
+    /// deterministic for a seed.
+    Lockstep,
+    /// One frame per `run.period_ms` of wall time.
+    Realtime,
+}
+
+impl fmt::Display for Clock {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Clock::Lockstep => "lockstep",
+            Clock::Realtime => "realtime",
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub episodes: u32,
+    /// Seeds every random choice of the run (world noise, learner init and exploration).
+    pub seed: u64,
+    pub clock: Clock,
+    /// Control period in real-time mode (the paper's actions take 450 ms).
+    pub period_ms: u64,
+    /// An episode that has not reached the goal after this many steps ends as capped.
+    pub max_steps_per_episode: u32,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            episodes: 10,
+            seed: 1,
+            clock: Clock::Lockstep,
+            period_ms: 450,
+            max_steps_per_episode: 1000,
+        }
+    }
+}
+
+/// The simulated arena, light and motion (cm, degrees, readings 0..100; left = +y).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldConfig {
+    /// Start pose: x, y, heading.
+    pub start_pose: [f64; 3],
+    pub start_noise_xy_cm: f64,
+    pub start_noise_heading_deg: f64,
+    pub lamp_position: [f64; 2],
+    pub lamp_radius_cm: f64,
+    /// Distance of the light sensor ahead of the axle.
+    pub sensor_offset_cm: f64,
+    pub body_radius_cm: f64,
+    /// Walls: y of the left wall, y of the right wall, x of the back wall.
+    pub left_wall_y: f64,
+    pub right_wall_y: f64,
+    pub back_wall_x: f64,
+    /// An axle x beyond this means the robot passed behind the lamp.
+    pub behind_lamp_x: f64,
+    /// An axle closer than this to the lamp centre bumped the lamp.
+    pub lamp_bump_distance_cm: f64,
+    pub light: LightConfig,
+    pub scan: ScanConfig,
+    pub motion: MotionConfig,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        Self {
+            start_pose: [0.0, 0.0, 0.0],
+            start_noise_xy_cm: 1.0,
+            start_noise_heading_deg: 3.0,
+            lamp_position: [121.0, 0.0],
+            lamp_radius_cm: 3.0,
+            sensor_offset_cm: 8.0,
+            body_radius_cm: 8.0,
+            left_wall_y: 80.0,
+            right_wall_y: -40.0,
+            back_wall_x: -50.0,
+            behind_lamp_x: 121.0,
+            lamp_bump_distance_cm: 11.0,
+            light: LightConfig::default(),
+            scan: ScanConfig::default(),
+            motion: MotionConfig::default(),
+        }
+    }
+}
+
+/// `mu = ambient + gain * ln(1 + g * intensity^2 / (d^2 + softening^2))`,
+/// `g = exp(-phi^2 / (2 * cone^2))`, reading = clamp(round(mu + N(0, noise^2)), 0, 100).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LightConfig {
+    pub ambient: f64,
+    pub gain: f64,
+    pub intensity: f64,
+    pub softening_cm: f64,
+    pub cone_deg: f64,
+    pub noise_sd: f64,
+    pub max_reading: f64,
+}
+
+impl Default for LightConfig {
+    fn default() -> Self {
+        Self {
+            ambient: 25.0,
+            gain: 4.5,
+            intensity: 5370.0,
+            softening_cm: 2.0,
+            cone_deg: 20.0,
+            noise_sd: 2.0,
+            max_reading: 100.0,
+        }
+    }
+}
+
+/// The three-reading scan: left and right readings off the heading, then a heading drift.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScanConfig {
+    pub side_angle_deg: f64,
+    pub side_angle_noise_deg: f64,
+    pub heading_drift_deg: f64,
+}
+
+impl Default for ScanConfig {
+    fn default() -> Self {
+        Self { side_angle_deg: 15.0, side_angle_noise_deg: 3.0, heading_drift_deg: 2.0 }
+    }
+}
+
+/// Differential drive.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotionConfig {
+    pub track_cm: f64,
+    /// Each wheel's travel is multiplied by (1 + N(0, wheel_noise^2)).
+    pub wheel_noise: f64,
+}
+
+impl Default for MotionConfig {
+    fn default() -> Self {
+        Self { track_cm: 15.28, wheel_noise: 0.1 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Channel {
+    Left,
+    Forward,
+    Right,
+}
+
+impl Channel {
+    pub fn index(self) -> usize {
+        match self {
+            Channel::Left => 0,
+            Channel::Forward => 1,
+            Channel::Right => 2,
+        }
+    }
+}
+
+/// "Channel x gain from episode N": the paper's faulty left sensor is
+/// `{ channel = "left", gain = 0.1, from_episode = 1 }` (or 4).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultConfig {
+    pub channel: Channel,
+    pub gain: f64,
+    #[serde(default = "one")]
+    pub from_episode: u32,
+}
+
+fn one() -> u32 {
+    1
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensorConfig {
+    /// Calibration: reading = raw * gain + offset, per channel (left, forward, right).
+    pub gain: [f64; 3],
+    pub offset: [f64; 3],
+    /// A calibrated reading outside [valid_min, valid_max] is invalid.
+    pub valid_min: f64,
+    pub valid_max: f64,
+    /// A channel that repeats the same raw value this many frames in a row is stuck.
+    pub stuck_limit: u32,
+    /// A frame older than this on arrival is stale (real-time mode only; 0 turns it off).
+    pub stale_ms: u64,
+    /// Faults injected into the learner's inputs.
+    pub faults: Vec<FaultConfig>,
+}
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self {
+            gain: [1.0; 3],
+            offset: [0.0; 3],
+            valid_min: 0.0,
+            valid_max: 100.0,
+            stuck_limit: 50,
+            stale_ms: 1000,
+            faults: Vec::new(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WeightInit {
+    /// U[0, 1) per weight, like the paper.
+    Uniform,
+    Zero,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// NLMS step size: w += alpha / |s|^2 * (t - w.s) * s.
+    pub alpha: f64,
+    /// Probability of a uniformly random action.
+    pub epsilon: f64,
+    pub init: WeightInit,
+    /// Generation of the learner the launcher starts; a hand-over increments it.
+    pub generation: u64,
+    /// Publish the learner state every this many steps (and at every episode end).
+    pub state_every_steps: u64,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            alpha: 0.5,
+            epsilon: 0.2,
+            init: WeightInit::Uniform,
+            generation: 1,
+            state_every_steps: 100,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActuatorConfig {
+    /// Duration of one action.
+    pub action_ms: u64,
+    /// Wheel travel (left, right) in cm per action, in action order: forward, turn left,
+    /// turn right, spin left, spin right.
+    pub wheel_travel_cm: [[f64; 2]; 5],
+    /// Commanded wheel speeds are clamped to this magnitude.
+    pub max_wheel_speed_cm_s: f64,
+    /// Real-time mode: without a fresh action for this long the motors are stopped
+    /// (0: two control periods).
+    pub action_timeout_ms: u64,
+    /// A motor command is valid this long after the action it starts (0: twice the action).
+    pub command_validity_ms: u64,
+}
+
+impl Default for ActuatorConfig {
+    fn default() -> Self {
+        Self {
+            action_ms: 450,
+            wheel_travel_cm: [[5.0, 5.0], [0.0, 4.0], [4.0, 0.0], [-5.334, 5.334], [5.334, -5.334]],
+            max_wheel_speed_cm_s: 25.0,
+            action_timeout_ms: 0,
+            command_validity_ms: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WatchdogConfig {
+    /// The episode's goal: forward reading after an action at least this.
+    pub goal_reading: f64,
+    /// Lockstep: a sample stream silent this long (wall time) is stale. Generous, so a slow
+    /// shared machine does not cause false safe stops.
+    pub lockstep_stale_ms: u64,
+    /// Real-time: a sample stream silent for this many periods is stale.
+    pub realtime_stale_periods: u32,
+}
+
+impl Default for WatchdogConfig {
+    fn default() -> Self {
+        Self { goal_reading: 80.0, lockstep_stale_ms: 5000, realtime_stale_periods: 3 }
+    }
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// iceoryx2 file prefix; default `px_<robot>_`.
+    pub prefix: Option<String>,
+}
+
+/// A field whose value is not acceptable.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldError {
+    pub field: String,
+    pub value: String,
+    pub reason: String,
+}
+
+impl fmt::Display for FieldError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "field `{}` = {}: {}", self.field, self.value, self.reason)
+    }
+}
+
+/// Why a config could not be used; the message names the file, the field and the value.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config file {path}: cannot read it: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("config file {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config {origin}: {error}")]
+    Invalid { origin: String, error: FieldError },
+}
+
+fn field_error(field: &str, value: impl fmt::Display, reason: &str) -> FieldError {
+    FieldError { field: field.into(), value: value.to_string(), reason: reason.into() }
+}
+
+fn check(ok: bool, field: &str, value: impl fmt::Display, reason: &str) -> Result<(), FieldError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(field_error(field, value, reason))
+    }
+}
+
+fn finite_positive(field: &str, value: f64) -> Result<(), FieldError> {
+    check(value.is_finite() && value > 0.0, field, value, "must be a finite number above 0")
+}
+
+fn finite(field: &str, value: f64) -> Result<(), FieldError> {
+    check(value.is_finite(), field, value, "must be a finite number")
+}
+
+fn non_negative(field: &str, value: f64) -> Result<(), FieldError> {
+    check(value.is_finite() && value >= 0.0, field, value, "must be a finite number, 0 or above")
+}
+
+impl RobotConfig {
+    /// Reads a TOML file; fields it does not set keep their defaults.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses TOML text that came from `path` (used in messages only).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let config: RobotConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config
+            .validate()
+            .map_err(|error| ConfigError::Invalid { origin: format!("file {}", path.display()), error })?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a RobotConfig always serialises")
+    }
+
+    /// The iceoryx2 file prefix of this robot.
+    pub fn prefix(&self) -> String {
+        self.ipc.prefix.clone().unwrap_or_else(|| names::default_prefix(&self.robot))
+    }
+
+    /// Command validity in ms (resolved default).
+    pub fn command_validity_ms(&self) -> u64 {
+        match self.actuator.command_validity_ms {
+            0 => 2 * self.actuator.action_ms.max(self.run.period_ms),
+            v => v,
+        }
+    }
+
+    /// Actuator's no-action timeout in ms (resolved default).
+    pub fn action_timeout_ms(&self) -> u64 {
+        match self.actuator.action_timeout_ms {
+            0 => 2 * self.run.period_ms,
+            v => v,
+        }
+    }
+
+    /// How long the sample stream may be silent before the watchdog commands a safe stop.
+    pub fn sample_stale_ms(&self) -> u64 {
+        match self.run.clock {
+            Clock::Lockstep => self.watchdog.lockstep_stale_ms,
+            Clock::Realtime => self.watchdog.realtime_stale_periods as u64 * self.run.period_ms,
+        }
+    }
+
+    /// Checks every value a process relies on.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        names::validate_robot_name(&self.robot).map_err(|reason| FieldError {
+            field: "robot".into(),
+            value: format!("{:?}", self.robot),
+            reason,
+        })?;
+        let run = &self.run;
+        check(run.episodes >= 1, "run.episodes", run.episodes, "must be at least 1")?;
+        check(run.period_ms >= 1, "run.period_ms", run.period_ms, "must be at least 1")?;
+        check(
+            run.max_steps_per_episode >= 1,
+            "run.max_steps_per_episode",
+            run.max_steps_per_episode,
+            "must be at least 1",
+        )?;
+
+        let w = &self.world;
+        for (i, v) in w.start_pose.iter().enumerate() {
+            finite(&format!("world.start_pose[{i}]"), *v)?;
+        }
+        non_negative("world.start_noise_xy_cm", w.start_noise_xy_cm)?;
+        non_negative("world.start_noise_heading_deg", w.start_noise_heading_deg)?;
+        finite("world.lamp_position[0]", w.lamp_position[0])?;
+        finite("world.lamp_position[1]", w.lamp_position[1])?;
+        non_negative("world.lamp_radius_cm", w.lamp_radius_cm)?;
+        non_negative("world.sensor_offset_cm", w.sensor_offset_cm)?;
+        non_negative("world.body_radius_cm", w.body_radius_cm)?;
+        for (field, v) in [
+            ("world.left_wall_y", w.left_wall_y),
+            ("world.right_wall_y", w.right_wall_y),
+            ("world.back_wall_x", w.back_wall_x),
+            ("world.behind_lamp_x", w.behind_lamp_x),
+        ] {
+            finite(field, v)?;
+        }
+        check(
+            w.left_wall_y > w.right_wall_y,
+            "world.left_wall_y",
+            w.left_wall_y,
+            "must be above world.right_wall_y",
+        )?;
+        non_negative("world.lamp_bump_distance_cm", w.lamp_bump_distance_cm)?;
+        finite("world.light.ambient", w.light.ambient)?;
+        non_negative("world.light.gain", w.light.gain)?;
+        non_negative("world.light.intensity", w.light.intensity)?;
+        finite_positive("world.light.softening_cm", w.light.softening_cm)?;
+        finite_positive("world.light.cone_deg", w.light.cone_deg)?;
+        non_negative("world.light.noise_sd", w.light.noise_sd)?;
+        finite_positive("world.light.max_reading", w.light.max_reading)?;
+        finite("world.scan.side_angle_deg", w.scan.side_angle_deg)?;
+        non_negative("world.scan.side_angle_noise_deg", w.scan.side_angle_noise_deg)?;
+        non_negative("world.scan.heading_drift_deg", w.scan.heading_drift_deg)?;
+        finite_positive("world.motion.track_cm", w.motion.track_cm)?;
+        non_negative("world.motion.wheel_noise", w.motion.wheel_noise)?;
+
+        let s = &self.sensor;
+        for i in 0..3 {
+            finite(&format!("sensor.gain[{i}]"), s.gain[i])?;
+            finite(&format!("sensor.offset[{i}]"), s.offset[i])?;
+        }
+        finite("sensor.valid_min", s.valid_min)?;
+        finite("sensor.valid_max", s.valid_max)?;
+        check(s.valid_max > s.valid_min, "sensor.valid_max", s.valid_max, "must be above sensor.valid_min")?;
+        check(s.stuck_limit >= 2, "sensor.stuck_limit", s.stuck_limit, "must be at least 2")?;
+        for (i, fault) in s.faults.iter().enumerate() {
+            check(
+                fault.gain.is_finite(),
+                &format!("sensor.faults[{i}].gain"),
+                fault.gain,
+                "must be a finite number",
+            )?;
+            check(
+                fault.from_episode >= 1,
+                &format!("sensor.faults[{i}].from_episode"),
+                fault.from_episode,
+                "episodes count from 1",
+            )?;
+            let _ = CHANNEL_NAMES[fault.channel.index()];
+        }
+
+        let l = &self.learner;
+        check(
+            l.alpha.is_finite() && l.alpha > 0.0 && l.alpha < 2.0,
+            "learner.alpha",
+            l.alpha,
+            "NLMS is stable only for 0 < alpha < 2",
+        )?;
+        check(
+            (0.0..=1.0).contains(&l.epsilon),
+            "learner.epsilon",
+            l.epsilon,
+            "must be between 0 and 1",
+        )?;
+        check(l.generation >= 1, "learner.generation", l.generation, "must be at least 1")?;
+        check(
+            l.state_every_steps >= 1,
+            "learner.state_every_steps",
+            l.state_every_steps,
+            "must be at least 1",
+        )?;
+
+        let a = &self.actuator;
+        check(a.action_ms >= 1, "actuator.action_ms", a.action_ms, "must be at least 1")?;
+        finite_positive("actuator.max_wheel_speed_cm_s", a.max_wheel_speed_cm_s)?;
+        for (i, travel) in a.wheel_travel_cm.iter().enumerate() {
+            for (j, v) in travel.iter().enumerate() {
+                finite(&format!("actuator.wheel_travel_cm[{i}][{j}]"), *v)?;
+            }
+        }
+
+        let wd = &self.watchdog;
+        finite("watchdog.goal_reading", wd.goal_reading)?;
+        check(
+            wd.lockstep_stale_ms >= 10,
+            "watchdog.lockstep_stale_ms",
+            wd.lockstep_stale_ms,
+            "must be at least 10",
+        )?;
+        check(
+            wd.realtime_stale_periods >= 1,
+            "watchdog.realtime_stale_periods",
+            wd.realtime_stale_periods,
+            "must be at least 1",
+        )?;
+        if let Some(prefix) = &self.ipc.prefix {
+            check(
+                !prefix.is_empty()
+                    && prefix.len() <= 64
+                    && prefix.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-'),
+                "ipc.prefix",
+                format!("{prefix:?}"),
+                "must be 1 to 64 letters, digits, '_' or '-'",
+            )?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_round_trip() {
+        let config = RobotConfig::default();
+        config.validate().unwrap();
+        let again = RobotConfig::parse(&config.to_toml(), Path::new("x.toml")).unwrap();
+        assert_eq!(config, again);
+    }
+
+    #[test]
+    fn partial_file_keeps_defaults() {
+        let config =
+            RobotConfig::parse("robot = \"r2\"\n[run]\nepisodes = 3\n", Path::new("r2.toml")).unwrap();
+        assert_eq!(config.robot, "r2");
+        assert_eq!(config.run.episodes, 3);
+        assert_eq!(config.learner.alpha, 0.5);
+    }
+
+    #[test]
+    fn bad_value_names_file_field_and_value() {
+        let err = RobotConfig::parse("[learner]\nepsilon = 1.5\n", Path::new("bad.toml")).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("bad.toml"), "{msg}");
+        assert!(msg.contains("learner.epsilon"), "{msg}");
+        assert!(msg.contains("1.5"), "{msg}");
+    }
+
+    #[test]
+    fn unknown_field_and_wrong_type_are_named() {
+        let msg = RobotConfig::parse("[run]\nepisodez = 3\n", Path::new("a.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("a.toml") && msg.contains("episodez"), "{msg}");
+        let msg = RobotConfig::parse("[run]\nepisodes = \"ten\"\n", Path::new("b.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("b.toml") && msg.contains("episodes") && msg.contains("ten"), "{msg}");
+    }
+
+    #[test]
+    fn fault_plan_parses() {
+        let config = RobotConfig::parse(
+            "[[sensor.faults]]\nchannel = \"left\"\ngain = 0.1\nfrom_episode = 4\n",
+            Path::new("f.toml"),
+        )
+        .unwrap();
+        assert_eq!(
+            config.sensor.faults,
+            vec![FaultConfig { channel: Channel::Left, gain: 0.1, from_episode: 4 }]
+        );
+    }
+}

@@ -1,0 +1,256 @@
+//! The one place that builds the iceoryx2 config and opens a robot's streams.
+//!
+//! Every stream is a publish-subscribe service (the data) plus an event service of the same
+//! name (the wake-up): a sender publishes, then notifies; a receiver's process blocks in a
+//! WaitSet on the listener and drains its subscriber when woken. Sizes of every stream are set
+//! here, once, so that all processes open each service with the same settings.
+//!
+//! Hot path (per step): [`Outbox::send`] and [`Inbox::drain`] allocate nothing.
+
+use iceoryx2::config::Config;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::path::Path as StdPath;
+
+use crate::names::{self, Role, Stream};
+use crate::payloads::Message;
+
+/// An iceoryx2 operation failed; the message says which and on what.
+#[derive(Debug, thiserror::Error)]
+#[error("{what}: {detail}")]
+pub struct IpcError {
+    pub what: String,
+    pub detail: String,
+}
+
+fn ipc_error(what: impl Into<String>, detail: impl core::fmt::Debug) -> IpcError {
+    IpcError { what: what.into(), detail: format!("{detail:?}") }
+}
+
+/// How a stream's services are sized.
+#[derive(Debug, Clone, Copy)]
+pub struct StreamSettings {
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub buffer_size: usize,
+    pub history_size: usize,
+}
+
+/// Sizes of every stream. Lockstep keeps at most one sample per step in flight, so small
+/// buffers never overflow there; real-time keeps the newest. Learner-side streams allow
+/// several publishers because a learner hand-over has two learners alive at once.
+pub fn stream_settings(stream: Stream) -> StreamSettings {
+    let (max_publishers, buffer_size, history_size) = match stream {
+        Stream::Frame | Stream::Sample | Stream::Motor | Stream::Episode => (4, 8, 0),
+        Stream::Action | Stream::LearnerState => (8, 8, 1),
+        Stream::Safety => (4, 8, 1),
+        Stream::Summary => (4, 256, 0),
+        Stream::Control => (4, 16, 1),
+        Stream::Lifecycle => (32, 64, 0),
+    };
+    StreamSettings { max_publishers, max_subscribers: 16, buffer_size, history_size }
+}
+
+const MAX_NODES: usize = 64;
+const MAX_EVENT_PORTS: usize = 32;
+
+/// The iceoryx2 config of a robot: defaults (not the machine's global config file, so every
+/// run behaves alike) with the robot's file prefix.
+pub fn iceoryx_config(prefix: &str) -> Result<Config, IpcError> {
+    let mut config = Config::default();
+    config.global.prefix = FileName::new(prefix.as_bytes())
+        .map_err(|e| ipc_error(format!("invalid iceoryx2 prefix {prefix:?}"), e))?;
+    Ok(config)
+}
+
+/// One process's connection to its robot's services.
+#[derive(Debug)]
+pub struct RobotIpc {
+    robot: String,
+    node: Node<ipc::Service>,
+}
+
+impl RobotIpc {
+    /// Creates this process's node (which also cleans up nodes of dead processes).
+    pub fn open(robot: &str, prefix: &str, role: Role) -> Result<Self, IpcError> {
+        let config = iceoryx_config(prefix)?;
+        let node_name = names::node_name(robot, role);
+        let name = NodeName::new(&node_name)
+            .map_err(|e| ipc_error(format!("invalid node name {node_name:?}"), e))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_error(format!("cannot create node {node_name:?}"), e))?;
+        Ok(Self { robot: robot.to_owned(), node })
+    }
+
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    pub fn robot(&self) -> &str {
+        &self.robot
+    }
+
+    fn service_name(&self, stream: Stream) -> Result<ServiceName, IpcError> {
+        let name = names::service_name(&self.robot, stream);
+        ServiceName::new(&name).map_err(|e| ipc_error(format!("invalid service name {name:?}"), e))
+    }
+
+    fn pubsub<T: Message>(
+        &self,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
+    {
+        let s = stream_settings(T::STREAM);
+        self.node
+            .service_builder(&self.service_name(T::STREAM)?)
+            .publish_subscribe::<T>()
+            .max_publishers(s.max_publishers)
+            .max_subscribers(s.max_subscribers)
+            .subscriber_max_buffer_size(s.buffer_size)
+            .history_size(s.history_size)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| {
+                ipc_error(format!("cannot open stream {:?}", names::service_name(&self.robot, T::STREAM)), e)
+            })
+    }
+
+    fn event(
+        &self,
+        stream: Stream,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+        self.node
+            .service_builder(&self.service_name(stream)?)
+            .event()
+            .max_notifiers(MAX_EVENT_PORTS)
+            .max_listeners(MAX_EVENT_PORTS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| {
+                ipc_error(format!("cannot open event {:?}", names::service_name(&self.robot, stream)), e)
+            })
+    }
+
+    /// The sending end of the stream of `T`.
+    pub fn outbox<T: Message>(&self) -> Result<Outbox<T>, IpcError> {
+        let what = || format!("{} publisher", T::STREAM.as_str());
+        let publisher = self.pubsub::<T>()?.publisher_builder().create().map_err(|e| ipc_error(what(), e))?;
+        let notifier = self.event(T::STREAM)?.notifier_builder().create().map_err(|e| ipc_error(what(), e))?;
+        Ok(Outbox { publisher, notifier })
+    }
+
+    /// The receiving end of the stream of `T`.
+    pub fn inbox<T: Message>(&self) -> Result<Inbox<T>, IpcError> {
+        let what = || format!("{} subscriber", T::STREAM.as_str());
+        let settings = stream_settings(T::STREAM);
+        let subscriber = self
+            .pubsub::<T>()?
+            .subscriber_builder()
+            .buffer_size(settings.buffer_size)
+            .create()
+            .map_err(|e| ipc_error(what(), e))?;
+        let listener = self.event(T::STREAM)?.listener_builder().create().map_err(|e| ipc_error(what(), e))?;
+        Ok(Inbox { subscriber, listener })
+    }
+}
+
+/// Publishes samples of one stream and wakes its receivers.
+#[derive(Debug)]
+pub struct Outbox<T: Message> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+}
+
+impl<T: Message> Outbox<T> {
+    pub fn send(&self, value: T) -> Result<(), IpcError> {
+        self.publisher
+            .send_copy(value)
+            .map_err(|e| ipc_error(format!("send on {}", T::STREAM.as_str()), e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| ipc_error(format!("notify on {}", T::STREAM.as_str()), e))?;
+        Ok(())
+    }
+}
+
+/// Receives samples of one stream; its listener is what a WaitSet waits on.
+#[derive(Debug)]
+pub struct Inbox<T: Message> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+}
+
+impl<T: Message> Inbox<T> {
+    /// The listener to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    /// Consumes pending wake-ups and hands every received sample, oldest first, to `on_sample`.
+    /// Returns how many samples there were.
+    pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> Result<usize, IpcError> {
+        self.listener
+            .try_wait(|_| {})
+            .map_err(|e| ipc_error(format!("wake-up on {}", T::STREAM.as_str()), e))?;
+        let mut count = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| ipc_error(format!("receive on {}", T::STREAM.as_str()), e))?
+        {
+            count += 1;
+            on_sample(&sample);
+        }
+        Ok(count)
+    }
+}
+
+/// Removes every file of `prefix` that iceoryx2 left in `/dev/shm` or its root folder:
+/// the last step of a shutdown, after every process of the robot has ended. Returns the
+/// paths removed.
+pub fn remove_leftover_files(prefix: &str) -> Vec<std::path::PathBuf> {
+    let mut removed = Vec::new();
+    let root = Config::default().global.root_path().to_string();
+    for dir in ["/dev/shm".to_string(), root] {
+        remove_matching(StdPath::new(&dir), prefix, &mut removed);
+    }
+    removed
+}
+
+/// Files of `prefix` that are still present (for tests and for `status`).
+pub fn leftover_files(prefix: &str) -> Vec<std::path::PathBuf> {
+    let mut found = Vec::new();
+    let root = Config::default().global.root_path().to_string();
+    for dir in ["/dev/shm".to_string(), root] {
+        collect_matching(StdPath::new(&dir), prefix, &mut found);
+    }
+    found
+}
+
+fn collect_matching(dir: &StdPath, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
+        if is_dir {
+            collect_matching(&path, prefix, found);
+        } else if entry.file_name().to_string_lossy().starts_with(prefix) {
+            found.push(path);
+        }
+    }
+}
+
+fn remove_matching(dir: &StdPath, prefix: &str, removed: &mut Vec<std::path::PathBuf>) {
+    let mut found = Vec::new();
+    collect_matching(dir, prefix, &mut found);
+    for path in found {
+        if std::fs::remove_file(&path).is_ok() {
+            removed.push(path);
+        }
+    }
+}

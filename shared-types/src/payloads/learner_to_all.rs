@@ -1,0 +1,26 @@
+//! learner-service → anyone: the learner's state, for monitoring, checkpoints and hand-over.
+
+use iceoryx2::prelude::*;
+
+/// Weights and counters of one learner generation.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("phototaxis::LearnerState::v1")]
+#[repr(C)]
+pub struct LearnerState {
+    pub generation: u64,
+    pub stamp_ns: u64,
+    /// The sequence number of the last sample answered.
+    pub last_answered_seq: u64,
+    /// NLMS updates applied so far.
+    pub updates: u64,
+    /// Actions chosen so far, and how many of them were exploration.
+    pub decisions: u64,
+    pub explorations: u64,
+    /// Row-major 5x3 weights: row = action, column = input (left, forward, right).
+    pub weights: [f64; 15],
+    /// Inputs of the pending transition (chosen on, not yet learned from).
+    pub pending_inputs: [f64; 3],
+    /// Action of the pending transition, or `u32::MAX` when nothing is pending.
+    pub pending_action: u32,
+    pub reserved: u32,
+}

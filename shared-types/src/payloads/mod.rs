@@ -1,0 +1,110 @@
+//! Every payload that crosses a process boundary, one module per direction.
+//!
+//! Rules for all of them: `#[repr(C)]`, `Copy`, fields ordered so that there is no implicit
+//! padding (explicit `reserved` fields where needed, so no uninitialised byte is ever sent),
+//! a sequence number and a monotonic timestamp ([`crate::clock::monotonic_ns`]). An answer
+//! carries the sequence number of the sample it answers, which is how lost or duplicated
+//! steps are detected end to end. Change a layout, bump the `vN` of its type name.
+
+pub mod actuator_to_bridge;
+pub mod bridge_to_sensor;
+pub mod launcher_to_all;
+pub mod learner_to_actuator;
+pub mod learner_to_all;
+pub mod sensor_to_services;
+pub mod services_to_launcher;
+pub mod watchdog_to_all;
+
+pub use actuator_to_bridge::MotorCommand;
+pub use bridge_to_sensor::RawFrame;
+pub use launcher_to_all::{ControlCommand, ControlKind};
+pub use learner_to_actuator::Action;
+pub use learner_to_all::LearnerState;
+pub use sensor_to_services::SensorSample;
+pub use services_to_launcher::{Lifecycle, LifecycleState};
+pub use watchdog_to_all::{EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, Verdict};
+
+use crate::names::Stream;
+
+/// Index of each light channel in every `[f64; 3]` of readings.
+pub const LEFT: usize = 0;
+pub const FORWARD: usize = 1;
+pub const RIGHT: usize = 2;
+pub const CHANNEL_NAMES: [&str; 3] = ["left", "forward", "right"];
+
+/// A payload bound to the one stream that carries it.
+pub trait Message: iceoryx2::prelude::ZeroCopySend + Copy + core::fmt::Debug + 'static {
+    const STREAM: Stream;
+}
+
+macro_rules! bind_stream {
+    ($($ty:ty => $stream:expr),* $(,)?) => {
+        $(impl Message for $ty { const STREAM: Stream = $stream; })*
+    };
+}
+
+bind_stream! {
+    RawFrame => Stream::Frame,
+    SensorSample => Stream::Sample,
+    Action => Stream::Action,
+    MotorCommand => Stream::Motor,
+    SafetyState => Stream::Safety,
+    EpisodeEvent => Stream::Episode,
+    EpisodeSummary => Stream::Summary,
+    LearnerState => Stream::LearnerState,
+    ControlCommand => Stream::Control,
+    Lifecycle => Stream::Lifecycle,
+}
+
+#[cfg(test)]
+mod layout_tests {
+    //! Sizes and alignments are part of the wire contract: a change here must come with a new
+    //! `vN` in the payload's type name.
+    use super::*;
+    use core::mem::{align_of, size_of};
+
+    #[test]
+    fn payload_layouts_are_stable() {
+        let expected: [(&str, usize, usize, usize); 10] = [
+            ("RawFrame", size_of::<RawFrame>(), align_of::<RawFrame>(), 72),
+            ("SensorSample", size_of::<SensorSample>(), align_of::<SensorSample>(), 80),
+            ("Action", size_of::<Action>(), align_of::<Action>(), 40),
+            ("MotorCommand", size_of::<MotorCommand>(), align_of::<MotorCommand>(), 56),
+            ("SafetyState", size_of::<SafetyState>(), align_of::<SafetyState>(), 40),
+            ("EpisodeEvent", size_of::<EpisodeEvent>(), align_of::<EpisodeEvent>(), 40),
+            ("EpisodeSummary", size_of::<EpisodeSummary>(), align_of::<EpisodeSummary>(), 56),
+            ("LearnerState", size_of::<LearnerState>(), align_of::<LearnerState>(), 200),
+            ("ControlCommand", size_of::<ControlCommand>(), align_of::<ControlCommand>(), 32),
+            ("Lifecycle", size_of::<Lifecycle>(), align_of::<Lifecycle>(), 32),
+        ];
+        for (name, size, align, want) in expected {
+            assert_eq!(size, want, "size of {name}");
+            assert_eq!(align, 8, "alignment of {name}");
+        }
+    }
+
+    #[test]
+    fn type_names_are_versioned() {
+        use iceoryx2::prelude::ZeroCopySend;
+        // SAFETY: type_name only returns the attribute's string.
+        #[allow(unsafe_code)]
+        let names = unsafe {
+            [
+                RawFrame::type_name(),
+                SensorSample::type_name(),
+                Action::type_name(),
+                MotorCommand::type_name(),
+                SafetyState::type_name(),
+                EpisodeEvent::type_name(),
+                EpisodeSummary::type_name(),
+                LearnerState::type_name(),
+                ControlCommand::type_name(),
+                Lifecycle::type_name(),
+            ]
+        };
+        for name in names {
+            assert!(name.starts_with("phototaxis::"), "{name}");
+            assert!(name.ends_with("::v1"), "{name}");
+        }
+    }
+}

@@ -1,0 +1,124 @@
+//! watchdog-service → actuator, bridge, learner, launcher: safety state and episode control.
+
+use iceoryx2::prelude::*;
+
+/// Whether the robot must stand still, and why.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("phototaxis::SafetyState::v1")]
+#[repr(C)]
+pub struct SafetyState {
+    /// Counts safety publications.
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// The last sample seen when this state was decided.
+    pub last_sample_seq: u64,
+    /// How many safe stops the run had so far.
+    pub safe_stops: u64,
+    /// 1 = stop, 0 = free to drive.
+    pub stopped: u32,
+    /// A [`SafetyReason`] code.
+    pub reason: u32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum SafetyReason {
+    Clear = 0,
+    /// No sample within the deadline.
+    SampleStale = 1,
+    /// The run has not started or is over.
+    NotRunning = 2,
+}
+
+impl SafetyReason {
+    pub fn from_u32(value: u32) -> Self {
+        match value {
+            1 => SafetyReason::SampleStale,
+            2 => SafetyReason::NotRunning,
+            _ => SafetyReason::Clear,
+        }
+    }
+}
+
+/// The watchdog's verdict on one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Verdict {
+    /// Go on: execute the action that answers this sample.
+    Continue = 0,
+    /// Collision or out of bounds: place the robot at the start, the episode goes on.
+    Reset = 1,
+    /// Goal reached: the episode ends; place the robot for the next one.
+    Goal = 2,
+    /// The episode hit its step cap without reaching the goal; it ends like a goal.
+    Capped = 3,
+}
+
+impl Verdict {
+    pub fn from_u32(value: u32) -> Option<Self> {
+        match value {
+            0 => Some(Verdict::Continue),
+            1 => Some(Verdict::Reset),
+            2 => Some(Verdict::Goal),
+            3 => Some(Verdict::Capped),
+            _ => None,
+        }
+    }
+
+    /// True when the robot must be placed at the start pose before the next frame.
+    pub fn places_robot(self) -> bool {
+        self != Verdict::Continue
+    }
+
+    /// True when the verdict ends the episode.
+    pub fn ends_episode(self) -> bool {
+        matches!(self, Verdict::Goal | Verdict::Capped)
+    }
+}
+
+/// The watchdog's answer to every sample: what the bridge does before the next frame.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("phototaxis::EpisodeEvent::v1")]
+#[repr(C)]
+pub struct EpisodeEvent {
+    /// The sequence number of the sample judged.
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// The episode the sample belonged to.
+    pub episode: u32,
+    /// The episode the next frame belongs to.
+    pub next_episode: u32,
+    /// A [`Verdict`] code.
+    pub verdict: u32,
+    /// Steps (executed actions) of the episode so far.
+    pub steps: u32,
+    /// Resets of the episode so far.
+    pub resets: u32,
+    /// `EPISODE_*` bits.
+    pub flags: u32,
+}
+
+/// The episode that just ended was the run's last: the bridge stops and waits.
+pub const EPISODE_RUN_COMPLETE: u32 = 1 << 0;
+
+/// One finished episode, for the launcher's progress and `episodes.csv`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("phototaxis::EpisodeSummary::v1")]
+#[repr(C)]
+pub struct EpisodeSummary {
+    pub stamp_ns: u64,
+    /// Sequence numbers of the episode's first and last samples.
+    pub first_seq: u64,
+    pub last_seq: u64,
+    /// Wall time from the episode's first to its last sample.
+    pub duration_ns: u64,
+    pub episode: u32,
+    pub steps: u32,
+    pub resets: u32,
+    /// 1 when the episode hit the step cap.
+    pub capped: u32,
+    /// Safe stops during the episode (a non-zero value means the result was disturbed).
+    pub safe_stops: u32,
+    /// 1 when this was the run's last episode.
+    pub run_complete: u32,
+}
