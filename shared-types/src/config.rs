@@ -640,3 +640,20 @@ mod tests {
         );
     }
 }
+
+/// Independent seeds for each random source of a run, all fixed by `run.seed`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeedStream {
+    World = 1,
+    Learner = 2,
+}
+
+impl RunConfig {
+    /// The seed of one random source (SplitMix64 of the run seed and the source).
+    pub fn seed_for(&self, stream: SeedStream) -> u64 {
+        let mut z = self.seed ^ (stream as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+}

@@ -1,1 +1,12 @@
+//! The simulated arena and robot of `shared/paper/REFERENCE-MODEL.md`.
+//!
+//! [`World`] is the model: pose, light, three-reading scan, differential-drive motion with
+//! noise, contacts. [`SimStepper`] is the bridge's step logic over it (place or drive, then
+//! sense), used by the `sim-bridge` process and by the in-process path. Every number comes
+//! from [`phototaxis_types::config::WorldConfig`]; the defaults are the reference model.
 
+pub mod stepper;
+pub mod world;
+
+pub use stepper::SimStepper;
+pub use world::{Contact, Pose, World};

@@ -1,0 +1,139 @@
+//! actuator-service logic: action → motor command, generation fencing, stops.
+//!
+//! Hot path ([`Actuator::on_action`]): no heap allocation.
+
+use phototaxis_types::config::ActuatorConfig;
+use phototaxis_types::payloads::actuator_to_bridge::{MOTOR_NO_ACTION, MOTOR_SAFE_STOP, MOTOR_STOP};
+use phototaxis_types::payloads::learner_to_actuator::ACTION_COUNT;
+use phototaxis_types::payloads::{Action, MotorCommand};
+
+#[derive(Debug)]
+pub struct Actuator {
+    /// Wheel speeds (cm/s) per action.
+    speeds: [[f64; 2]; ACTION_COUNT],
+    action_ms: u32,
+    validity_ns: u64,
+    highest_generation: u64,
+    safe_stop: bool,
+    /// Actions dropped because a newer learner generation is active.
+    pub fenced: u64,
+}
+
+impl Actuator {
+    pub fn new(config: &ActuatorConfig, validity_ms: u64) -> Self {
+        let seconds = config.action_ms as f64 / 1000.0;
+        let max = config.max_wheel_speed_cm_s;
+        let speeds = config.wheel_travel_cm.map(|[l, r]| [(l / seconds).clamp(-max, max), (r / seconds).clamp(-max, max)]);
+        Self {
+            speeds,
+            action_ms: config.action_ms as u32,
+            validity_ns: validity_ms * 1_000_000,
+            highest_generation: 0,
+            safe_stop: false,
+            fenced: 0,
+        }
+    }
+
+    pub fn set_safe_stop(&mut self, stop: bool) {
+        self.safe_stop = stop;
+    }
+
+    pub fn safe_stop(&self) -> bool {
+        self.safe_stop
+    }
+
+    pub fn highest_generation(&self) -> u64 {
+        self.highest_generation
+    }
+
+    /// The motor command answering `action`, or `None` when its generation is stale.
+    pub fn on_action(&mut self, action: &Action, now_ns: u64) -> Option<MotorCommand> {
+        if action.generation < self.highest_generation {
+            self.fenced += 1;
+            return None;
+        }
+        self.highest_generation = action.generation;
+        let index = action.action as usize;
+        if self.safe_stop {
+            return Some(self.stop(action.seq, now_ns, MOTOR_SAFE_STOP));
+        }
+        if index >= ACTION_COUNT {
+            return Some(self.stop(action.seq, now_ns, 0));
+        }
+        Some(MotorCommand {
+            seq: action.seq,
+            stamp_ns: now_ns,
+            deadline_ns: now_ns + self.validity_ns,
+            generation: action.generation,
+            wheel_speed: self.speeds[index],
+            duration_ms: self.action_ms,
+            flags: 0,
+        })
+    }
+
+    /// A stop command for frame `seq`; `reason` is a `MOTOR_*` bit.
+    pub fn stop(&self, seq: u64, now_ns: u64, reason: u32) -> MotorCommand {
+        MotorCommand {
+            seq,
+            stamp_ns: now_ns,
+            deadline_ns: now_ns + self.validity_ns,
+            generation: self.highest_generation,
+            wheel_speed: [0.0, 0.0],
+            duration_ms: self.action_ms,
+            flags: MOTOR_STOP | reason,
+        }
+    }
+
+    /// The stop sent when no fresh action arrived in time.
+    pub fn no_action_stop(&self, seq: u64, now_ns: u64) -> MotorCommand {
+        self.stop(seq, now_ns, MOTOR_NO_ACTION)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use phototaxis_types::payloads::learner_to_actuator::ACTION_STOP;
+
+    fn action(seq: u64, generation: u64, action: u32) -> Action {
+        Action { seq, stamp_ns: 0, sample_stamp_ns: 0, generation, action, flags: 0 }
+    }
+
+    #[test]
+    fn actions_map_to_the_configured_wheel_speeds() {
+        let mut a = Actuator::new(&ActuatorConfig::default(), 900);
+        let forward = a.on_action(&action(1, 1, 0), 100).unwrap();
+        assert!((forward.wheel_speed[0] - 5.0 / 0.45).abs() < 1e-9);
+        assert_eq!(forward.seq, 1);
+        assert_eq!(forward.deadline_ns, 100 + 900_000_000);
+        let spin = a.on_action(&action(2, 1, 3), 0).unwrap();
+        assert!(spin.wheel_speed[0] < 0.0 && spin.wheel_speed[1] > 0.0);
+    }
+
+    #[test]
+    fn speeds_are_clamped() {
+        let config = ActuatorConfig { max_wheel_speed_cm_s: 10.0, ..ActuatorConfig::default() };
+        let mut a = Actuator::new(&config, 900);
+        let c = a.on_action(&action(1, 1, 0), 0).unwrap();
+        assert_eq!(c.wheel_speed, [10.0, 10.0]);
+    }
+
+    #[test]
+    fn stale_generation_is_fenced() {
+        let mut a = Actuator::new(&ActuatorConfig::default(), 900);
+        assert!(a.on_action(&action(1, 2, 0), 0).is_some());
+        assert!(a.on_action(&action(2, 1, 0), 0).is_none(), "generation 1 after 2");
+        assert_eq!(a.fenced, 1);
+        assert!(a.on_action(&action(2, 3, 0), 0).is_some());
+    }
+
+    #[test]
+    fn safe_stop_and_stop_action_stop_the_motors() {
+        let mut a = Actuator::new(&ActuatorConfig::default(), 900);
+        assert!(a.on_action(&action(1, 1, ACTION_STOP), 0).unwrap().is_stop());
+        a.set_safe_stop(true);
+        let c = a.on_action(&action(2, 1, 0), 0).unwrap();
+        assert!(c.is_stop() && c.flags & MOTOR_SAFE_STOP != 0);
+        assert_eq!(c.wheel_speed, [0.0, 0.0]);
+    }
+}

@@ -1,0 +1,287 @@
+//! The paper's learner: a linear Adaline, 5 actions x 3 light inputs, no bias, trained online
+//! by NLMS towards the forward reading after the action, acting epsilon-greedy.
+//!
+//! Hot path ([`Learner::on_sample`]): no heap allocation.
+
+use nalgebra::{SMatrix, SVector, Vector3};
+use phototaxis_types::config::{LearnerConfig, WeightInit};
+use phototaxis_types::payloads::learner_to_actuator::{ACTION_COUNT, ACTION_STOP};
+use phototaxis_types::payloads::{LearnerState, SensorSample, FORWARD};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+pub type Weights = SMatrix<f64, ACTION_COUNT, 3>;
+pub type Values = SVector<f64, ACTION_COUNT>;
+
+/// The inputs an action was chosen on, not yet learned from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pending {
+    pub inputs: Vector3<f64>,
+    pub action: usize,
+    pub seq: u64,
+}
+
+/// What the learner answers to a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Decision {
+    /// Action index, or [`ACTION_STOP`] when the sample was not valid.
+    pub action: u32,
+    pub explored: bool,
+    /// An NLMS update was applied before deciding.
+    pub learned: bool,
+}
+
+#[derive(Debug)]
+pub struct Learner {
+    weights: Weights,
+    alpha: f64,
+    epsilon: f64,
+    rng: StdRng,
+    pending: Option<Pending>,
+    last_answered_seq: u64,
+    updates: u64,
+    decisions: u64,
+    explorations: u64,
+}
+
+impl Learner {
+    pub fn new(config: &LearnerConfig, seed: u64) -> Self {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let weights = match config.init {
+            WeightInit::Uniform => Weights::from_fn(|_, _| rng.random::<f64>()),
+            WeightInit::Zero => Weights::zeros(),
+        };
+        Self {
+            weights,
+            alpha: config.alpha,
+            epsilon: config.epsilon,
+            rng,
+            pending: None,
+            last_answered_seq: 0,
+            updates: 0,
+            decisions: 0,
+            explorations: 0,
+        }
+    }
+
+    pub fn weights(&self) -> &Weights {
+        &self.weights
+    }
+
+    pub fn set_weights(&mut self, weights: Weights) {
+        self.weights = weights;
+    }
+
+    pub fn pending(&self) -> Option<Pending> {
+        self.pending
+    }
+
+    /// Predicted forward reading after each action.
+    pub fn values(&self, inputs: &Vector3<f64>) -> Values {
+        self.weights * inputs
+    }
+
+    /// NLMS: `w_a += alpha / |s|^2 * (t - w_a . s) * s`. Zero inputs carry no information and
+    /// leave the weights unchanged.
+    pub fn update(&mut self, inputs: &Vector3<f64>, action: usize, target: f64) {
+        let norm = inputs.norm_squared();
+        if norm <= 0.0 || !norm.is_finite() || !target.is_finite() {
+            return;
+        }
+        let error = target - self.weights.row(action).dot(&inputs.transpose());
+        let step = self.alpha / norm * error;
+        for i in 0..3 {
+            self.weights[(action, i)] += step * inputs[i];
+        }
+        self.updates += 1;
+    }
+
+    /// Epsilon-greedy: with probability epsilon a uniformly random action (all five), else
+    /// the greedy one with ties broken at random. Returns the action and whether it explored.
+    pub fn choose(&mut self, inputs: &Vector3<f64>) -> (usize, bool) {
+        self.decisions += 1;
+        if self.rng.random::<f64>() < self.epsilon {
+            self.explorations += 1;
+            return (self.rng.random_range(0..ACTION_COUNT), true);
+        }
+        let values = self.values(inputs);
+        let best = values.max();
+        let ties = values.iter().filter(|v| **v == best).count();
+        let pick = if ties > 1 { self.rng.random_range(0..ties) } else { 0 };
+        let action = values
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v == best)
+            .nth(pick)
+            .map(|(i, _)| i)
+            .unwrap_or(0);
+        (action, false)
+    }
+
+    /// Learns from the pending transition if `sample` is its outcome, then picks the action
+    /// that answers `sample`.
+    pub fn on_sample(&mut self, sample: &SensorSample) -> Decision {
+        let mut learned = false;
+        if let Some(p) = self.pending.take() {
+            if sample.follows_action() && sample.is_valid() && sample.seq == p.seq + 1 {
+                self.update(&p.inputs, p.action, sample.readings[FORWARD]);
+                learned = true;
+            }
+        }
+        self.last_answered_seq = sample.seq;
+        if !sample.is_valid() {
+            return Decision { action: ACTION_STOP, explored: false, learned };
+        }
+        let inputs = Vector3::from(sample.inputs);
+        let (action, explored) = self.choose(&inputs);
+        self.pending = Some(Pending { inputs, action, seq: sample.seq });
+        Decision { action: action as u32, explored, learned }
+    }
+
+    pub fn state(&self, generation: u64, stamp_ns: u64) -> LearnerState {
+        let mut weights = [0.0; 15];
+        for a in 0..ACTION_COUNT {
+            for i in 0..3 {
+                weights[a * 3 + i] = self.weights[(a, i)];
+            }
+        }
+        let (pending_inputs, pending_action) = match self.pending {
+            Some(p) => ([p.inputs[0], p.inputs[1], p.inputs[2]], p.action as u32),
+            None => ([f64::NAN; 3], u32::MAX),
+        };
+        LearnerState {
+            generation,
+            stamp_ns,
+            last_answered_seq: self.last_answered_seq,
+            updates: self.updates,
+            decisions: self.decisions,
+            explorations: self.explorations,
+            weights,
+            pending_inputs,
+            pending_action,
+            reserved: 0,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use phototaxis_types::payloads::bridge_to_sensor::FRAME_PLACED;
+
+    fn config(epsilon: f64) -> LearnerConfig {
+        LearnerConfig { epsilon, ..LearnerConfig::default() }
+    }
+
+    fn sample(seq: u64, inputs: [f64; 3], flags: u32) -> SensorSample {
+        SensorSample {
+            seq,
+            stamp_ns: 0,
+            frame_stamp_ns: 0,
+            readings: inputs,
+            inputs,
+            episode: 1,
+            flags,
+        }
+    }
+
+    #[test]
+    fn initial_weights_are_uniform_in_unit_interval() {
+        let l = Learner::new(&config(0.2), 1);
+        assert!(l.weights().iter().all(|w| (0.0..1.0).contains(w)));
+        assert_ne!(l.weights(), Learner::new(&config(0.2), 2).weights());
+        assert_eq!(l.weights(), Learner::new(&config(0.2), 1).weights());
+    }
+
+    #[test]
+    fn nlms_update_matches_hand_computation() {
+        let mut l = Learner::new(&LearnerConfig { init: WeightInit::Zero, ..config(0.0) }, 1);
+        let mut w = Weights::zeros();
+        w.set_row(2, &nalgebra::RowVector3::new(0.1, 0.2, 0.3));
+        l.set_weights(w);
+        // s = (1, 2, 2): |s|^2 = 9, prediction = 0.1 + 0.4 + 0.6 = 1.1, target 10:
+        // error 8.9, step = 0.5 / 9 * 8.9 = 0.494444..., w += step * s.
+        l.update(&Vector3::new(1.0, 2.0, 2.0), 2, 10.0);
+        let step = 0.5 / 9.0 * 8.9;
+        let want = [0.1 + step, 0.2 + 2.0 * step, 0.3 + 2.0 * step];
+        for (i, want) in want.iter().enumerate() {
+            assert!((l.weights()[(2, i)] - want).abs() < 1e-12, "w[2][{i}]");
+        }
+        // Other rows untouched.
+        assert_eq!(l.weights().row(0).iter().copied().collect::<Vec<_>>(), vec![0.0; 3]);
+        // After the update the prediction moved half way (alpha 0.5) to the target.
+        let prediction = l.values(&Vector3::new(1.0, 2.0, 2.0))[2];
+        assert!((prediction - (1.1 + 0.5 * 8.9)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn zero_input_does_not_update() {
+        let mut l = Learner::new(&config(0.0), 1);
+        let before = *l.weights();
+        l.update(&Vector3::zeros(), 0, 50.0);
+        assert_eq!(*l.weights(), before);
+    }
+
+    #[test]
+    fn greedy_choice_takes_the_largest_value() {
+        let mut l = Learner::new(&LearnerConfig { init: WeightInit::Zero, ..config(0.0) }, 1);
+        let mut w = Weights::zeros();
+        w[(3, 1)] = 1.0;
+        l.set_weights(w);
+        for _ in 0..20 {
+            assert_eq!(l.choose(&Vector3::new(60.0, 60.0, 60.0)), (3, false));
+        }
+    }
+
+    #[test]
+    fn ties_are_broken_at_random() {
+        let mut l = Learner::new(&LearnerConfig { init: WeightInit::Zero, ..config(0.0) }, 1);
+        let mut seen = [0; ACTION_COUNT];
+        for _ in 0..500 {
+            seen[l.choose(&Vector3::new(60.0, 60.0, 60.0)).0] += 1;
+        }
+        assert!(seen.iter().all(|n| *n > 50), "{seen:?}");
+    }
+
+    #[test]
+    fn epsilon_explores_at_its_rate() {
+        let mut l = Learner::new(&config(0.2), 9);
+        let n = 20_000;
+        let explored = (0..n).filter(|_| l.choose(&Vector3::new(60.0, 61.0, 59.0)).1).count();
+        let rate = explored as f64 / n as f64;
+        assert!((rate - 0.2).abs() < 0.015, "{rate}");
+    }
+
+    #[test]
+    fn learns_from_the_outcome_of_its_own_action_only() {
+        let mut l = Learner::new(&config(0.2), 3);
+        let first = l.on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED));
+        assert!(!first.learned);
+        let pending = l.pending().unwrap();
+        let before = *l.weights();
+        let second = l.on_sample(&sample(1, [61.0, 65.0, 62.0], 0));
+        assert!(second.learned);
+        let mut expected = Learner::new(&config(0.2), 3);
+        expected.set_weights(before);
+        expected.update(&pending.inputs, pending.action, 65.0);
+        assert_eq!(l.weights(), expected.weights());
+        // A placed frame does not follow the pending action: nothing is learned.
+        let w = *l.weights();
+        let third = l.on_sample(&sample(2, [60.0, 60.0, 60.0], FRAME_PLACED));
+        assert!(!third.learned);
+        assert_eq!(*l.weights(), w);
+    }
+
+    #[test]
+    fn invalid_sample_gets_a_stop_and_is_not_learned_from() {
+        use phototaxis_types::payloads::sensor_to_services::SAMPLE_INVALID_LEFT;
+        let mut l = Learner::new(&config(0.2), 3);
+        l.on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED));
+        let w = *l.weights();
+        let d = l.on_sample(&sample(1, [f64::NAN, 60.0, 60.0], SAMPLE_INVALID_LEFT));
+        assert_eq!(d.action, ACTION_STOP);
+        assert!(!d.learned);
+        assert_eq!(*l.weights(), w);
+        assert!(l.pending().is_none());
+    }
+}

@@ -1,0 +1,93 @@
+//! The bridge's step logic over the simulated world, shared by the `sim-bridge` process and
+//! the in-process path: what happens between frame n and frame n+1.
+//!
+//! Hot path ([`SimStepper::next_frame`]): no heap allocation.
+
+use phototaxis_types::config::WorldConfig;
+use phototaxis_types::payloads::bridge_to_sensor::{
+    FRAME_IDLE, FRAME_OUT_OF_BOUNDS, FRAME_PLACED, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,
+};
+use phototaxis_types::payloads::{EpisodeEvent, MotorCommand, RawFrame, Verdict};
+
+use crate::world::World;
+
+#[derive(Debug)]
+pub struct SimStepper {
+    world: World,
+    seq: u64,
+    episode: u32,
+}
+
+impl SimStepper {
+    pub fn new(config: WorldConfig, seed: u64) -> Self {
+        Self { world: World::new(config, seed), seq: 0, episode: 1 }
+    }
+
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    /// Sequence number of the last frame produced.
+    pub fn seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Frame 0: the robot placed at the start of episode 1.
+    pub fn first_frame(&mut self, now_ns: u64) -> RawFrame {
+        self.seq = 0;
+        self.episode = 1;
+        self.world.place_at_start();
+        self.frame(FRAME_PLACED, now_ns)
+    }
+
+    /// The frame after the current one: place the robot if the verdict says so, else drive the
+    /// motor command if there is one to drive (`None` or a stop leaves the robot idle).
+    pub fn next_frame(&mut self, verdict: &EpisodeEvent, motor: Option<&MotorCommand>, now_ns: u64) -> RawFrame {
+        let flags = if Verdict::from_u32(verdict.verdict).is_some_and(Verdict::places_robot) {
+            self.world.place_at_start();
+            FRAME_PLACED
+        } else {
+            match motor {
+                Some(command) if !command.is_stop() => {
+                    let seconds = command.duration_ms as f64 / 1000.0;
+                    self.world.drive([command.wheel_speed[0] * seconds, command.wheel_speed[1] * seconds]);
+                    0
+                }
+                _ => FRAME_IDLE,
+            }
+        };
+        self.episode = verdict.next_episode;
+        self.seq += 1;
+        self.frame(flags, now_ns)
+    }
+
+    /// A frame at the current state where nothing was executed (real-time mode without a
+    /// command or a verdict in time).
+    pub fn idle_frame(&mut self, now_ns: u64) -> RawFrame {
+        self.seq += 1;
+        self.frame(FRAME_IDLE, now_ns)
+    }
+
+    fn frame(&mut self, mut flags: u32, now_ns: u64) -> RawFrame {
+        let light = self.world.scan();
+        let contact = self.world.contact();
+        if contact.touch_front {
+            flags |= FRAME_TOUCH_FRONT;
+        }
+        if contact.touch_rear {
+            flags |= FRAME_TOUCH_REAR;
+        }
+        if contact.out_of_bounds {
+            flags |= FRAME_OUT_OF_BOUNDS;
+        }
+        let pose = self.world.pose();
+        RawFrame {
+            seq: self.seq,
+            stamp_ns: now_ns,
+            light,
+            pose: [pose.x, pose.y, pose.heading_deg],
+            episode: self.episode,
+            flags,
+        }
+    }
+}
