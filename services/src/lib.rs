@@ -8,6 +8,7 @@
 
 pub mod actuator;
 pub mod inprocess;
+pub mod launcher;
 pub mod learner;
 pub mod sensor;
 pub mod watchdog;

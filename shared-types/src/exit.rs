@@ -10,6 +10,8 @@ pub const CHECK_FAILED: i32 = 1;
 pub const BAD_CONFIG: i32 = 2;
 /// iceoryx2 could not create or open a node, service or port.
 pub const IPC_FAILURE: i32 = 3;
+/// Ended by SIGINT (Ctrl-C) after a clean shutdown.
+pub const INTERRUPTED: i32 = 130;
 /// Any other runtime error.
 pub const RUNTIME_FAILURE: i32 = 4;
 
@@ -21,6 +23,7 @@ pub fn describe(code: i32) -> &'static str {
         BAD_CONFIG => "invalid configuration",
         IPC_FAILURE => "iceoryx2 failure",
         RUNTIME_FAILURE => "runtime error",
+        INTERRUPTED => "interrupted",
         _ => "unknown status",
     }
 }

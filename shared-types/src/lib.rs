@@ -18,5 +18,6 @@ pub mod exit;
 pub mod ipc;
 pub mod names;
 pub mod payloads;
+pub mod process;
 
 pub use names::{Role, Stream};

@@ -1,0 +1,55 @@
+//! sensor-service: raw frames in, validated and calibrated samples out (with the configured
+//! fault injection). Blocks on the frame stream's wake-ups; allocates nothing per frame.
+
+use clap::Parser;
+use phototaxis_services::sensor::SensorPipeline;
+use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::config::Clock;
+use phototaxis_types::payloads::{ControlCommand, ControlKind, RawFrame, SensorSample};
+use phototaxis_types::process::{exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess};
+use phototaxis_types::Role;
+
+#[derive(Debug, Parser)]
+#[command(about = "phototaxis sensor-service: validates, calibrates and fault-injects raw frames")]
+struct Cli {
+    #[command(flatten)]
+    service: ServiceArgs,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let process = ServiceProcess::start(Role::Sensor, &cli.service);
+    let frames = process.ipc(process.ipc.inbox::<RawFrame>());
+    let control = process.ipc(process.ipc.inbox::<ControlCommand>());
+    let samples = process.ipc(process.ipc.outbox::<SensorSample>());
+    let stale_ms = match process.config.run.clock {
+        Clock::Realtime => process.config.sensor.stale_ms,
+        Clock::Lockstep => 0,
+    };
+    let mut pipeline = SensorPipeline::new(process.config.sensor.clone(), stale_ms);
+    process.report_ready();
+
+    let end = wait_loop(&[frames.listener(), control.listener()], None, |_| {
+        let mut stop = false;
+        let drained = control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop));
+        if let Err(e) = drained {
+            return Next::End(LoopEnd::Failed(e.to_string()));
+        }
+        let mut result = Ok(());
+        let drained = frames.drain(|frame| {
+            if result.is_ok() {
+                result = samples.send(pipeline.process(frame, monotonic_ns()));
+            }
+        });
+        match (drained, result, stop) {
+            (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
+            (_, _, true) => Next::End(LoopEnd::Finished),
+            _ => Next::Wait,
+        }
+    });
+    if pipeline.invalid_frames > 0 || pipeline.stale_frames > 0 {
+        tracing::warn!(invalid = pipeline.invalid_frames, stale = pipeline.stale_frames, "frames flagged");
+    }
+    process.report_stopping();
+    exit_after(Role::Sensor, end)
+}

@@ -1,0 +1,174 @@
+//! What every process of the set does the same way: its command line, logging, loading the
+//! resolved config, reporting readiness to the launcher, and exiting with a meaningful status.
+
+use std::path::{Path, PathBuf};
+
+use crate::clock::monotonic_ns;
+use crate::config::RobotConfig;
+use crate::exit;
+use crate::ipc::{IpcError, Outbox, RobotIpc};
+use crate::names::Role;
+use crate::payloads::{Lifecycle, LifecycleState};
+
+/// The command line every service process takes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServiceArgs {
+    /// The robot's resolved config file (the launcher writes it to the run folder).
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+}
+
+/// Logs go to stderr through tracing (iceoryx2's own logs included); `PHOTOTAXIS_LOG` takes
+/// an env-filter (e.g. `debug`, `phototaxis=debug,iceoryx2=warn`).
+pub fn init_logging(default_filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("PHOTOTAXIS_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+}
+
+/// Prints `message` and exits with `code` (see [`crate::exit`]).
+pub fn fail(role: Role, code: i32, message: impl std::fmt::Display) -> ! {
+    eprintln!("{role}: error: {message}");
+    std::process::exit(code)
+}
+
+/// Loads the resolved config, or exits with [`exit::BAD_CONFIG`].
+pub fn load_config(role: Role, path: &Path) -> RobotConfig {
+    RobotConfig::load(path).unwrap_or_else(|e| fail(role, exit::BAD_CONFIG, e))
+}
+
+/// Unwraps an iceoryx2 result, or exits with [`exit::IPC_FAILURE`].
+pub fn ipc_or_exit<T>(role: Role, result: Result<T, IpcError>) -> T {
+    result.unwrap_or_else(|e| fail(role, exit::IPC_FAILURE, e))
+}
+
+/// A started service process: its config, its node and its lifecycle reports.
+#[derive(Debug)]
+pub struct ServiceProcess {
+    pub role: Role,
+    pub config: RobotConfig,
+    pub ipc: RobotIpc,
+    lifecycle: Outbox<Lifecycle>,
+    generation: u64,
+}
+
+impl ServiceProcess {
+    /// Logging, config and node; exits with the matching status when one of them fails.
+    pub fn start(role: Role, args: &ServiceArgs) -> Self {
+        init_logging("warn");
+        let config = load_config(role, &args.config);
+        let ipc = ipc_or_exit(role, RobotIpc::open(&config.robot, &config.prefix(), role));
+        let lifecycle = ipc_or_exit(role, ipc.outbox::<Lifecycle>());
+        Self { role, config, ipc, lifecycle, generation: 0 }
+    }
+
+    pub fn set_generation(&mut self, generation: u64) {
+        self.generation = generation;
+    }
+
+    /// Tells the launcher this process's ports are open (call after creating them all).
+    pub fn report_ready(&self) {
+        self.report(LifecycleState::Ready);
+        tracing::info!(role = %self.role, robot = %self.config.robot, "ready");
+    }
+
+    pub fn report_stopping(&self) {
+        self.report(LifecycleState::Stopping);
+    }
+
+    fn report(&self, state: LifecycleState) {
+        let report = Lifecycle {
+            stamp_ns: monotonic_ns(),
+            generation: self.generation,
+            pid: std::process::id(),
+            role: self.role as u32,
+            state: state as u32,
+            reserved: 0,
+        };
+        if let Err(e) = self.lifecycle.send(report) {
+            tracing::warn!("cannot report {state:?}: {e}");
+        }
+    }
+
+    /// Unwraps an iceoryx2 result, or exits with [`exit::IPC_FAILURE`].
+    pub fn ipc<T>(&self, result: Result<T, IpcError>) -> T {
+        ipc_or_exit(self.role, result)
+    }
+}
+
+/// Why a process's wait loop ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LoopEnd {
+    /// SIGTERM.
+    Terminated,
+    /// SIGINT.
+    Interrupted,
+    /// The process decided to end (e.g. the launcher's stop).
+    Finished,
+    /// A fatal error.
+    Failed(String),
+}
+
+/// What the body of a wait loop wants next.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Next {
+    Wait,
+    End(LoopEnd),
+}
+
+/// Blocks in an iceoryx2 WaitSet until one of `listeners` is notified or `interval` passes,
+/// then calls `on_wake(ticked)`; `ticked` says the interval fired. The body drains its inboxes
+/// itself (draining also consumes the wake-ups, so the loop never spins). Ends on SIGTERM,
+/// SIGINT or when the body says so.
+pub fn wait_loop(
+    listeners: &[&iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>],
+    interval: Option<std::time::Duration>,
+    mut on_wake: impl FnMut(bool) -> Next,
+) -> LoopEnd {
+    use iceoryx2::prelude::*;
+    use iceoryx2::waitset::WaitSetRunResult;
+    let waitset = match WaitSetBuilder::new().create::<ipc::Service>() {
+        Ok(w) => w,
+        Err(e) => return LoopEnd::Failed(format!("cannot create WaitSet: {e:?}")),
+    };
+    let mut guards = Vec::with_capacity(listeners.len());
+    for listener in listeners {
+        match waitset.attach_notification(*listener) {
+            Ok(g) => guards.push(g),
+            Err(e) => return LoopEnd::Failed(format!("cannot attach listener: {e:?}")),
+        }
+    }
+    let tick = match interval.map(|d| waitset.attach_interval(d)).transpose() {
+        Ok(t) => t,
+        Err(e) => return LoopEnd::Failed(format!("cannot attach interval: {e:?}")),
+    };
+    loop {
+        let mut ticked = false;
+        let result = waitset.wait_and_process_once(|id| {
+            if tick.as_ref().is_some_and(|t| id.has_event_from(t)) {
+                ticked = true;
+            }
+            CallbackProgression::Continue
+        });
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest) => return LoopEnd::Terminated,
+            Ok(WaitSetRunResult::Interrupt) => return LoopEnd::Interrupted,
+            Ok(_) => {}
+            Err(e) => return LoopEnd::Failed(format!("WaitSet failed: {e:?}")),
+        }
+        if let Next::End(end) = on_wake(ticked) {
+            return end;
+        }
+    }
+}
+
+/// Exits the process according to how its loop ended.
+pub fn exit_after(role: Role, end: LoopEnd) -> ! {
+    match end {
+        LoopEnd::Terminated | LoopEnd::Interrupted | LoopEnd::Finished => {
+            tracing::info!(%role, ?end, "stopped");
+            std::process::exit(exit::OK)
+        }
+        LoopEnd::Failed(message) => fail(role, exit::RUNTIME_FAILURE, message),
+    }
+}
