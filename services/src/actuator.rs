@@ -3,7 +3,9 @@
 //! Hot path ([`Actuator::on_action`]): no heap allocation.
 
 use phototaxis_types::config::ActuatorConfig;
-use phototaxis_types::payloads::actuator_to_bridge::{MOTOR_NO_ACTION, MOTOR_SAFE_STOP, MOTOR_STOP};
+use phototaxis_types::payloads::actuator_to_bridge::{
+    MOTOR_NO_ACTION, MOTOR_SAFE_STOP, MOTOR_STOP,
+};
 use phototaxis_types::payloads::learner_to_actuator::ACTION_COUNT;
 use phototaxis_types::payloads::{Action, MotorCommand};
 
@@ -23,7 +25,12 @@ impl Actuator {
     pub fn new(config: &ActuatorConfig, validity_ms: u64) -> Self {
         let seconds = config.action_ms as f64 / 1000.0;
         let max = config.max_wheel_speed_cm_s;
-        let speeds = config.wheel_travel_cm.map(|[l, r]| [(l / seconds).clamp(-max, max), (r / seconds).clamp(-max, max)]);
+        let speeds = config.wheel_travel_cm.map(|[l, r]| {
+            [
+                (l / seconds).clamp(-max, max),
+                (r / seconds).clamp(-max, max),
+            ]
+        });
         Self {
             speeds,
             action_ms: config.action_ms as u32,
@@ -96,7 +103,14 @@ mod tests {
     use phototaxis_types::payloads::learner_to_actuator::ACTION_STOP;
 
     fn action(seq: u64, generation: u64, action: u32) -> Action {
-        Action { seq, stamp_ns: 0, sample_stamp_ns: 0, generation, action, flags: 0 }
+        Action {
+            seq,
+            stamp_ns: 0,
+            sample_stamp_ns: 0,
+            generation,
+            action,
+            flags: 0,
+        }
     }
 
     #[test]
@@ -112,7 +126,10 @@ mod tests {
 
     #[test]
     fn speeds_are_clamped() {
-        let config = ActuatorConfig { max_wheel_speed_cm_s: 10.0, ..ActuatorConfig::default() };
+        let config = ActuatorConfig {
+            max_wheel_speed_cm_s: 10.0,
+            ..ActuatorConfig::default()
+        };
         let mut a = Actuator::new(&config, 900);
         let c = a.on_action(&action(1, 1, 0), 0).unwrap();
         assert_eq!(c.wheel_speed, [10.0, 10.0]);
@@ -122,7 +139,10 @@ mod tests {
     fn stale_generation_is_fenced() {
         let mut a = Actuator::new(&ActuatorConfig::default(), 900);
         assert!(a.on_action(&action(1, 2, 0), 0).is_some());
-        assert!(a.on_action(&action(2, 1, 0), 0).is_none(), "generation 1 after 2");
+        assert!(
+            a.on_action(&action(2, 1, 0), 0).is_none(),
+            "generation 1 after 2"
+        );
         assert_eq!(a.fenced, 1);
         assert!(a.on_action(&action(2, 3, 0), 0).is_some());
     }
@@ -130,7 +150,10 @@ mod tests {
     #[test]
     fn safe_stop_and_stop_action_stop_the_motors() {
         let mut a = Actuator::new(&ActuatorConfig::default(), 900);
-        assert!(a.on_action(&action(1, 1, ACTION_STOP), 0).unwrap().is_stop());
+        assert!(a
+            .on_action(&action(1, 1, ACTION_STOP), 0)
+            .unwrap()
+            .is_stop());
         a.set_safe_stop(true);
         let c = a.on_action(&action(2, 1, 0), 0).unwrap();
         assert!(c.is_stop() && c.flags & MOTOR_SAFE_STOP != 0);

@@ -41,7 +41,11 @@ pub fn run(config: &RobotConfig) -> (Vec<EpisodeSummary>, Learner) {
             sample_stamp_ns: 0,
             generation,
             action: decision.action,
-            flags: if decision.explored { ACTION_EXPLORED } else { 0 },
+            flags: if decision.explored {
+                ACTION_EXPLORED
+            } else {
+                0
+            },
         };
         let motor = actuator.on_action(&action, 0);
         if event.flags & EPISODE_RUN_COMPLETE != 0 {

@@ -92,7 +92,9 @@ fn spawn(role: Role, config_file: &Path) -> Result<ChildProcess> {
             nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from)
         });
     }
-    let child = command.spawn().with_context(|| format!("cannot start {}", exe.display()))?;
+    let child = command
+        .spawn()
+        .with_context(|| format!("cannot start {}", exe.display()))?;
     tracing::debug!(%role, pid = child.id(), "started");
     Ok(ChildProcess { role, child })
 }
@@ -143,11 +145,12 @@ struct EpisodeLog {
 }
 
 impl EpisodeLog {
-    const HEADER: &'static str = "episode,steps,resets,capped,safe_stops,duration_ms,first_seq,last_seq";
+    const HEADER: &'static str =
+        "episode,steps,resets,capped,safe_stops,duration_ms,first_seq,last_seq";
 
     fn create(path: &Path) -> Result<Self> {
-        let mut file =
-            std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        let mut file = std::fs::File::create(path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
         writeln!(file, "{}", Self::HEADER)?;
         Ok(Self { file })
     }
@@ -203,7 +206,6 @@ impl ServiceSet {
         }
     }
 
-
     /// Stop the motors first (bridge), then every other child, then remove the robot's files.
     fn shutdown(&mut self) {
         if self.ipc.is_some() {
@@ -241,7 +243,13 @@ impl Drop for ServiceSet {
 
 /// A child that has exited, with its status.
 fn exited_child(children: &mut [ChildProcess]) -> Option<(Role, std::process::ExitStatus)> {
-    children.iter_mut().find_map(|c| c.child.try_wait().ok().flatten().map(|status| (c.role, status)))
+    children.iter_mut().find_map(|c| {
+        c.child
+            .try_wait()
+            .ok()
+            .flatten()
+            .map(|status| (c.role, status))
+    })
 }
 
 fn describe_status(status: std::process::ExitStatus) -> String {
@@ -259,10 +267,18 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
     let prefix = config.prefix();
     let alive = alive_nodes(&config.robot, &prefix)?;
     if !alive.is_empty() {
-        let list: Vec<String> = alive.iter().map(|(n, pid)| format!("{n} (pid {pid})")).collect();
-        bail!("robot {:?} is already running: {}", config.robot, list.join(", "));
+        let list: Vec<String> = alive
+            .iter()
+            .map(|(n, pid)| format!("{n} (pid {pid})"))
+            .collect();
+        bail!(
+            "robot {:?} is already running: {}",
+            config.robot,
+            list.join(", ")
+        );
     }
-    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    std::fs::create_dir_all(out_dir)
+        .with_context(|| format!("cannot create {}", out_dir.display()))?;
     let config_file = out_dir.join("config.toml");
     std::fs::write(&config_file, config.to_toml())
         .with_context(|| format!("cannot write {}", config_file.display()))?;
@@ -272,7 +288,11 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
     // Nothing alive uses the prefix: whatever a crashed run left is garbage.
     let leftovers = px_ipc::remove_leftover_files(&prefix);
     if !leftovers.is_empty() {
-        tracing::info!(count = leftovers.len(), "removed files a crashed run of {:?} left", config.robot);
+        tracing::info!(
+            count = leftovers.len(),
+            "removed files a crashed run of {:?} left",
+            config.robot
+        );
     }
     let robot_ipc = RobotIpc::open(&config.robot, &prefix, Role::Launcher)?;
     let ports = LauncherPorts {
@@ -281,7 +301,11 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
         control: robot_ipc.outbox::<ControlCommand>()?,
         _ipc: robot_ipc,
     };
-    let mut set = ServiceSet { config: config.clone(), children: Vec::new(), ipc: Some(ports) };
+    let mut set = ServiceSet {
+        config: config.clone(),
+        children: Vec::new(),
+        ipc: Some(ports),
+    };
     for role in Role::SERVICE_SET {
         set.children.push(spawn(role, &config_file)?);
     }
@@ -292,38 +316,54 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
     let ready_deadline = Instant::now() + Duration::from_secs(30);
     let mut failure: Option<anyhow::Error> = None;
     let ports = set.ipc.as_ref().expect("ports live until shutdown");
-    let end = wait_loop(&[ports.lifecycle.listener()], Some(Duration::from_millis(50)), |_| {
-        let drained = ports.lifecycle.drain(|report| {
-            if report.state == LifecycleState::Ready as u32 {
-                if let Some(role) = Role::from_u32(report.role) {
-                    ready.insert(role, report.pid);
+    let end = wait_loop(
+        &[ports.lifecycle.listener()],
+        Some(Duration::from_millis(50)),
+        |_| {
+            let drained = ports.lifecycle.drain(|report| {
+                if report.state == LifecycleState::Ready as u32 {
+                    if let Some(role) = Role::from_u32(report.role) {
+                        ready.insert(role, report.pid);
+                    }
                 }
+            });
+            if let Err(e) = drained {
+                failure = Some(e.into());
+                return Next::End(LoopEnd::Failed(String::new()));
             }
-        });
-        if let Err(e) = drained {
-            failure = Some(e.into());
-            return Next::End(LoopEnd::Failed(String::new()));
-        }
-        if ready.len() == Role::SERVICE_SET.len() {
-            return Next::End(LoopEnd::Finished);
-        }
-        if let Some((role, status)) = exited_child(&mut set.children) {
-            failure = Some(anyhow!("{role} ({}) {} before it was ready", executable_name(role), describe_status(status)));
-            return Next::End(LoopEnd::Failed(String::new()));
-        }
-        if Instant::now() > ready_deadline {
-            let missing: Vec<&str> =
-                Role::SERVICE_SET.iter().filter(|r| !ready.contains_key(r)).map(|r| r.as_str()).collect();
-            failure = Some(anyhow!("not ready after 30 s: {}", missing.join(", ")));
-            return Next::End(LoopEnd::Failed(String::new()));
-        }
-        Next::Wait
-    });
+            if ready.len() == Role::SERVICE_SET.len() {
+                return Next::End(LoopEnd::Finished);
+            }
+            if let Some((role, status)) = exited_child(&mut set.children) {
+                failure = Some(anyhow!(
+                    "{role} ({}) {} before it was ready",
+                    executable_name(role),
+                    describe_status(status)
+                ));
+                return Next::End(LoopEnd::Failed(String::new()));
+            }
+            if Instant::now() > ready_deadline {
+                let missing: Vec<&str> = Role::SERVICE_SET
+                    .iter()
+                    .filter(|r| !ready.contains_key(r))
+                    .map(|r| r.as_str())
+                    .collect();
+                failure = Some(anyhow!("not ready after 30 s: {}", missing.join(", ")));
+                return Next::End(LoopEnd::Failed(String::new()));
+            }
+            Next::Wait
+        },
+    );
     if let Some(e) = failure {
         return Err(e);
     }
     if matches!(end, LoopEnd::Interrupted | LoopEnd::Terminated) {
-        return Ok(RunReport { summaries: Vec::new(), interrupted: true, elapsed: started.elapsed(), episodes_csv });
+        return Ok(RunReport {
+            summaries: Vec::new(),
+            interrupted: true,
+            elapsed: started.elapsed(),
+            episodes_csv,
+        });
     }
     tracing::info!(robot = %config.robot, pids = ?ready, "service set ready");
     set.send_control(ControlKind::Start);
@@ -331,49 +371,66 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
     let mut summaries: Vec<EpisodeSummary> = Vec::new();
     let episodes = config.run.episodes;
     let ports = set.ipc.as_ref().expect("ports live until shutdown");
-    let end = wait_loop(&[ports.summaries.listener()], Some(Duration::from_millis(100)), |_| {
-        let mut complete = false;
-        let mut write_error = None;
-        let drained = ports.summaries.drain(|s| {
-            if !quiet {
-                println!(
-                    "episode {:>3}/{episodes}: {:>4} steps, {:>2} resets{}{}",
-                    s.episode,
-                    s.steps,
-                    s.resets,
-                    if s.capped != 0 { ", capped" } else { "" },
-                    if s.safe_stops != 0 { format!(", {} safe stops", s.safe_stops) } else { String::new() },
-                );
+    let end = wait_loop(
+        &[ports.summaries.listener()],
+        Some(Duration::from_millis(100)),
+        |_| {
+            let mut complete = false;
+            let mut write_error = None;
+            let drained = ports.summaries.drain(|s| {
+                if !quiet {
+                    println!(
+                        "episode {:>3}/{episodes}: {:>4} steps, {:>2} resets{}{}",
+                        s.episode,
+                        s.steps,
+                        s.resets,
+                        if s.capped != 0 { ", capped" } else { "" },
+                        if s.safe_stops != 0 {
+                            format!(", {} safe stops", s.safe_stops)
+                        } else {
+                            String::new()
+                        },
+                    );
+                }
+                if let Err(e) = log.append(s) {
+                    write_error = Some(e);
+                }
+                complete |= s.run_complete != 0;
+                summaries.push(*s);
+            });
+            if let Some(e) = write_error {
+                failure = Some(e.context(format!("cannot write {}", episodes_csv.display())));
+                return Next::End(LoopEnd::Failed(String::new()));
             }
-            if let Err(e) = log.append(s) {
-                write_error = Some(e);
+            if let Err(e) = drained {
+                failure = Some(e.into());
+                return Next::End(LoopEnd::Failed(String::new()));
             }
-            complete |= s.run_complete != 0;
-            summaries.push(*s);
-        });
-        if let Some(e) = write_error {
-            failure = Some(e.context(format!("cannot write {}", episodes_csv.display())));
-            return Next::End(LoopEnd::Failed(String::new()));
-        }
-        if let Err(e) = drained {
-            failure = Some(e.into());
-            return Next::End(LoopEnd::Failed(String::new()));
-        }
-        if complete {
-            return Next::End(LoopEnd::Finished);
-        }
-        if let Some((role, status)) = exited_child(&mut set.children) {
-            failure = Some(anyhow!("{role} ({}) {}; the set was stopped", executable_name(role), describe_status(status)));
-            return Next::End(LoopEnd::Failed(String::new()));
-        }
-        Next::Wait
-    });
+            if complete {
+                return Next::End(LoopEnd::Finished);
+            }
+            if let Some((role, status)) = exited_child(&mut set.children) {
+                failure = Some(anyhow!(
+                    "{role} ({}) {}; the set was stopped",
+                    executable_name(role),
+                    describe_status(status)
+                ));
+                return Next::End(LoopEnd::Failed(String::new()));
+            }
+            Next::Wait
+        },
+    );
     set.shutdown();
     if let Some(e) = failure {
         return Err(e);
     }
     let interrupted = matches!(end, LoopEnd::Interrupted | LoopEnd::Terminated);
-    Ok(RunReport { summaries, interrupted, elapsed: started.elapsed(), episodes_csv })
+    Ok(RunReport {
+        summaries,
+        interrupted,
+        elapsed: started.elapsed(),
+        episodes_csv,
+    })
 }
 
 /// Checks that `name` can be used as a robot name (for the command line).

@@ -107,7 +107,11 @@ impl Learner {
         let values = self.values(inputs);
         let best = values.max();
         let ties = values.iter().filter(|v| **v == best).count();
-        let pick = if ties > 1 { self.rng.random_range(0..ties) } else { 0 };
+        let pick = if ties > 1 {
+            self.rng.random_range(0..ties)
+        } else {
+            0
+        };
         let action = values
             .iter()
             .enumerate()
@@ -130,12 +134,24 @@ impl Learner {
         }
         self.last_answered_seq = sample.seq;
         if !sample.is_valid() {
-            return Decision { action: ACTION_STOP, explored: false, learned };
+            return Decision {
+                action: ACTION_STOP,
+                explored: false,
+                learned,
+            };
         }
         let inputs = Vector3::from(sample.inputs);
         let (action, explored) = self.choose(&inputs);
-        self.pending = Some(Pending { inputs, action, seq: sample.seq });
-        Decision { action: action as u32, explored, learned }
+        self.pending = Some(Pending {
+            inputs,
+            action,
+            seq: sample.seq,
+        });
+        Decision {
+            action: action as u32,
+            explored,
+            learned,
+        }
     }
 
     pub fn state(&self, generation: u64, stamp_ns: u64) -> LearnerState {
@@ -170,7 +186,10 @@ mod tests {
     use phototaxis_types::payloads::bridge_to_sensor::FRAME_PLACED;
 
     fn config(epsilon: f64) -> LearnerConfig {
-        LearnerConfig { epsilon, ..LearnerConfig::default() }
+        LearnerConfig {
+            epsilon,
+            ..LearnerConfig::default()
+        }
     }
 
     fn sample(seq: u64, inputs: [f64; 3], flags: u32) -> SensorSample {
@@ -195,7 +214,13 @@ mod tests {
 
     #[test]
     fn nlms_update_matches_hand_computation() {
-        let mut l = Learner::new(&LearnerConfig { init: WeightInit::Zero, ..config(0.0) }, 1);
+        let mut l = Learner::new(
+            &LearnerConfig {
+                init: WeightInit::Zero,
+                ..config(0.0)
+            },
+            1,
+        );
         let mut w = Weights::zeros();
         w.set_row(2, &nalgebra::RowVector3::new(0.1, 0.2, 0.3));
         l.set_weights(w);
@@ -208,7 +233,10 @@ mod tests {
             assert!((l.weights()[(2, i)] - want).abs() < 1e-12, "w[2][{i}]");
         }
         // Other rows untouched.
-        assert_eq!(l.weights().row(0).iter().copied().collect::<Vec<_>>(), vec![0.0; 3]);
+        assert_eq!(
+            l.weights().row(0).iter().copied().collect::<Vec<_>>(),
+            vec![0.0; 3]
+        );
         // After the update the prediction moved half way (alpha 0.5) to the target.
         let prediction = l.values(&Vector3::new(1.0, 2.0, 2.0))[2];
         assert!((prediction - (1.1 + 0.5 * 8.9)).abs() < 1e-12);
@@ -224,7 +252,13 @@ mod tests {
 
     #[test]
     fn greedy_choice_takes_the_largest_value() {
-        let mut l = Learner::new(&LearnerConfig { init: WeightInit::Zero, ..config(0.0) }, 1);
+        let mut l = Learner::new(
+            &LearnerConfig {
+                init: WeightInit::Zero,
+                ..config(0.0)
+            },
+            1,
+        );
         let mut w = Weights::zeros();
         w[(3, 1)] = 1.0;
         l.set_weights(w);
@@ -235,7 +269,13 @@ mod tests {
 
     #[test]
     fn ties_are_broken_at_random() {
-        let mut l = Learner::new(&LearnerConfig { init: WeightInit::Zero, ..config(0.0) }, 1);
+        let mut l = Learner::new(
+            &LearnerConfig {
+                init: WeightInit::Zero,
+                ..config(0.0)
+            },
+            1,
+        );
         let mut seen = [0; ACTION_COUNT];
         for _ in 0..500 {
             seen[l.choose(&Vector3::new(60.0, 60.0, 60.0)).0] += 1;
@@ -247,7 +287,9 @@ mod tests {
     fn epsilon_explores_at_its_rate() {
         let mut l = Learner::new(&config(0.2), 9);
         let n = 20_000;
-        let explored = (0..n).filter(|_| l.choose(&Vector3::new(60.0, 61.0, 59.0)).1).count();
+        let explored = (0..n)
+            .filter(|_| l.choose(&Vector3::new(60.0, 61.0, 59.0)).1)
+            .count();
         let rate = explored as f64 / n as f64;
         assert!((rate - 0.2).abs() < 0.015, "{rate}");
     }

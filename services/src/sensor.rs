@@ -92,7 +92,14 @@ mod tests {
     };
 
     fn frame(seq: u64, light: [f64; 3], episode: u32) -> RawFrame {
-        RawFrame { seq, stamp_ns: 1_000, light, pose: [0.0; 3], episode, flags: 0 }
+        RawFrame {
+            seq,
+            stamp_ns: 1_000,
+            light,
+            pose: [0.0; 3],
+            episode,
+            flags: 0,
+        }
     }
 
     fn pipeline() -> SensorPipeline {
@@ -135,10 +142,19 @@ mod tests {
 
     #[test]
     fn stuck_channel_is_flagged_after_the_limit() {
-        let mut p = SensorPipeline::new(SensorConfig { stuck_limit: 4, ..SensorConfig::default() }, 0);
+        let mut p = SensorPipeline::new(
+            SensorConfig {
+                stuck_limit: 4,
+                ..SensorConfig::default()
+            },
+            0,
+        );
         let mut flags = Vec::new();
         for seq in 0..6 {
-            let s = p.process(&frame(seq, [60.0, 50.0 + seq as f64, 60.0 - seq as f64], 1), 0);
+            let s = p.process(
+                &frame(seq, [60.0, 50.0 + seq as f64, 60.0 - seq as f64], 1),
+                0,
+            );
             flags.push(s.flags & SAMPLE_INVALID_LEFT != 0);
         }
         assert_eq!(flags, vec![false, false, false, true, true, true]);
@@ -149,7 +165,11 @@ mod tests {
 
     #[test]
     fn calibration_applies_gain_and_offset() {
-        let config = SensorConfig { gain: [2.0, 1.0, 1.0], offset: [-10.0, 0.0, 1.0], ..SensorConfig::default() };
+        let config = SensorConfig {
+            gain: [2.0, 1.0, 1.0],
+            offset: [-10.0, 0.0, 1.0],
+            ..SensorConfig::default()
+        };
         let s = SensorPipeline::new(config, 0).process(&frame(0, [30.0, 60.0, 60.0], 1), 0);
         assert_eq!(s.readings, [50.0, 60.0, 61.0]);
     }
@@ -157,7 +177,11 @@ mod tests {
     #[test]
     fn fault_applies_from_its_episode_to_inputs_only() {
         let config = SensorConfig {
-            faults: vec![FaultConfig { channel: Channel::Left, gain: 0.1, from_episode: 4 }],
+            faults: vec![FaultConfig {
+                channel: Channel::Left,
+                gain: 0.1,
+                from_episode: 4,
+            }],
             ..SensorConfig::default()
         };
         let mut p = SensorPipeline::new(config, 0);

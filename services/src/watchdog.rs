@@ -3,7 +3,9 @@
 //!
 //! Hot path ([`EpisodeJudge::judge`]): no heap allocation.
 
-use phototaxis_types::payloads::bridge_to_sensor::{FRAME_OUT_OF_BOUNDS, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR};
+use phototaxis_types::payloads::bridge_to_sensor::{
+    FRAME_OUT_OF_BOUNDS, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,
+};
 use phototaxis_types::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
 use phototaxis_types::payloads::{EpisodeEvent, EpisodeSummary, SensorSample, Verdict, FORWARD};
 
@@ -51,7 +53,11 @@ impl EpisodeJudge {
     }
 
     /// The verdict on one sample; a summary when the sample ended an episode.
-    pub fn judge(&mut self, sample: &SensorSample, now_ns: u64) -> (EpisodeEvent, Option<EpisodeSummary>) {
+    pub fn judge(
+        &mut self,
+        sample: &SensorSample,
+        now_ns: u64,
+    ) -> (EpisodeEvent, Option<EpisodeSummary>) {
         if self.first_seq.is_none() {
             self.first_seq = Some(sample.seq);
             self.first_stamp_ns = now_ns;
@@ -61,7 +67,8 @@ impl EpisodeJudge {
         if !self.complete && sample.follows_action() {
             self.steps += 1;
             let forward = sample.readings[FORWARD];
-            let collided = sample.flags & (FRAME_TOUCH_FRONT | FRAME_TOUCH_REAR | FRAME_OUT_OF_BOUNDS) != 0;
+            let collided =
+                sample.flags & (FRAME_TOUCH_FRONT | FRAME_TOUCH_REAR | FRAME_OUT_OF_BOUNDS) != 0;
             verdict = if forward.is_finite() && forward >= self.goal_reading {
                 Verdict::Goal
             } else if collided {
@@ -81,7 +88,11 @@ impl EpisodeJudge {
             verdict: verdict as u32,
             steps: self.steps,
             resets: self.resets,
-            flags: if self.complete { EPISODE_RUN_COMPLETE } else { 0 },
+            flags: if self.complete {
+                EPISODE_RUN_COMPLETE
+            } else {
+                0
+            },
         };
         if !verdict.ends_episode() {
             return (event, None);
@@ -121,25 +132,42 @@ mod tests {
 
     fn sample(seq: u64, forward: f64, flags: u32) -> SensorSample {
         let r = [60.0, forward, 60.0];
-        SensorSample { seq, stamp_ns: 0, frame_stamp_ns: 0, readings: r, inputs: r, episode: 1, flags }
+        SensorSample {
+            seq,
+            stamp_ns: 0,
+            frame_stamp_ns: 0,
+            readings: r,
+            inputs: r,
+            episode: 1,
+            flags,
+        }
     }
 
     #[test]
     fn episode_counts_steps_resets_and_ends_at_goal() {
         let mut j = EpisodeJudge::new(80.0, 1000, 2);
         let (e, s) = j.judge(&sample(0, 60.0, FRAME_PLACED), 0);
-        assert_eq!((Verdict::from_u32(e.verdict), e.steps, s), (Some(Verdict::Continue), 0, None));
+        assert_eq!(
+            (Verdict::from_u32(e.verdict), e.steps, s),
+            (Some(Verdict::Continue), 0, None)
+        );
         let (e, _) = j.judge(&sample(1, 62.0, 0), 0);
         assert_eq!((e.steps, e.verdict), (1, Verdict::Continue as u32));
         let (e, _) = j.judge(&sample(2, 62.0, FRAME_TOUCH_FRONT), 0);
-        assert_eq!((e.steps, e.resets, e.verdict), (2, 1, Verdict::Reset as u32));
+        assert_eq!(
+            (e.steps, e.resets, e.verdict),
+            (2, 1, Verdict::Reset as u32)
+        );
         let (e, _) = j.judge(&sample(3, 60.0, FRAME_PLACED), 0);
         assert_eq!(e.steps, 2, "a placement is not a step");
         let (e, s) = j.judge(&sample(4, 80.0, 0), 0);
         assert_eq!(e.verdict, Verdict::Goal as u32);
         assert_eq!(e.next_episode, 2);
         let s = s.unwrap();
-        assert_eq!((s.episode, s.steps, s.resets, s.capped, s.run_complete), (1, 3, 1, 0, 0));
+        assert_eq!(
+            (s.episode, s.steps, s.resets, s.capped, s.run_complete),
+            (1, 3, 1, 0, 0)
+        );
         assert_eq!((s.first_seq, s.last_seq), (0, 4));
     }
 
@@ -155,7 +183,10 @@ mod tests {
     fn cap_ends_the_episode_and_last_episode_completes_the_run() {
         let mut j = EpisodeJudge::new(80.0, 3, 1);
         for seq in 1..3 {
-            assert_eq!(j.judge(&sample(seq, 60.0, 0), 0).0.verdict, Verdict::Continue as u32);
+            assert_eq!(
+                j.judge(&sample(seq, 60.0, 0), 0).0.verdict,
+                Verdict::Continue as u32
+            );
         }
         let (e, s) = j.judge(&sample(3, 60.0, 0), 0);
         assert_eq!(e.verdict, Verdict::Capped as u32);
@@ -164,6 +195,10 @@ mod tests {
         assert_eq!((s.capped, s.run_complete, s.steps), (1, 1, 3));
         assert!(j.is_complete());
         let (e, s) = j.judge(&sample(4, 90.0, 0), 0);
-        assert_eq!((e.verdict, s), (Verdict::Continue as u32, None), "nothing after the run");
+        assert_eq!(
+            (e.verdict, s),
+            (Verdict::Continue as u32, None),
+            "nothing after the run"
+        );
     }
 }

@@ -173,7 +173,11 @@ pub struct ScanConfig {
 
 impl Default for ScanConfig {
     fn default() -> Self {
-        Self { side_angle_deg: 15.0, side_angle_noise_deg: 3.0, heading_drift_deg: 2.0 }
+        Self {
+            side_angle_deg: 15.0,
+            side_angle_noise_deg: 3.0,
+            heading_drift_deg: 2.0,
+        }
     }
 }
 
@@ -188,7 +192,10 @@ pub struct MotionConfig {
 
 impl Default for MotionConfig {
     fn default() -> Self {
-        Self { track_cm: 15.28, wheel_noise: 0.1 }
+        Self {
+            track_cm: 15.28,
+            wheel_noise: 0.1,
+        }
     }
 }
 
@@ -311,7 +318,13 @@ impl Default for ActuatorConfig {
     fn default() -> Self {
         Self {
             action_ms: 450,
-            wheel_travel_cm: [[5.0, 5.0], [0.0, 4.0], [4.0, 0.0], [-5.334, 5.334], [5.334, -5.334]],
+            wheel_travel_cm: [
+                [5.0, 5.0],
+                [0.0, 4.0],
+                [4.0, 0.0],
+                [-5.334, 5.334],
+                [5.334, -5.334],
+            ],
             max_wheel_speed_cm_s: 25.0,
             action_timeout_ms: 0,
             command_validity_ms: 0,
@@ -333,7 +346,11 @@ pub struct WatchdogConfig {
 
 impl Default for WatchdogConfig {
     fn default() -> Self {
-        Self { goal_reading: 80.0, lockstep_stale_ms: 5000, realtime_stale_periods: 3 }
+        Self {
+            goal_reading: 80.0,
+            lockstep_stale_ms: 5000,
+            realtime_stale_periods: 3,
+        }
     }
 }
 
@@ -354,7 +371,11 @@ pub struct FieldError {
 
 impl fmt::Display for FieldError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "field `{}` = {}: {}", self.field, self.value, self.reason)
+        write!(
+            f,
+            "field `{}` = {}: {}",
+            self.field, self.value, self.reason
+        )
     }
 }
 
@@ -362,7 +383,10 @@ impl fmt::Display for FieldError {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("config file {path}: cannot read it: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("config file {path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("config {origin}: {error}")]
@@ -370,7 +394,11 @@ pub enum ConfigError {
 }
 
 fn field_error(field: &str, value: impl fmt::Display, reason: &str) -> FieldError {
-    FieldError { field: field.into(), value: value.to_string(), reason: reason.into() }
+    FieldError {
+        field: field.into(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
 }
 
 fn check(ok: bool, field: &str, value: impl fmt::Display, reason: &str) -> Result<(), FieldError> {
@@ -382,7 +410,12 @@ fn check(ok: bool, field: &str, value: impl fmt::Display, reason: &str) -> Resul
 }
 
 fn finite_positive(field: &str, value: f64) -> Result<(), FieldError> {
-    check(value.is_finite() && value > 0.0, field, value, "must be a finite number above 0")
+    check(
+        value.is_finite() && value > 0.0,
+        field,
+        value,
+        "must be a finite number above 0",
+    )
 }
 
 fn finite(field: &str, value: f64) -> Result<(), FieldError> {
@@ -390,14 +423,21 @@ fn finite(field: &str, value: f64) -> Result<(), FieldError> {
 }
 
 fn non_negative(field: &str, value: f64) -> Result<(), FieldError> {
-    check(value.is_finite() && value >= 0.0, field, value, "must be a finite number, 0 or above")
+    check(
+        value.is_finite() && value >= 0.0,
+        field,
+        value,
+        "must be a finite number, 0 or above",
+    )
 }
 
 impl RobotConfig {
     /// Reads a TOML file; fields it does not set keep their defaults.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
         Self::parse(&text, path)
     }
 
@@ -407,9 +447,10 @@ impl RobotConfig {
             path: path.to_owned(),
             message: e.to_string().trim_end().to_string(),
         })?;
-        config
-            .validate()
-            .map_err(|error| ConfigError::Invalid { origin: format!("file {}", path.display()), error })?;
+        config.validate().map_err(|error| ConfigError::Invalid {
+            origin: format!("file {}", path.display()),
+            error,
+        })?;
         Ok(config)
     }
 
@@ -419,7 +460,10 @@ impl RobotConfig {
 
     /// The iceoryx2 file prefix of this robot.
     pub fn prefix(&self) -> String {
-        self.ipc.prefix.clone().unwrap_or_else(|| names::default_prefix(&self.robot))
+        self.ipc
+            .prefix
+            .clone()
+            .unwrap_or_else(|| names::default_prefix(&self.robot))
     }
 
     /// Command validity in ms (resolved default).
@@ -454,8 +498,18 @@ impl RobotConfig {
             reason,
         })?;
         let run = &self.run;
-        check(run.episodes >= 1, "run.episodes", run.episodes, "must be at least 1")?;
-        check(run.period_ms >= 1, "run.period_ms", run.period_ms, "must be at least 1")?;
+        check(
+            run.episodes >= 1,
+            "run.episodes",
+            run.episodes,
+            "must be at least 1",
+        )?;
+        check(
+            run.period_ms >= 1,
+            "run.period_ms",
+            run.period_ms,
+            "must be at least 1",
+        )?;
         check(
             run.max_steps_per_episode >= 1,
             "run.max_steps_per_episode",
@@ -497,7 +551,10 @@ impl RobotConfig {
         non_negative("world.light.noise_sd", w.light.noise_sd)?;
         finite_positive("world.light.max_reading", w.light.max_reading)?;
         finite("world.scan.side_angle_deg", w.scan.side_angle_deg)?;
-        non_negative("world.scan.side_angle_noise_deg", w.scan.side_angle_noise_deg)?;
+        non_negative(
+            "world.scan.side_angle_noise_deg",
+            w.scan.side_angle_noise_deg,
+        )?;
         non_negative("world.scan.heading_drift_deg", w.scan.heading_drift_deg)?;
         finite_positive("world.motion.track_cm", w.motion.track_cm)?;
         non_negative("world.motion.wheel_noise", w.motion.wheel_noise)?;
@@ -509,8 +566,18 @@ impl RobotConfig {
         }
         finite("sensor.valid_min", s.valid_min)?;
         finite("sensor.valid_max", s.valid_max)?;
-        check(s.valid_max > s.valid_min, "sensor.valid_max", s.valid_max, "must be above sensor.valid_min")?;
-        check(s.stuck_limit >= 2, "sensor.stuck_limit", s.stuck_limit, "must be at least 2")?;
+        check(
+            s.valid_max > s.valid_min,
+            "sensor.valid_max",
+            s.valid_max,
+            "must be above sensor.valid_min",
+        )?;
+        check(
+            s.stuck_limit >= 2,
+            "sensor.stuck_limit",
+            s.stuck_limit,
+            "must be at least 2",
+        )?;
         for (i, fault) in s.faults.iter().enumerate() {
             check(
                 fault.gain.is_finite(),
@@ -540,7 +607,12 @@ impl RobotConfig {
             l.epsilon,
             "must be between 0 and 1",
         )?;
-        check(l.generation >= 1, "learner.generation", l.generation, "must be at least 1")?;
+        check(
+            l.generation >= 1,
+            "learner.generation",
+            l.generation,
+            "must be at least 1",
+        )?;
         check(
             l.state_every_steps >= 1,
             "learner.state_every_steps",
@@ -549,7 +621,12 @@ impl RobotConfig {
         )?;
 
         let a = &self.actuator;
-        check(a.action_ms >= 1, "actuator.action_ms", a.action_ms, "must be at least 1")?;
+        check(
+            a.action_ms >= 1,
+            "actuator.action_ms",
+            a.action_ms,
+            "must be at least 1",
+        )?;
         finite_positive("actuator.max_wheel_speed_cm_s", a.max_wheel_speed_cm_s)?;
         for (i, travel) in a.wheel_travel_cm.iter().enumerate() {
             for (j, v) in travel.iter().enumerate() {
@@ -575,7 +652,9 @@ impl RobotConfig {
             check(
                 !prefix.is_empty()
                     && prefix.len() <= 64
-                    && prefix.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-'),
+                    && prefix
+                        .chars()
+                        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-'),
                 "ipc.prefix",
                 format!("{prefix:?}"),
                 "must be 1 to 64 letters, digits, '_' or '-'",
@@ -599,8 +678,11 @@ mod tests {
 
     #[test]
     fn partial_file_keeps_defaults() {
-        let config =
-            RobotConfig::parse("robot = \"r2\"\n[run]\nepisodes = 3\n", Path::new("r2.toml")).unwrap();
+        let config = RobotConfig::parse(
+            "robot = \"r2\"\n[run]\nepisodes = 3\n",
+            Path::new("r2.toml"),
+        )
+        .unwrap();
         assert_eq!(config.robot, "r2");
         assert_eq!(config.run.episodes, 3);
         assert_eq!(config.learner.alpha, 0.5);
@@ -608,7 +690,8 @@ mod tests {
 
     #[test]
     fn bad_value_names_file_field_and_value() {
-        let err = RobotConfig::parse("[learner]\nepsilon = 1.5\n", Path::new("bad.toml")).unwrap_err();
+        let err =
+            RobotConfig::parse("[learner]\nepsilon = 1.5\n", Path::new("bad.toml")).unwrap_err();
         let msg = err.to_string();
         assert!(msg.contains("bad.toml"), "{msg}");
         assert!(msg.contains("learner.epsilon"), "{msg}");
@@ -624,7 +707,10 @@ mod tests {
         let msg = RobotConfig::parse("[run]\nepisodes = \"ten\"\n", Path::new("b.toml"))
             .unwrap_err()
             .to_string();
-        assert!(msg.contains("b.toml") && msg.contains("episodes") && msg.contains("ten"), "{msg}");
+        assert!(
+            msg.contains("b.toml") && msg.contains("episodes") && msg.contains("ten"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -636,7 +722,11 @@ mod tests {
         .unwrap();
         assert_eq!(
             config.sensor.faults,
-            vec![FaultConfig { channel: Channel::Left, gain: 0.1, from_episode: 4 }]
+            vec![FaultConfig {
+                channel: Channel::Left,
+                gain: 0.1,
+                from_episode: 4
+            }]
         );
     }
 }

@@ -27,7 +27,10 @@ pub struct IpcError {
 }
 
 fn ipc_error(what: impl Into<String>, detail: impl core::fmt::Debug) -> IpcError {
-    IpcError { what: what.into(), detail: format!("{detail:?}") }
+    IpcError {
+        what: what.into(),
+        detail: format!("{detail:?}"),
+    }
 }
 
 /// How a stream's services are sized.
@@ -51,7 +54,12 @@ pub fn stream_settings(stream: Stream) -> StreamSettings {
         Stream::Control => (4, 16, 1),
         Stream::Lifecycle => (32, 64, 0),
     };
-    StreamSettings { max_publishers, max_subscribers: 16, buffer_size, history_size }
+    StreamSettings {
+        max_publishers,
+        max_subscribers: 16,
+        buffer_size,
+        history_size,
+    }
 }
 
 const MAX_NODES: usize = 64;
@@ -85,7 +93,10 @@ impl RobotIpc {
             .config(&config)
             .create::<ipc::Service>()
             .map_err(|e| ipc_error(format!("cannot create node {node_name:?}"), e))?;
-        Ok(Self { robot: robot.to_owned(), node })
+        Ok(Self {
+            robot: robot.to_owned(),
+            node,
+        })
     }
 
     pub fn node(&self) -> &Node<ipc::Service> {
@@ -103,8 +114,10 @@ impl RobotIpc {
 
     fn pubsub<T: Message>(
         &self,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
-    {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        IpcError,
+    > {
         let s = stream_settings(T::STREAM);
         self.node
             .service_builder(&self.service_name(T::STREAM)?)
@@ -116,7 +129,13 @@ impl RobotIpc {
             .max_nodes(MAX_NODES)
             .open_or_create()
             .map_err(|e| {
-                ipc_error(format!("cannot open stream {:?}", names::service_name(&self.robot, T::STREAM)), e)
+                ipc_error(
+                    format!(
+                        "cannot open stream {:?}",
+                        names::service_name(&self.robot, T::STREAM)
+                    ),
+                    e,
+                )
             })
     }
 
@@ -132,16 +151,33 @@ impl RobotIpc {
             .max_nodes(MAX_NODES)
             .open_or_create()
             .map_err(|e| {
-                ipc_error(format!("cannot open event {:?}", names::service_name(&self.robot, stream)), e)
+                ipc_error(
+                    format!(
+                        "cannot open event {:?}",
+                        names::service_name(&self.robot, stream)
+                    ),
+                    e,
+                )
             })
     }
 
     /// The sending end of the stream of `T`.
     pub fn outbox<T: Message>(&self) -> Result<Outbox<T>, IpcError> {
         let what = || format!("{} publisher", T::STREAM.as_str());
-        let publisher = self.pubsub::<T>()?.publisher_builder().create().map_err(|e| ipc_error(what(), e))?;
-        let notifier = self.event(T::STREAM)?.notifier_builder().create().map_err(|e| ipc_error(what(), e))?;
-        Ok(Outbox { publisher, notifier })
+        let publisher = self
+            .pubsub::<T>()?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc_error(what(), e))?;
+        let notifier = self
+            .event(T::STREAM)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_error(what(), e))?;
+        Ok(Outbox {
+            publisher,
+            notifier,
+        })
     }
 
     /// The receiving end of the stream of `T`.
@@ -154,8 +190,15 @@ impl RobotIpc {
             .buffer_size(settings.buffer_size)
             .create()
             .map_err(|e| ipc_error(what(), e))?;
-        let listener = self.event(T::STREAM)?.listener_builder().create().map_err(|e| ipc_error(what(), e))?;
-        Ok(Inbox { subscriber, listener })
+        let listener = self
+            .event(T::STREAM)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_error(what(), e))?;
+        Ok(Inbox {
+            subscriber,
+            listener,
+        })
     }
 }
 
@@ -233,7 +276,9 @@ pub fn leftover_files(prefix: &str) -> Vec<std::path::PathBuf> {
 }
 
 fn collect_matching(dir: &StdPath, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
     for entry in entries.flatten() {
         let path = entry.path();
         let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);

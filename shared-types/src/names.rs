@@ -21,7 +21,10 @@ pub fn validate_robot_name(name: &str) -> Result<(), String> {
             name.len()
         ));
     }
-    if let Some(bad) = name.chars().find(|c| !(c.is_ascii_alphanumeric() || *c == '-')) {
+    if let Some(bad) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || *c == '-'))
+    {
         return Err(format!(
             "robot name {name:?} contains {bad:?}; only letters, digits and '-' are allowed"
         ));

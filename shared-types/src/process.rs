@@ -23,7 +23,10 @@ pub struct ServiceArgs {
 pub fn init_logging(default_filter: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_env("PHOTOTAXIS_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
 }
 
 /// Prints `message` and exits with `code` (see [`crate::exit`]).
@@ -59,7 +62,13 @@ impl ServiceProcess {
         let config = load_config(role, &args.config);
         let ipc = ipc_or_exit(role, RobotIpc::open(&config.robot, &config.prefix(), role));
         let lifecycle = ipc_or_exit(role, ipc.outbox::<Lifecycle>());
-        Self { role, config, ipc, lifecycle, generation: 0 }
+        Self {
+            role,
+            config,
+            ipc,
+            lifecycle,
+            generation: 0,
+        }
     }
 
     pub fn set_generation(&mut self, generation: u64) {

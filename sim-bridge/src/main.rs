@@ -15,7 +15,9 @@ use phototaxis_types::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
 use phototaxis_types::payloads::{
     ControlCommand, ControlKind, EpisodeEvent, MotorCommand, RawFrame, SafetyState,
 };
-use phototaxis_types::process::{exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess};
+use phototaxis_types::process::{
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+};
 use phototaxis_types::Role;
 use sim_bridge::SimStepper;
 
@@ -56,7 +58,12 @@ fn main() {
         Clock::Realtime => Some(Duration::from_millis(config.run.period_ms)),
         Clock::Lockstep => None,
     };
-    let listeners = [motors.listener(), verdicts.listener(), safety.listener(), control.listener()];
+    let listeners = [
+        motors.listener(),
+        verdicts.listener(),
+        safety.listener(),
+        control.listener(),
+    ];
     let end = wait_loop(&listeners, tick, |ticked| {
         let mut start = false;
         let mut stop = false;
@@ -132,7 +139,11 @@ fn main() {
         }
     });
     // Whatever ended the loop, the motors are stopped before the process goes.
-    tracing::info!(seq = stepper.seq(), idle_periods, "bridge ending: motors stopped");
+    tracing::info!(
+        seq = stepper.seq(),
+        idle_periods,
+        "bridge ending: motors stopped"
+    );
     process.report_stopping();
     exit_after(Role::Bridge, end)
 }

@@ -20,7 +20,11 @@ pub struct SimStepper {
 
 impl SimStepper {
     pub fn new(config: WorldConfig, seed: u64) -> Self {
-        Self { world: World::new(config, seed), seq: 0, episode: 1 }
+        Self {
+            world: World::new(config, seed),
+            seq: 0,
+            episode: 1,
+        }
     }
 
     pub fn world(&self) -> &World {
@@ -42,7 +46,12 @@ impl SimStepper {
 
     /// The frame after the current one: place the robot if the verdict says so, else drive the
     /// motor command if there is one to drive (`None` or a stop leaves the robot idle).
-    pub fn next_frame(&mut self, verdict: &EpisodeEvent, motor: Option<&MotorCommand>, now_ns: u64) -> RawFrame {
+    pub fn next_frame(
+        &mut self,
+        verdict: &EpisodeEvent,
+        motor: Option<&MotorCommand>,
+        now_ns: u64,
+    ) -> RawFrame {
         let flags = if Verdict::from_u32(verdict.verdict).is_some_and(Verdict::places_robot) {
             self.world.place_at_start();
             FRAME_PLACED
@@ -50,7 +59,10 @@ impl SimStepper {
             match motor {
                 Some(command) if !command.is_stop() => {
                     let seconds = command.duration_ms as f64 / 1000.0;
-                    self.world.drive([command.wheel_speed[0] * seconds, command.wheel_speed[1] * seconds]);
+                    self.world.drive([
+                        command.wheel_speed[0] * seconds,
+                        command.wheel_speed[1] * seconds,
+                    ]);
                     0
                 }
                 _ => FRAME_IDLE,

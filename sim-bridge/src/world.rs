@@ -53,7 +53,11 @@ impl World {
     /// A world with the robot at the nominal start pose (no placement noise yet).
     pub fn new(config: WorldConfig, seed: u64) -> Self {
         let [x, y, heading_deg] = config.start_pose;
-        Self { config, rng: StdRng::seed_from_u64(seed), pose: Pose { x, y, heading_deg } }
+        Self {
+            config,
+            rng: StdRng::seed_from_u64(seed),
+            pose: Pose { x, y, heading_deg },
+        }
     }
 
     pub fn config(&self) -> &WorldConfig {
@@ -103,20 +107,28 @@ impl World {
         let phi = wrap_deg(dy.atan2(dx).to_degrees() - direction_deg);
         let g = (-(phi * phi) / (2.0 * l.cone_deg * l.cone_deg)).exp();
         l.ambient
-            + l.gain * (1.0 + g * l.intensity * l.intensity / (d * d + l.softening_cm * l.softening_cm)).ln()
+            + l.gain
+                * (1.0 + g * l.intensity * l.intensity / (d * d + l.softening_cm * l.softening_cm))
+                    .ln()
     }
 
     /// One noisy, rounded, clamped reading.
     pub fn reading(&mut self, x: f64, y: f64, direction_deg: f64) -> f64 {
         let mu = self.mean_reading(x, y, direction_deg);
         let noise = self.gauss(self.config.light.noise_sd);
-        (mu + noise).round().clamp(0.0, self.config.light.max_reading)
+        (mu + noise)
+            .round()
+            .clamp(0.0, self.config.light.max_reading)
     }
 
     /// The three-reading scan (left, forward, right) at the current pose, then the heading
     /// drift the scan manoeuvre leaves behind.
     pub fn scan(&mut self) -> [f64; 3] {
-        let Pose { x, y, heading_deg: h } = self.pose;
+        let Pose {
+            x,
+            y,
+            heading_deg: h,
+        } = self.pose;
         let side = self.config.scan.side_angle_deg;
         let side_noise = self.config.scan.side_angle_noise_deg;
         let left_dir = h + side + self.gauss(side_noise);
@@ -255,7 +267,10 @@ mod tests {
         assert!((mean - 60.0).abs() <= 1.0, "mean {mean}");
         assert!((1.6..=2.5).contains(&sd), "sd {sd}");
         assert!(min >= 50.0 && max <= 70.0, "range {min}..{max}");
-        assert!(readings.iter().all(|r| r.fract() == 0.0), "readings are integers");
+        assert!(
+            readings.iter().all(|r| r.fract() == 0.0),
+            "readings are integers"
+        );
     }
 
     #[test]
@@ -272,7 +287,11 @@ mod tests {
             let n = 4000;
             let (mut sum_d, mut sum_t) = (0.0, 0.0);
             for _ in 0..n {
-                w.set_pose(Pose { x: 0.0, y: 0.0, heading_deg: 0.0 });
+                w.set_pose(Pose {
+                    x: 0.0,
+                    y: 0.0,
+                    heading_deg: 0.0,
+                });
                 w.drive(travel);
                 let p = w.pose();
                 sum_d += (p.x * p.x + p.y * p.y).sqrt();
@@ -280,12 +299,21 @@ mod tests {
             }
             let (mean_d, mean_t) = (sum_d / n as f64, sum_t / n as f64);
             if distance > 0.0 {
-                assert!((mean_d - distance).abs() <= 0.05 * distance, "{travel:?}: distance {mean_d}");
+                assert!(
+                    (mean_d - distance).abs() <= 0.05 * distance,
+                    "{travel:?}: distance {mean_d}"
+                );
             } else {
-                assert!(mean_d < 0.5, "{travel:?}: spins on the spot, moved {mean_d}");
+                assert!(
+                    mean_d < 0.5,
+                    "{travel:?}: spins on the spot, moved {mean_d}"
+                );
             }
             let tolerance = if turn == 0.0 { 0.5 } else { 0.05 * turn.abs() };
-            assert!((mean_t - turn).abs() <= tolerance, "{travel:?}: turn {mean_t}");
+            assert!(
+                (mean_t - turn).abs() <= tolerance,
+                "{travel:?}: turn {mean_t}"
+            );
         }
     }
 
@@ -309,7 +337,11 @@ mod tests {
     fn contacts_follow_the_reset_rules() {
         let mut w = world();
         let mut at = |x, y, h| {
-            w.set_pose(Pose { x, y, heading_deg: h });
+            w.set_pose(Pose {
+                x,
+                y,
+                heading_deg: h,
+            });
             w.contact()
         };
         assert!(!at(0.0, 0.0, 0.0).any());

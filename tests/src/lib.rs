@@ -1,1 +1,225 @@
+//! Harness for system tests that start the real binaries as OS processes.
+//!
+//! The binaries are built by `cargo build --workspace --bins` (the README's test command does
+//! it first) and found in the target folder. Every test gets its own robot name, so its own
+//! iceoryx2 prefix; [`LauncherGuard`] ends what a test started on every exit path and removes
+//! the robot's files, and [`assert_no_leftovers`] checks /dev/shm before that cleanup hides
+//! a leak.
 
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use phototaxis_types::ipc;
+use phototaxis_types::names;
+
+/// Folder holding the workspace's binaries.
+pub fn bin_dir() -> PathBuf {
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../target"));
+    let profile = if cfg!(debug_assertions) {
+        "debug"
+    } else {
+        "release"
+    };
+    target.join(profile)
+}
+
+/// Path of a workspace binary; panics with the command that builds it.
+pub fn bin(name: &str) -> PathBuf {
+    let path = bin_dir().join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: build the binaries first (cargo build --workspace --bins)",
+        path.display()
+    );
+    path
+}
+
+/// A robot name no other test (or repetition of this one) uses at the same time.
+pub fn unique_robot(tag: &str) -> String {
+    static COUNTER: AtomicU32 = AtomicU32::new(0);
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let name = format!("t{}-{n}-{tag}", std::process::id());
+    names::validate_robot_name(&name).expect("test robot names are valid");
+    name
+}
+
+/// Polls `condition` every 10 ms until it holds or `timeout` passes.
+pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if condition() {
+            return true;
+        }
+        if Instant::now() > deadline {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Asserts that no iceoryx2 file of `robot` is left in /dev/shm or iceoryx2's folder.
+pub fn assert_no_leftovers(robot: &str) {
+    let left = ipc::leftover_files(&names::default_prefix(robot));
+    assert!(
+        left.is_empty(),
+        "files of robot {robot} left behind: {left:?}"
+    );
+}
+
+/// Pids of the direct children of `pid`.
+pub fn children_of(pid: u32) -> Vec<u32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+/// File name of the executable a process runs.
+pub fn exe_name(pid: u32) -> Option<String> {
+    std::fs::read_link(format!("/proc/{pid}/exe"))
+        .ok()
+        .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+}
+
+pub fn is_alive(pid: u32) -> bool {
+    // A zombie still answers kill(0); its state letter says it is gone.
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let state = stat
+        .rsplit(')')
+        .next()
+        .and_then(|rest| rest.split_whitespace().next());
+    !matches!(state, None | Some("Z") | Some("X"))
+}
+
+/// A `phototaxis` launcher started by a test; dropping it interrupts it (then kills it) and
+/// removes the robot's files, so a failing test leaves nothing behind.
+#[derive(Debug)]
+pub struct LauncherGuard {
+    pub robot: String,
+    pub out: tempfile::TempDir,
+    child: Option<Child>,
+}
+
+impl LauncherGuard {
+    /// Starts `phototaxis run --robot ROBOT --out TMP ARGS...` with output captured.
+    pub fn run(robot: &str, args: &[&str]) -> Self {
+        let out = tempfile::tempdir().expect("temp dir");
+        let child = Command::new(bin("phototaxis"))
+            .arg("run")
+            .arg("--robot")
+            .arg(robot)
+            .arg("--out")
+            .arg(out.path())
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start phototaxis");
+        Self {
+            robot: robot.to_owned(),
+            out,
+            child: Some(child),
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().expect("running").id()
+    }
+
+    pub fn signal(&self, signal: Signal) {
+        let _ = kill(Pid::from_raw(self.pid() as i32), signal);
+    }
+
+    /// Waits for the launcher to exit within `timeout`; returns status, stdout, stderr.
+    pub fn wait(&mut self, timeout: Duration) -> (ExitStatus, String, String) {
+        let mut child = self.child.take().expect("running");
+        let deadline = Instant::now() + timeout;
+        let status = loop {
+            if let Some(status) = child.try_wait().expect("wait") {
+                break status;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                let output = child.wait_with_output().expect("output");
+                panic!(
+                    "phototaxis for {} did not finish within {timeout:?}\nstdout:\n{}\nstderr:\n{}",
+                    self.robot,
+                    String::from_utf8_lossy(&output.stdout),
+                    String::from_utf8_lossy(&output.stderr)
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let output = child.wait_with_output().expect("output");
+        (
+            status,
+            String::from_utf8_lossy(&output.stdout).into_owned(),
+            String::from_utf8_lossy(&output.stderr).into_owned(),
+        )
+    }
+
+    pub fn episodes_csv(&self) -> PathBuf {
+        self.out.path().join("episodes.csv")
+    }
+}
+
+impl Drop for LauncherGuard {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGINT);
+            let exited = wait_until(Duration::from_secs(10), || {
+                matches!(child.try_wait(), Ok(Some(_)))
+            });
+            if !exited {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+        ipc::remove_leftover_files(&names::default_prefix(&self.robot));
+    }
+}
+
+/// One row of episodes.csv.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeRow {
+    pub episode: u32,
+    pub steps: u32,
+    pub resets: u32,
+    pub capped: u32,
+    pub safe_stops: u32,
+}
+
+/// Reads episodes.csv, checking its header.
+pub fn read_episodes(path: &Path) -> Vec<EpisodeRow> {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header = lines.next().expect("header");
+    assert!(
+        header.starts_with("episode,steps,resets,capped,safe_stops"),
+        "header: {header}"
+    );
+    lines
+        .map(|line| {
+            let f: Vec<u32> = line
+                .split(',')
+                .take(5)
+                .map(|v| v.parse().expect("integer column"))
+                .collect();
+            EpisodeRow {
+                episode: f[0],
+                steps: f[1],
+                resets: f[2],
+                capped: f[3],
+                safe_stops: f[4],
+            }
+        })
+        .collect()
+}

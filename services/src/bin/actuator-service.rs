@@ -9,12 +9,18 @@ use phototaxis_services::actuator::Actuator;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::Clock;
 use phototaxis_types::payloads::actuator_to_bridge::MOTOR_SAFE_STOP;
-use phototaxis_types::payloads::{Action, ControlCommand, ControlKind, MotorCommand, SafetyState};
-use phototaxis_types::process::{exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess};
+use phototaxis_types::payloads::{
+    Action, ControlCommand, ControlKind, MotorCommand, SafetyReason, SafetyState,
+};
+use phototaxis_types::process::{
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+};
 use phototaxis_types::Role;
 
 #[derive(Debug, Parser)]
-#[command(about = "phototaxis actuator-service: maps actions to motor commands, fenced and stoppable")]
+#[command(
+    about = "phototaxis actuator-service: maps actions to motor commands, fenced and stoppable"
+)]
 struct Cli {
     #[command(flatten)]
     service: ServiceArgs,
@@ -39,50 +45,67 @@ fn main() {
     let mut stopped_for_no_action = false;
     process.report_ready();
 
-    let end = wait_loop(&[actions.listener(), safety.listener(), control.listener()], Some(check_every), |_| {
-        let mut stop = false;
-        if let Err(e) = control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop)) {
-            return Next::End(LoopEnd::Failed(e.to_string()));
-        }
-        let mut result = Ok(());
-        let was_stopped = actuator.safe_stop();
-        let drained = safety.drain(|s| actuator.set_safe_stop(s.stopped != 0));
-        if let Err(e) = drained {
-            return Next::End(LoopEnd::Failed(e.to_string()));
-        }
-        let now = monotonic_ns();
-        if actuator.safe_stop() && !was_stopped {
-            tracing::warn!("safe stop: motors stopped");
-            let seq = last_action.map_or(0, |(seq, _)| seq);
-            result = motors.send(actuator.stop(seq, now, MOTOR_SAFE_STOP));
-        }
-        let drained = actions.drain(|action| {
-            if result.is_err() {
-                return;
+    let end = wait_loop(
+        &[actions.listener(), safety.listener(), control.listener()],
+        Some(check_every),
+        |_| {
+            let mut stop = false;
+            if let Err(e) =
+                control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
+            {
+                return Next::End(LoopEnd::Failed(e.to_string()));
             }
-            if let Some(command) = actuator.on_action(action, monotonic_ns()) {
-                last_action = Some((action.seq, now));
-                stopped_for_no_action = false;
-                result = motors.send(command);
+            let mut result = Ok(());
+            let was_stopped = actuator.safe_stop();
+            let mut reason = SafetyReason::Clear;
+            let drained = safety.drain(|s| {
+                actuator.set_safe_stop(s.stopped != 0);
+                reason = SafetyReason::from_u32(s.reason);
+            });
+            if let Err(e) = drained {
+                return Next::End(LoopEnd::Failed(e.to_string()));
             }
-        });
-        if let (Ok(()), Some((seq, arrived))) = (&result, last_action) {
-            if !stopped_for_no_action && now.saturating_sub(arrived) > timeout_ns {
-                tracing::warn!(seq, "no fresh action in {timeout_ms} ms: motors stopped");
-                stopped_for_no_action = true;
-                result = motors.send(actuator.no_action_stop(seq, now));
+            let now = monotonic_ns();
+            if actuator.safe_stop() && !was_stopped {
+                if reason == SafetyReason::NotRunning {
+                    tracing::info!("watchdog ended: motors stopped");
+                } else {
+                    tracing::warn!(?reason, "safe stop: motors stopped");
+                }
+                let seq = last_action.map_or(0, |(seq, _)| seq);
+                result = motors.send(actuator.stop(seq, now, MOTOR_SAFE_STOP));
             }
-        }
-        match (drained, result, stop) {
-            (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
-            (_, _, true) => Next::End(LoopEnd::Finished),
-            _ => Next::Wait,
-        }
-    });
+            let drained = actions.drain(|action| {
+                if result.is_err() {
+                    return;
+                }
+                if let Some(command) = actuator.on_action(action, monotonic_ns()) {
+                    last_action = Some((action.seq, now));
+                    stopped_for_no_action = false;
+                    result = motors.send(command);
+                }
+            });
+            if let (Ok(()), Some((seq, arrived))) = (&result, last_action) {
+                if !stopped_for_no_action && now.saturating_sub(arrived) > timeout_ns {
+                    tracing::warn!(seq, "no fresh action in {timeout_ms} ms: motors stopped");
+                    stopped_for_no_action = true;
+                    result = motors.send(actuator.no_action_stop(seq, now));
+                }
+            }
+            match (drained, result, stop) {
+                (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
+                (_, _, true) => Next::End(LoopEnd::Finished),
+                _ => Next::Wait,
+            }
+        },
+    );
     let seq = last_action.map_or(0, |(seq, _)| seq);
     let _ = motors.send(actuator.stop(seq, monotonic_ns(), 0));
     if actuator.fenced > 0 {
-        tracing::info!(fenced = actuator.fenced, "actions of older learner generations dropped");
+        tracing::info!(
+            fenced = actuator.fenced,
+            "actions of older learner generations dropped"
+        );
     }
     process.report_stopping();
     exit_after(Role::Actuator, end)

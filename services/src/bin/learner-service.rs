@@ -7,7 +7,9 @@ use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::SeedStream;
 use phototaxis_types::payloads::learner_to_actuator::ACTION_EXPLORED;
 use phototaxis_types::payloads::{Action, ControlCommand, ControlKind, LearnerState, SensorSample};
-use phototaxis_types::process::{exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess};
+use phototaxis_types::process::{
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+};
 use phototaxis_types::Role;
 
 #[derive(Debug, Parser)]
@@ -37,7 +39,9 @@ fn main() {
 
     let end = wait_loop(&[samples.listener(), control.listener()], None, |_| {
         let mut stop = false;
-        if let Err(e) = control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop)) {
+        if let Err(e) =
+            control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
+        {
             return Next::End(LoopEnd::Failed(e.to_string()));
         }
         let mut result = Ok(());
@@ -53,11 +57,16 @@ fn main() {
                 sample_stamp_ns: sample.stamp_ns,
                 generation,
                 action: decision.action,
-                flags: if decision.explored { ACTION_EXPLORED } else { 0 },
+                flags: if decision.explored {
+                    ACTION_EXPLORED
+                } else {
+                    0
+                },
             });
             answered += 1;
             // Every N answers and whenever the robot was just placed (episode start or reset).
-            if result.is_ok() && (answered % state_every == 0 || !sample.follows_action()) {
+            if result.is_ok() && (answered.is_multiple_of(state_every) || !sample.follows_action())
+            {
                 result = states.send(learner.state(generation, now));
             }
         });

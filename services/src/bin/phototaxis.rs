@@ -9,7 +9,11 @@ use phototaxis_types::exit;
 use phototaxis_types::process::init_logging;
 
 #[derive(Debug, Parser)]
-#[command(name = "phototaxis", version, about = "Multi-process runtime for the light-seeking robot")]
+#[command(
+    name = "phototaxis",
+    version,
+    about = "Multi-process runtime for the light-seeking robot"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -54,8 +58,14 @@ enum ClockArg {
 
 fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
     let (mut config, origin) = match &args.config {
-        Some(path) => (RobotConfig::load(path)?, format!("file {} with command-line overrides", path.display())),
-        None => (RobotConfig::default(), "defaults with command-line overrides".to_string()),
+        Some(path) => (
+            RobotConfig::load(path)?,
+            format!("file {} with command-line overrides", path.display()),
+        ),
+        None => (
+            RobotConfig::default(),
+            "defaults with command-line overrides".to_string(),
+        ),
     };
     if let Some(robot) = &args.robot {
         config.robot = robot.clone();
@@ -75,7 +85,9 @@ fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
     if let Some(period) = args.period_ms {
         config.run.period_ms = period;
     }
-    config.validate().map_err(|error| ConfigError::Invalid { origin, error })?;
+    config
+        .validate()
+        .map_err(|error| ConfigError::Invalid { origin, error })?;
     Ok(config)
 }
 
@@ -87,21 +99,31 @@ fn run(args: RunArgs) -> i32 {
             return exit::BAD_CONFIG;
         }
     };
-    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(&config.robot));
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(&config.robot));
     println!(
         "robot {}: {} episodes, seed {}, {} clock{}",
         config.robot,
         config.run.episodes,
         config.run.seed,
         config.run.clock,
-        if config.run.clock == Clock::Realtime { format!(", {} ms period", config.run.period_ms) } else { String::new() }
+        if config.run.clock == Clock::Realtime {
+            format!(", {} ms period", config.run.period_ms)
+        } else {
+            String::new()
+        }
     );
     match launcher::run(config, &out, args.quiet) {
         Ok(report) => {
             let steps: u64 = report.summaries.iter().map(|s| s.steps as u64).sum();
             let seconds = report.elapsed.as_secs_f64();
             if report.interrupted {
-                println!("interrupted after {} episodes; set stopped", report.summaries.len());
+                println!(
+                    "interrupted after {} episodes; set stopped",
+                    report.summaries.len()
+                );
             }
             println!(
                 "{} episodes, {steps} steps in {seconds:.2} s ({:.0} steps/s); episodes in {}",

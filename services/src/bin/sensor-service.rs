@@ -6,7 +6,9 @@ use phototaxis_services::sensor::SensorPipeline;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::Clock;
 use phototaxis_types::payloads::{ControlCommand, ControlKind, RawFrame, SensorSample};
-use phototaxis_types::process::{exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess};
+use phototaxis_types::process::{
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+};
 use phototaxis_types::Role;
 
 #[derive(Debug, Parser)]
@@ -31,7 +33,8 @@ fn main() {
 
     let end = wait_loop(&[frames.listener(), control.listener()], None, |_| {
         let mut stop = false;
-        let drained = control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop));
+        let drained =
+            control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop));
         if let Err(e) = drained {
             return Next::End(LoopEnd::Failed(e.to_string()));
         }
@@ -48,7 +51,11 @@ fn main() {
         }
     });
     if pipeline.invalid_frames > 0 || pipeline.stale_frames > 0 {
-        tracing::warn!(invalid = pipeline.invalid_frames, stale = pipeline.stale_frames, "frames flagged");
+        tracing::warn!(
+            invalid = pipeline.invalid_frames,
+            stale = pipeline.stale_frames,
+            "frames flagged"
+        );
     }
     process.report_stopping();
     exit_after(Role::Sensor, end)

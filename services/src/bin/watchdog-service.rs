@@ -8,9 +8,12 @@ use clap::Parser;
 use phototaxis_services::watchdog::EpisodeJudge;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::payloads::{
-    ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, SensorSample,
+    ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState,
+    SensorSample,
 };
-use phototaxis_types::process::{exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess};
+use phototaxis_types::process::{
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+};
 use phototaxis_types::Role;
 
 #[derive(Debug, Parser)]
@@ -50,55 +53,69 @@ fn main() {
     let summaries = process.ipc(process.ipc.outbox::<EpisodeSummary>());
     let safety_out = process.ipc(process.ipc.outbox::<SafetyState>());
     let config = &process.config;
-    let mut judge =
-        EpisodeJudge::new(config.watchdog.goal_reading, config.run.max_steps_per_episode, config.run.episodes);
+    let mut judge = EpisodeJudge::new(
+        config.watchdog.goal_reading,
+        config.run.max_steps_per_episode,
+        config.run.episodes,
+    );
     let stale_ms = config.sample_stale_ms();
     let stale_ns = stale_ms * 1_000_000;
-    let mut safety = Safety { seq: 0, stopped: false, safe_stops: 0 };
+    let mut safety = Safety {
+        seq: 0,
+        stopped: false,
+        safe_stops: 0,
+    };
     process.ipc(safety_out.send(safety.state(false, SafetyReason::Clear, 0)));
     let mut last_sample: Option<(u64, u64)> = None; // (seq, arrival)
     process.report_ready();
 
     let check_every = Duration::from_millis((stale_ms / 4).max(1));
-    let end = wait_loop(&[samples.listener(), control.listener()], Some(check_every), |_| {
-        let mut stop = false;
-        if let Err(e) = control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop)) {
-            return Next::End(LoopEnd::Failed(e.to_string()));
-        }
-        let mut result = Ok(());
-        let drained = samples.drain(|sample| {
-            if result.is_err() {
-                return;
+    let end = wait_loop(
+        &[samples.listener(), control.listener()],
+        Some(check_every),
+        |_| {
+            let mut stop = false;
+            if let Err(e) =
+                control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
+            {
+                return Next::End(LoopEnd::Failed(e.to_string()));
             }
+            let mut result = Ok(());
+            let drained = samples.drain(|sample| {
+                if result.is_err() {
+                    return;
+                }
+                let now = monotonic_ns();
+                last_sample = Some((sample.seq, now));
+                if safety.stopped {
+                    tracing::warn!(seq = sample.seq, "samples flow again: safe stop lifted");
+                    result = safety_out.send(safety.state(false, SafetyReason::Clear, sample.seq));
+                }
+                let (event, summary) = judge.judge(sample, now);
+                if result.is_ok() {
+                    result = episodes.send(event);
+                }
+                if let (Ok(()), Some(summary)) = (&result, summary) {
+                    result = summaries.send(summary);
+                }
+            });
             let now = monotonic_ns();
-            last_sample = Some((sample.seq, now));
-            if safety.stopped {
-                tracing::warn!(seq = sample.seq, "samples flow again: safe stop lifted");
-                result = safety_out.send(safety.state(false, SafetyReason::Clear, sample.seq));
+            if let (Ok(()), Some((seq, arrived))) = (&result, last_sample) {
+                if !safety.stopped && !judge.is_complete() && now.saturating_sub(arrived) > stale_ns
+                {
+                    safety.safe_stops += 1;
+                    judge.count_safe_stop();
+                    tracing::warn!(seq, "no sample for {stale_ms} ms: safe stop");
+                    result = safety_out.send(safety.state(true, SafetyReason::SampleStale, seq));
+                }
             }
-            let (event, summary) = judge.judge(sample, now);
-            if result.is_ok() {
-                result = episodes.send(event);
+            match (drained, result, stop) {
+                (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
+                (_, _, true) => Next::End(LoopEnd::Finished),
+                _ => Next::Wait,
             }
-            if let (Ok(()), Some(summary)) = (&result, summary) {
-                result = summaries.send(summary);
-            }
-        });
-        let now = monotonic_ns();
-        if let (Ok(()), Some((seq, arrived))) = (&result, last_sample) {
-            if !safety.stopped && !judge.is_complete() && now.saturating_sub(arrived) > stale_ns {
-                safety.safe_stops += 1;
-                judge.count_safe_stop();
-                tracing::warn!(seq, "no sample for {stale_ms} ms: safe stop");
-                result = safety_out.send(safety.state(true, SafetyReason::SampleStale, seq));
-            }
-        }
-        match (drained, result, stop) {
-            (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
-            (_, _, true) => Next::End(LoopEnd::Finished),
-            _ => Next::Wait,
-        }
-    });
+        },
+    );
     let seq = last_sample.map_or(0, |(seq, _)| seq);
     let _ = safety_out.send(safety.state(true, SafetyReason::NotRunning, seq));
     process.report_stopping();

@@ -27,5 +27,10 @@ pub const ACTION_EXPLORED: u32 = 1 << 0;
 /// Number of actions of the paper's robot.
 pub const ACTION_COUNT: usize = 5;
 /// Names of the actions, in table order.
-pub const ACTION_NAMES: [&str; ACTION_COUNT] =
-    ["forward", "turn-left", "turn-right", "spin-left", "spin-right"];
+pub const ACTION_NAMES: [&str; ACTION_COUNT] = [
+    "forward",
+    "turn-left",
+    "turn-right",
+    "spin-left",
+    "spin-right",
+];

@@ -66,16 +66,61 @@ mod layout_tests {
     #[test]
     fn payload_layouts_are_stable() {
         let expected: [(&str, usize, usize, usize); 10] = [
-            ("RawFrame", size_of::<RawFrame>(), align_of::<RawFrame>(), 72),
-            ("SensorSample", size_of::<SensorSample>(), align_of::<SensorSample>(), 80),
+            (
+                "RawFrame",
+                size_of::<RawFrame>(),
+                align_of::<RawFrame>(),
+                72,
+            ),
+            (
+                "SensorSample",
+                size_of::<SensorSample>(),
+                align_of::<SensorSample>(),
+                80,
+            ),
             ("Action", size_of::<Action>(), align_of::<Action>(), 40),
-            ("MotorCommand", size_of::<MotorCommand>(), align_of::<MotorCommand>(), 56),
-            ("SafetyState", size_of::<SafetyState>(), align_of::<SafetyState>(), 40),
-            ("EpisodeEvent", size_of::<EpisodeEvent>(), align_of::<EpisodeEvent>(), 40),
-            ("EpisodeSummary", size_of::<EpisodeSummary>(), align_of::<EpisodeSummary>(), 56),
-            ("LearnerState", size_of::<LearnerState>(), align_of::<LearnerState>(), 200),
-            ("ControlCommand", size_of::<ControlCommand>(), align_of::<ControlCommand>(), 32),
-            ("Lifecycle", size_of::<Lifecycle>(), align_of::<Lifecycle>(), 32),
+            (
+                "MotorCommand",
+                size_of::<MotorCommand>(),
+                align_of::<MotorCommand>(),
+                56,
+            ),
+            (
+                "SafetyState",
+                size_of::<SafetyState>(),
+                align_of::<SafetyState>(),
+                40,
+            ),
+            (
+                "EpisodeEvent",
+                size_of::<EpisodeEvent>(),
+                align_of::<EpisodeEvent>(),
+                40,
+            ),
+            (
+                "EpisodeSummary",
+                size_of::<EpisodeSummary>(),
+                align_of::<EpisodeSummary>(),
+                56,
+            ),
+            (
+                "LearnerState",
+                size_of::<LearnerState>(),
+                align_of::<LearnerState>(),
+                200,
+            ),
+            (
+                "ControlCommand",
+                size_of::<ControlCommand>(),
+                align_of::<ControlCommand>(),
+                32,
+            ),
+            (
+                "Lifecycle",
+                size_of::<Lifecycle>(),
+                align_of::<Lifecycle>(),
+                32,
+            ),
         ];
         for (name, size, align, want) in expected {
             assert_eq!(size, want, "size of {name}");

@@ -25,7 +25,8 @@ pub struct SensorSample {
 pub const SAMPLE_INVALID_LEFT: u32 = 1 << 16;
 pub const SAMPLE_INVALID_FORWARD: u32 = 1 << 17;
 pub const SAMPLE_INVALID_RIGHT: u32 = 1 << 18;
-pub const SAMPLE_INVALID_ANY: u32 = SAMPLE_INVALID_LEFT | SAMPLE_INVALID_FORWARD | SAMPLE_INVALID_RIGHT;
+pub const SAMPLE_INVALID_ANY: u32 =
+    SAMPLE_INVALID_LEFT | SAMPLE_INVALID_FORWARD | SAMPLE_INVALID_RIGHT;
 /// The frame was older than the sensor's staleness limit when it arrived.
 pub const SAMPLE_STALE: u32 = 1 << 19;
 /// A configured fault was applied to `inputs`.

@@ -1,0 +1,253 @@
+//! The service set as real processes: learning, process structure, isolation, shutdown.
+
+use std::collections::BTreeSet;
+use std::time::Duration;
+
+use nix::sys::signal::Signal;
+use phototaxis_services::inprocess;
+use phototaxis_services::launcher::alive_nodes;
+use phototaxis_system_tests::*;
+use phototaxis_types::config::RobotConfig;
+use phototaxis_types::names;
+
+const RUN_TIMEOUT: Duration = Duration::from_secs(120);
+
+fn expected_episodes(seed: u64, episodes: u32) -> Vec<(u32, u32, u32)> {
+    let mut config = RobotConfig::default();
+    config.run.seed = seed;
+    config.run.episodes = episodes;
+    inprocess::run(&config)
+        .0
+        .iter()
+        .map(|s| (s.episode, s.steps, s.resets))
+        .collect()
+}
+
+fn rows(rows: &[EpisodeRow]) -> Vec<(u32, u32, u32)> {
+    rows.iter()
+        .map(|r| (r.episode, r.steps, r.resets))
+        .collect()
+}
+
+/// Runs a lockstep set to completion and returns its episodes.
+fn run_to_completion(robot: &str, seed: u64, episodes: u32) -> Vec<EpisodeRow> {
+    let mut set = LauncherGuard::run(
+        robot,
+        &[
+            "--seed",
+            &seed.to_string(),
+            "--episodes",
+            &episodes.to_string(),
+        ],
+    );
+    let (status, stdout, stderr) = set.wait(RUN_TIMEOUT);
+    assert!(
+        status.success(),
+        "run of {robot} failed: {status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert_no_leftovers(robot);
+    read_episodes(&set.episodes_csv())
+}
+
+#[test]
+fn steps_to_goal_fall_across_seeds_through_the_processes() {
+    let seeds = 1..=20u64;
+    let mut first = 0.0;
+    let mut late = 0.0;
+    for seed in seeds.clone() {
+        let robot = unique_robot(&format!("learn{seed}"));
+        let episodes = run_to_completion(&robot, seed, 10);
+        assert_eq!(episodes.len(), 10, "seed {seed}: {episodes:?}");
+        assert!(
+            episodes.iter().all(|e| e.safe_stops == 0),
+            "seed {seed}: safe stops disturbed the run: {episodes:?}"
+        );
+        // Lockstep is deterministic: the processes give exactly the library path's episodes.
+        assert_eq!(rows(&episodes), expected_episodes(seed, 10), "seed {seed}");
+        first += episodes[0].steps as f64;
+        late += episodes[7..10].iter().map(|e| e.steps as f64).sum::<f64>() / 3.0;
+    }
+    let n = seeds.count() as f64;
+    let (first, late) = (first / n, late / n);
+    assert!(
+        late < 0.6 * first,
+        "episode 1 mean {first:.1} steps, episodes 8-10 mean {late:.1}"
+    );
+}
+
+#[test]
+fn a_running_set_is_six_distinct_processes_and_ctrl_c_stops_it_cleanly() {
+    let robot = unique_robot("procs");
+    let mut set = LauncherGuard::run(
+        &robot,
+        &[
+            "--clock",
+            "realtime",
+            "--period-ms",
+            "20",
+            "--episodes",
+            "1000",
+        ],
+    );
+    let launcher = set.pid();
+    let prefix = names::default_prefix(&robot);
+    let running = wait_until(Duration::from_secs(60), || {
+        children_of(launcher).len() == 5
+            && alive_nodes(&robot, &prefix)
+                .map(|n| n.len() == 6)
+                .unwrap_or(false)
+    });
+    let children = children_of(launcher);
+    assert!(
+        running,
+        "set did not come up: children {children:?}, nodes {:?}",
+        alive_nodes(&robot, &prefix)
+    );
+    let exes: BTreeSet<String> = children.iter().filter_map(|p| exe_name(*p)).collect();
+    let expected: BTreeSet<String> = [
+        "sim-bridge",
+        "sensor-service",
+        "learner-service",
+        "actuator-service",
+        "watchdog-service",
+    ]
+    .into_iter()
+    .map(String::from)
+    .collect();
+    assert_eq!(exes, expected, "children {children:?}");
+    let mut pids: BTreeSet<u32> = children.iter().copied().collect();
+    pids.insert(launcher);
+    assert_eq!(pids.len(), 6, "six distinct OS processes: {pids:?}");
+    let node_pids: BTreeSet<u32> = alive_nodes(&robot, &prefix)
+        .unwrap()
+        .iter()
+        .map(|(_, p)| *p)
+        .collect();
+    assert_eq!(node_pids, pids, "each process owns its iceoryx2 node");
+
+    // Let a few periods pass so frames flow, then Ctrl-C.
+    assert!(
+        wait_until(Duration::from_secs(60), || std::fs::metadata(
+            set.episodes_csv()
+        )
+        .is_ok()),
+        "episodes.csv never appeared"
+    );
+    set.signal(Signal::SIGINT);
+    let (status, stdout, stderr) = set.wait(Duration::from_secs(60));
+    assert_eq!(
+        status.code(),
+        Some(130),
+        "Ctrl-C exit status\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert!(stdout.contains("interrupted"), "{stdout}");
+    for pid in &children {
+        assert!(
+            !is_alive(*pid),
+            "child {pid} ({:?}) still alive after shutdown",
+            exe_name(*pid)
+        );
+    }
+    assert!(alive_nodes(&robot, &prefix).unwrap().is_empty());
+    assert_no_leftovers(&robot);
+}
+
+#[test]
+fn two_robots_at_once_do_not_see_each_others_samples() {
+    // Lockstep runs are deterministic per seed, so any sample crossing between the two sets
+    // would change their episodes away from the library path's.
+    let (a, b) = (unique_robot("iso-a"), unique_robot("iso-b"));
+    let mut set_a = LauncherGuard::run(&a, &["--seed", "11", "--episodes", "10"]);
+    let mut set_b = LauncherGuard::run(&b, &["--seed", "12", "--episodes", "10"]);
+    let (status_a, out_a, err_a) = set_a.wait(RUN_TIMEOUT);
+    let (status_b, out_b, err_b) = set_b.wait(RUN_TIMEOUT);
+    assert!(status_a.success(), "{a}: {status_a}\n{out_a}\n{err_a}");
+    assert!(status_b.success(), "{b}: {status_b}\n{out_b}\n{err_b}");
+    assert_eq!(
+        rows(&read_episodes(&set_a.episodes_csv())),
+        expected_episodes(11, 10)
+    );
+    assert_eq!(
+        rows(&read_episodes(&set_b.episodes_csv())),
+        expected_episodes(12, 10)
+    );
+    assert_no_leftovers(&a);
+    assert_no_leftovers(&b);
+}
+
+#[test]
+fn bad_config_names_file_field_and_value_and_keeps_earlier_results() {
+    let robot = unique_robot("badcfg");
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("robot.toml");
+    std::fs::write(&config, "[learner]\nepsilon = 1.5\n").unwrap();
+    let out = dir.path().join("out");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("episodes.csv"), "earlier results\n").unwrap();
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args(["run", "--robot", &robot, "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("robot.toml"), "names the file: {stderr}");
+    assert!(
+        stderr.contains("learner.epsilon"),
+        "names the field: {stderr}"
+    );
+    assert!(stderr.contains("1.5"), "names the value: {stderr}");
+    assert_eq!(
+        std::fs::read_to_string(out.join("episodes.csv")).unwrap(),
+        "earlier results\n"
+    );
+
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args(["run", "--robot", "bad_name", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("robot") && stderr.contains("bad_name"),
+        "{stderr}"
+    );
+    assert_no_leftovers(&robot);
+}
+
+#[test]
+fn a_second_launcher_for_a_running_robot_is_refused() {
+    let robot = unique_robot("twice");
+    let first = LauncherGuard::run(
+        &robot,
+        &[
+            "--clock",
+            "realtime",
+            "--period-ms",
+            "50",
+            "--episodes",
+            "1000",
+        ],
+    );
+    let prefix = names::default_prefix(&robot);
+    assert!(
+        wait_until(Duration::from_secs(60), || alive_nodes(&robot, &prefix)
+            .map(|n| n.len() == 6)
+            .unwrap_or(false)),
+        "first set did not come up"
+    );
+    let mut second = LauncherGuard::run(&robot, &[]);
+    let (status, _, stderr) = second.wait(Duration::from_secs(60));
+    assert!(!status.success());
+    assert!(stderr.contains("already running"), "{stderr}");
+    assert_eq!(
+        alive_nodes(&robot, &prefix).unwrap().len(),
+        6,
+        "the first set is untouched"
+    );
+    drop(first);
+    assert_no_leftovers(&robot);
+}
