@@ -32,9 +32,13 @@ pub fn run(config: &RobotConfig) -> (Vec<EpisodeSummary>, Learner) {
     let mut frame = stepper.first_frame(0);
     loop {
         let sample = sensor.process(&frame, 0);
-        let (event, summary) = judge.judge(&sample, 0);
+        let (event, summary) = judge
+            .judge(&sample, 0)
+            .expect("every sample is new in process");
         summaries.extend(summary);
-        let decision = learner.on_sample(&sample);
+        let decision = learner
+            .on_sample(&sample)
+            .expect("every sample is new in process");
         let action = Action {
             seq: sample.seq,
             stamp_ns: 0,

@@ -1,27 +1,33 @@
 //! The launcher's side of a robot's service set: resolve the config, start the five
-//! processes, wait until each one is ready, start the run, follow its episodes, and shut the
-//! set down in order (motors first, then every child, then the robot's shared memory).
+//! processes, wait until each one is ready, start the run, follow its episodes, supervise the
+//! processes (restart policy with backoff and limits, resume state for respawns), publish the
+//! set's status, and shut the set down in order (motors first, then every child, then the
+//! robot's shared memory).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::io::Write;
-use std::os::unix::process::CommandExt;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
-use iceoryx2::node::NodeView;
-use iceoryx2::prelude::*;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::config::RobotConfig;
-use phototaxis_types::ipc::{self as px_ipc, Inbox, Outbox, RobotIpc};
+use phototaxis_types::config::{RestartPolicy, RobotConfig};
+use phototaxis_types::ipc::{self as px_ipc, Inbox, Outbox, RobotIpc, Tap};
 use phototaxis_types::payloads::{
-    ControlCommand, ControlKind, EpisodeSummary, Lifecycle, LifecycleState,
+    Action, ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, LearnerState, Lifecycle,
+    LifecycleState, MotorCommand, ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus,
 };
 use phototaxis_types::process::{wait_loop, LoopEnd, Next};
-use phototaxis_types::{exit, names, Role};
+use phototaxis_types::{exit, names, resume, Role};
+
+use crate::chaos::Chaos;
+
+/// How often the supervisor looks at its children and publishes the set's status.
+const SUPERVISOR_TICK: Duration = Duration::from_millis(10);
 
 /// The executable of each role, found beside the launcher's own.
 pub fn executable_name(role: Role) -> &'static str {
@@ -48,43 +54,15 @@ fn executable(role: Role) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// One child process of the set.
-#[derive(Debug)]
-struct ChildProcess {
-    role: Role,
-    child: Child,
-}
-
-impl ChildProcess {
-    fn pid(&self) -> Pid {
-        Pid::from_raw(self.child.id() as i32)
-    }
-
-    /// Sends `signal`, waits up to `grace` for the exit, then kills. Returns the exit status.
-    fn end(&mut self, signal: Signal, grace: Duration) -> Option<std::process::ExitStatus> {
-        if let Ok(Some(status)) = self.child.try_wait() {
-            return Some(status);
-        }
-        let _ = kill(self.pid(), signal);
-        let deadline = Instant::now() + grace;
-        while Instant::now() < deadline {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                return Some(status);
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        tracing::warn!(role = %self.role, "did not end within {grace:?}: killing it");
-        let _ = self.child.kill();
-        self.child.wait().ok()
-    }
-}
-
 /// Starts one child in its own process group (so a terminal's Ctrl-C reaches only the
-/// launcher, which then stops the set in order) that dies with the launcher.
-fn spawn(role: Role, config_file: &Path) -> Result<ChildProcess> {
+/// launcher, which then stops the set in order) that gets SIGTERM when the launcher dies.
+fn spawn(role: Role, config_file: &Path, resume_file: Option<&Path>) -> Result<Child> {
     let exe = executable(role)?;
     let mut command = Command::new(&exe);
     command.arg("--config").arg(config_file).process_group(0);
+    if let Some(file) = resume_file {
+        command.arg("--resume").arg(file);
+    }
     #[allow(unsafe_code)]
     // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
     unsafe {
@@ -96,44 +74,97 @@ fn spawn(role: Role, config_file: &Path) -> Result<ChildProcess> {
         .spawn()
         .with_context(|| format!("cannot start {}", exe.display()))?;
     tracing::debug!(%role, pid = child.id(), "started");
-    Ok(ChildProcess { role, child })
+    Ok(child)
 }
 
-/// Alive nodes of `robot` under `prefix` (another launcher's set), as (node name, pid).
+/// Alive nodes of `robot`'s set under `prefix`, as (node name, pid).
 pub fn alive_nodes(robot: &str, prefix: &str) -> Result<Vec<(String, u32)>> {
-    let config = px_ipc::iceoryx_config(prefix)?;
-    let mut alive = Vec::new();
-    let wanted = format!("phototaxis/{robot}/");
-    Node::<ipc::Service>::list(&config, |state| {
-        if let NodeState::Alive(view) = state {
-            if let Some(details) = view.details() {
-                let name = details.name().as_str().to_string();
-                if name.starts_with(&wanted) {
-                    alive.push((name, details.process_id().value() as u32));
-                }
+    Ok(px_ipc::robot_nodes(robot, prefix)?
+        .into_iter()
+        .filter(|n| n.alive)
+        .map(|n| (n.name, n.pid))
+        .collect())
+}
+
+/// An exit status as a number: the code, or minus the signal that killed the process.
+fn status_code(status: ExitStatus) -> i32 {
+    status
+        .code()
+        .unwrap_or_else(|| -status.signal().unwrap_or(0))
+}
+
+pub fn describe_status(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit status {code} ({})", exit::describe(code)),
+        (None, Some(signal)) => format!("killed by signal {signal}"),
+        _ => status.to_string(),
+    }
+}
+
+/// One supervised process of the set.
+#[derive(Debug)]
+pub(crate) struct Supervised {
+    pub role: Role,
+    child: Option<Child>,
+    pub pid: u32,
+    pub state: ProcessState,
+    pub restarts: u32,
+    restart_times: VecDeque<Instant>,
+    last_exit: i32,
+    respawn_at: Option<Instant>,
+    resume_file: Option<PathBuf>,
+    /// Every pid this role ever had, to check none is left over.
+    pub all_pids: Vec<u32>,
+}
+
+impl Supervised {
+    fn start(role: Role, config_file: &Path) -> Result<Self> {
+        let child = spawn(role, config_file, None)?;
+        let pid = child.id();
+        Ok(Self {
+            role,
+            child: Some(child),
+            pid,
+            state: ProcessState::Starting,
+            restarts: 0,
+            restart_times: VecDeque::new(),
+            last_exit: 0,
+            respawn_at: None,
+            resume_file: None,
+            all_pids: vec![pid],
+        })
+    }
+
+    /// Sends `signal`, waits up to `grace` for the exit, then kills.
+    fn end(&mut self, signal: Signal, grace: Duration) {
+        let Some(mut child) = self.child.take() else {
+            return;
+        };
+        if !matches!(child.try_wait(), Ok(Some(_))) {
+            let _ = kill(Pid::from_raw(child.id() as i32), signal);
+            let deadline = Instant::now() + grace;
+            while Instant::now() < deadline && !matches!(child.try_wait(), Ok(Some(_))) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if !matches!(child.try_wait(), Ok(Some(_))) {
+                tracing::warn!(role = %self.role, "did not end within {grace:?}: killing it");
+                let _ = child.kill();
+                let _ = child.wait();
             }
         }
-        CallbackProgression::Continue
-    })
-    .map_err(|e| anyhow!("cannot list iceoryx2 nodes: {e:?}"))?;
-    Ok(alive)
-}
+        self.state = ProcessState::Stopped;
+        self.pid = 0;
+    }
 
-/// What a finished `run` reports.
-#[derive(Debug)]
-pub struct RunReport {
-    pub summaries: Vec<EpisodeSummary>,
-    pub interrupted: bool,
-    pub elapsed: Duration,
-    pub episodes_csv: PathBuf,
-}
-
-impl RunReport {
-    pub fn exit_code(&self) -> i32 {
-        if self.interrupted {
-            exit::INTERRUPTED
-        } else {
-            exit::OK
+    fn status(&self, last_sample_stamp_ns: Option<u64>) -> ProcessStatus {
+        ProcessStatus {
+            last_sample_age_ms: last_sample_stamp_ns.map_or(f64::NAN, |stamp| {
+                monotonic_ns().saturating_sub(stamp) as f64 / 1e6
+            }),
+            pid: self.pid,
+            state: self.state as u32,
+            restarts: self.restarts,
+            last_exit: self.last_exit,
         }
     }
 }
@@ -146,7 +177,7 @@ struct EpisodeLog {
 
 impl EpisodeLog {
     const HEADER: &'static str =
-        "episode,steps,resets,capped,safe_stops,duration_ms,first_seq,last_seq";
+        "episode,steps,resets,capped,safe_stops,idle_steps,duration_ms,first_seq,last_seq";
 
     fn create(path: &Path) -> Result<Self> {
         let mut file = std::fs::File::create(path)
@@ -158,12 +189,13 @@ impl EpisodeLog {
     fn append(&mut self, s: &EpisodeSummary) -> Result<()> {
         writeln!(
             self.file,
-            "{},{},{},{},{},{:.3},{},{}",
+            "{},{},{},{},{},{},{:.3},{},{}",
             s.episode,
             s.steps,
             s.resets,
             s.capped,
             s.safe_stops,
+            s.idle_steps,
             s.duration_ns as f64 / 1e6,
             s.first_seq,
             s.last_seq
@@ -173,24 +205,60 @@ impl EpisodeLog {
     }
 }
 
-/// The running set of one robot.
-struct ServiceSet {
-    config: RobotConfig,
-    children: Vec<ChildProcess>,
-    ipc: Option<LauncherPorts>,
-}
-
-struct LauncherPorts {
+/// What the launcher waits on: the processes' reports and the episode summaries.
+struct Reports {
     lifecycle: Inbox<Lifecycle>,
     summaries: Inbox<EpisodeSummary>,
-    control: Outbox<ControlCommand>,
-    // Dropped last: the ports above belong to it.
-    _ipc: RobotIpc,
 }
 
-impl ServiceSet {
-    fn ports(&self) -> &LauncherPorts {
-        self.ipc.as_ref().expect("ports live until shutdown")
+/// The launcher's other ports: commands out and taps on every process's output.
+pub(crate) struct LauncherPorts {
+    control: Outbox<ControlCommand>,
+    status: Outbox<SetStatus>,
+    pub frames: Tap<RawFrame>,
+    pub samples: Tap<SensorSample>,
+    actions: Tap<Action>,
+    motors: Tap<MotorCommand>,
+    verdicts: Tap<EpisodeEvent>,
+    learner_states: Tap<LearnerState>,
+    // Dropped last: the ports above belong to it.
+    ipc: RobotIpc,
+}
+
+impl LauncherPorts {
+    fn open(robot_ipc: RobotIpc) -> Result<Self> {
+        Ok(Self {
+            control: robot_ipc.outbox()?,
+            status: robot_ipc.outbox()?,
+            frames: robot_ipc.tap()?,
+            samples: robot_ipc.tap()?,
+            actions: robot_ipc.tap()?,
+            motors: robot_ipc.tap()?,
+            verdicts: robot_ipc.tap()?,
+            learner_states: robot_ipc.tap()?,
+            ipc: robot_ipc,
+        })
+    }
+
+    fn poll_taps(&mut self) {
+        self.frames.poll();
+        self.samples.poll();
+        self.actions.poll();
+        self.motors.poll();
+        self.verdicts.poll();
+        self.learner_states.poll();
+    }
+
+    /// Stamp of the newest sample `role` published.
+    fn last_output_ns(&self, role: Role) -> Option<u64> {
+        match role {
+            Role::Bridge => self.frames.latest().map(|s| s.stamp_ns),
+            Role::Sensor => self.samples.latest().map(|s| s.stamp_ns),
+            Role::Learner => self.actions.latest().map(|s| s.stamp_ns),
+            Role::Actuator => self.motors.latest().map(|s| s.stamp_ns),
+            Role::Watchdog => self.verdicts.latest().map(|s| s.stamp_ns),
+            Role::Launcher => None,
+        }
     }
 
     fn send_control(&self, kind: ControlKind) {
@@ -201,29 +269,248 @@ impl ServiceSet {
             kind: kind as u32,
             reserved: 0,
         };
-        if let Err(e) = self.ports().control.send(command) {
+        if let Err(e) = self.control.send(command) {
             tracing::warn!("cannot send {kind:?}: {e}");
+        }
+    }
+
+    /// Writes the state a respawned `role` continues from; `None` when there is none.
+    fn write_resume(&self, run_dir: &Path, role: Role) -> Option<PathBuf> {
+        let path = resume::path(run_dir, role);
+        let written = match role {
+            Role::Bridge => self.frames.latest().map(|s| resume::write(&path, s)),
+            Role::Learner => self
+                .learner_states
+                .latest()
+                .map(|s| resume::write(&path, s)),
+            Role::Watchdog => self.verdicts.latest().map(|s| resume::write(&path, s)),
+            _ => None,
+        };
+        match written {
+            Some(Ok(())) => Some(path),
+            Some(Err(e)) => {
+                tracing::warn!(%role, "cannot write {}: {e}; it starts fresh", path.display());
+                None
+            }
+            None => None,
+        }
+    }
+}
+
+/// What a finished run reports.
+#[derive(Debug)]
+pub struct RunReport {
+    pub summaries: Vec<EpisodeSummary>,
+    pub interrupted: bool,
+    pub elapsed: Duration,
+    pub episodes_csv: PathBuf,
+    pub run_dir: PathBuf,
+    /// Restarts per process.
+    pub restarts: BTreeMap<Role, u32>,
+    /// Every pid the set's processes ever had.
+    pub pids: Vec<u32>,
+    /// The chaos mode's record, when it ran.
+    pub chaos: Option<Chaos>,
+}
+
+impl RunReport {
+    pub fn exit_code(&self) -> i32 {
+        if self.interrupted {
+            exit::INTERRUPTED
+        } else {
+            exit::OK
+        }
+    }
+}
+
+/// The running set of one robot; dropping it shuts the set down.
+pub(crate) struct ServiceSet {
+    config: RobotConfig,
+    config_file: PathBuf,
+    run_dir: PathBuf,
+    pub processes: Vec<Supervised>,
+    pub ports: Option<LauncherPorts>,
+    started: bool,
+}
+
+impl ServiceSet {
+    pub fn ports(&mut self) -> &mut LauncherPorts {
+        self.ports.as_mut().expect("ports live until shutdown")
+    }
+
+    pub fn process(&self, role: Role) -> &Supervised {
+        self.processes
+            .iter()
+            .find(|p| p.role == role)
+            .expect("every role is supervised")
+    }
+
+    /// Every process is running and has reported ready.
+    pub fn all_running(&self) -> bool {
+        self.processes
+            .iter()
+            .all(|p| p.state == ProcessState::Running)
+    }
+
+    /// Marks processes that reported ready; returns them with the time of their report.
+    fn handle_lifecycle(&mut self, lifecycle: &Inbox<Lifecycle>) -> Result<Vec<(Role, u64)>> {
+        let mut ready = Vec::new();
+        lifecycle.drain(|report| {
+            if report.state == LifecycleState::Ready as u32 {
+                if let Some(role) = Role::from_u32(report.role) {
+                    ready.push((role, report.pid, report.stamp_ns));
+                }
+            }
+        })?;
+        let mut became_ready = Vec::new();
+        for (role, pid, stamp) in ready {
+            if let Some(p) = self
+                .processes
+                .iter_mut()
+                .find(|p| p.role == role && p.pid == pid)
+            {
+                p.state = ProcessState::Running;
+                became_ready.push((role, stamp));
+            }
+        }
+        // A respawned bridge that has no frame to resume from waits for the start command.
+        if self.started && !became_ready.is_empty() {
+            self.ports().send_control(ControlKind::Start);
+        }
+        Ok(became_ready)
+    }
+
+    /// Looks for exited children and applies the restart policy. An error means the set must
+    /// be stopped.
+    fn supervise(&mut self) -> Result<()> {
+        let now = Instant::now();
+        let supervisor = self.config.supervisor.clone();
+        let window = Duration::from_secs(supervisor.window_s);
+        for i in 0..self.processes.len() {
+            let exited = {
+                let p = &mut self.processes[i];
+                match p.child.as_mut().map(|c| c.try_wait()) {
+                    Some(Ok(Some(status))) => Some(status),
+                    _ => None,
+                }
+            };
+            if let Some(status) = exited {
+                let role = self.processes[i].role;
+                // The newest outputs of the dead process must be read before its resources
+                // are cleaned up.
+                self.ports().poll_taps();
+                let policy = supervisor.policy_for(role);
+                let restart = match policy {
+                    RestartPolicy::Never => false,
+                    RestartPolicy::OnFailure => !status.success(),
+                    RestartPolicy::Always => true,
+                };
+                let resume_file = if restart {
+                    let run_dir = self.run_dir.clone();
+                    self.ports().write_resume(&run_dir, role)
+                } else {
+                    None
+                };
+                let p = &mut self.processes[i];
+                p.child = None;
+                p.pid = 0;
+                p.last_exit = status_code(status);
+                if !restart {
+                    p.state = ProcessState::Stopped;
+                    bail!(
+                        "{role} ({}) {}; restart policy {policy:?}: the set was stopped",
+                        executable_name(role),
+                        describe_status(status)
+                    );
+                }
+                while p
+                    .restart_times
+                    .front()
+                    .is_some_and(|t| now.duration_since(*t) > window)
+                {
+                    p.restart_times.pop_front();
+                }
+                if p.restart_times.len() as u32 >= supervisor.max_restarts {
+                    p.state = ProcessState::Stopped;
+                    bail!(
+                        "{role} ({}) {}: more than {} restarts within {} s; the set was stopped",
+                        executable_name(role),
+                        describe_status(status),
+                        supervisor.max_restarts,
+                        supervisor.window_s
+                    );
+                }
+                p.restart_times.push_back(now);
+                let backoff = supervisor.backoff_ms(p.restart_times.len() as u32);
+                tracing::warn!(%role, "{}: restarting in {backoff} ms", describe_status(status));
+                p.state = ProcessState::Restarting;
+                p.respawn_at = Some(now + Duration::from_millis(backoff));
+                p.resume_file = resume_file;
+            }
+        }
+        for i in 0..self.processes.len() {
+            if self.processes[i].respawn_at.is_some_and(|t| t <= now) {
+                // Resources of the dead process go before its successor opens its ports.
+                self.ports().ipc.node().try_cleanup_dead_nodes();
+                let p = &mut self.processes[i];
+                let child = spawn(p.role, &self.config_file, p.resume_file.as_deref())?;
+                p.pid = child.id();
+                p.all_pids.push(p.pid);
+                p.child = Some(child);
+                p.restarts += 1;
+                p.respawn_at = None;
+                p.state = ProcessState::Starting;
+            }
+        }
+        Ok(())
+    }
+
+    fn publish_status(&mut self, episodes_done: u32) {
+        let ports = self.ports.as_ref().expect("ports live until shutdown");
+        let mut processes = [ProcessStatus {
+            last_sample_age_ms: f64::NAN,
+            pid: 0,
+            state: 0,
+            restarts: 0,
+            last_exit: 0,
+        }; 5];
+        for (slot, role) in processes.iter_mut().zip(Role::SERVICE_SET) {
+            let p = self
+                .processes
+                .iter()
+                .find(|p| p.role == role)
+                .expect("every role");
+            *slot = p.status(ports.last_output_ns(role));
+        }
+        let status = SetStatus {
+            stamp_ns: monotonic_ns(),
+            launcher_pid: std::process::id(),
+            episodes_done,
+            episodes: self.config.run.episodes,
+            reserved: 0,
+            processes,
+        };
+        if let Err(e) = ports.status.send(status) {
+            tracing::warn!("cannot publish the set's status: {e}");
         }
     }
 
     /// Stop the motors first (bridge), then every other child, then remove the robot's files.
     fn shutdown(&mut self) {
-        if self.ipc.is_some() {
-            self.send_control(ControlKind::Stop);
+        if let Some(ports) = &self.ports {
+            ports.send_control(ControlKind::Stop);
         }
         let grace = Duration::from_secs(5);
-        if let Some(bridge) = self.children.iter_mut().find(|c| c.role == Role::Bridge) {
+        for p in &mut self.processes {
+            p.respawn_at = None;
+        }
+        if let Some(bridge) = self.processes.iter_mut().find(|p| p.role == Role::Bridge) {
             bridge.end(Signal::SIGTERM, grace);
         }
-        for child in &mut self.children {
-            if let Some(status) = child.end(Signal::SIGTERM, grace) {
-                if !status.success() {
-                    tracing::debug!(role = %child.role, %status, "ended");
-                }
-            }
+        for p in &mut self.processes {
+            p.end(Signal::SIGTERM, grace);
         }
-        self.children.clear();
-        self.ipc = None;
+        self.ports = None;
         let prefix = self.config.prefix();
         if let Ok(node) = RobotIpc::open(&self.config.robot, &prefix, Role::Launcher) {
             node.node().try_cleanup_dead_nodes();
@@ -241,28 +528,14 @@ impl Drop for ServiceSet {
     }
 }
 
-/// A child that has exited, with its status.
-fn exited_child(children: &mut [ChildProcess]) -> Option<(Role, std::process::ExitStatus)> {
-    children.iter_mut().find_map(|c| {
-        c.child
-            .try_wait()
-            .ok()
-            .flatten()
-            .map(|status| (c.role, status))
-    })
-}
-
-fn describe_status(status: std::process::ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
-    match (status.code(), status.signal()) {
-        (Some(code), _) => format!("exit status {code} ({})", exit::describe(code)),
-        (None, Some(signal)) => format!("killed by signal {signal}"),
-        _ => status.to_string(),
-    }
-}
-
-/// Runs one robot's set until its episodes are done or it is interrupted.
-pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport> {
+/// Runs one robot's set until its episodes are done or it is interrupted; with `chaos`,
+/// kills processes on the way (see [`crate::chaos`]).
+pub fn run(
+    config: RobotConfig,
+    out_dir: &Path,
+    quiet: bool,
+    mut chaos: Option<Chaos>,
+) -> Result<RunReport> {
     let started = Instant::now();
     let prefix = config.prefix();
     let alive = alive_nodes(&config.robot, &prefix)?;
@@ -284,6 +557,12 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
         .with_context(|| format!("cannot write {}", config_file.display()))?;
     let episodes_csv = out_dir.join("episodes.csv");
     let mut log = EpisodeLog::create(&episodes_csv)?;
+    let motor_log = phototaxis_types::motor_log::path(out_dir);
+    if motor_log.exists() {
+        std::fs::remove_file(&motor_log)
+            .with_context(|| format!("cannot replace {}", motor_log.display()))?;
+    }
+    let _ = std::fs::remove_dir_all(out_dir.join("resume"));
 
     // Nothing alive uses the prefix: whatever a crashed run left is garbage.
     let leftovers = px_ipc::remove_leftover_files(&prefix);
@@ -295,101 +574,70 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
         );
     }
     let robot_ipc = RobotIpc::open(&config.robot, &prefix, Role::Launcher)?;
-    let ports = LauncherPorts {
-        lifecycle: robot_ipc.inbox::<Lifecycle>()?,
-        summaries: robot_ipc.inbox::<EpisodeSummary>()?,
-        control: robot_ipc.outbox::<ControlCommand>()?,
-        _ipc: robot_ipc,
+    let reports = Reports {
+        lifecycle: robot_ipc.inbox()?,
+        summaries: robot_ipc.inbox()?,
     };
     let mut set = ServiceSet {
         config: config.clone(),
-        children: Vec::new(),
-        ipc: Some(ports),
+        config_file: config_file.clone(),
+        run_dir: out_dir.to_path_buf(),
+        processes: Vec::new(),
+        ports: Some(LauncherPorts::open(robot_ipc)?),
+        started: false,
     };
     for role in Role::SERVICE_SET {
-        set.children.push(spawn(role, &config_file)?);
+        set.processes.push(Supervised::start(role, &config_file)?);
     }
 
-    // Every process reports ready once its ports are open; only then can the first frame
-    // reach everyone.
-    let mut ready: BTreeMap<Role, u32> = BTreeMap::new();
     let ready_deadline = Instant::now() + Duration::from_secs(30);
-    let mut failure: Option<anyhow::Error> = None;
-    let ports = set.ipc.as_ref().expect("ports live until shutdown");
-    let end = wait_loop(
-        &[ports.lifecycle.listener()],
-        Some(Duration::from_millis(50)),
-        |_| {
-            let drained = ports.lifecycle.drain(|report| {
-                if report.state == LifecycleState::Ready as u32 {
-                    if let Some(role) = Role::from_u32(report.role) {
-                        ready.insert(role, report.pid);
-                    }
-                }
-            });
-            if let Err(e) = drained {
-                failure = Some(e.into());
-                return Next::End(LoopEnd::Failed(String::new()));
-            }
-            if ready.len() == Role::SERVICE_SET.len() {
-                return Next::End(LoopEnd::Finished);
-            }
-            if let Some((role, status)) = exited_child(&mut set.children) {
-                failure = Some(anyhow!(
-                    "{role} ({}) {} before it was ready",
-                    executable_name(role),
-                    describe_status(status)
-                ));
-                return Next::End(LoopEnd::Failed(String::new()));
-            }
-            if Instant::now() > ready_deadline {
-                let missing: Vec<&str> = Role::SERVICE_SET
-                    .iter()
-                    .filter(|r| !ready.contains_key(r))
-                    .map(|r| r.as_str())
-                    .collect();
-                failure = Some(anyhow!("not ready after 30 s: {}", missing.join(", ")));
-                return Next::End(LoopEnd::Failed(String::new()));
-            }
-            Next::Wait
-        },
-    );
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    if matches!(end, LoopEnd::Interrupted | LoopEnd::Terminated) {
-        return Ok(RunReport {
-            summaries: Vec::new(),
-            interrupted: true,
-            elapsed: started.elapsed(),
-            episodes_csv,
-        });
-    }
-    tracing::info!(robot = %config.robot, pids = ?ready, "service set ready");
-    set.send_control(ControlKind::Start);
-
     let mut summaries: Vec<EpisodeSummary> = Vec::new();
     let episodes = config.run.episodes;
-    let ports = set.ipc.as_ref().expect("ports live until shutdown");
-    let end = wait_loop(
-        &[ports.summaries.listener()],
-        Some(Duration::from_millis(100)),
-        |_| {
+    let mut failure: Option<anyhow::Error> = None;
+    let listeners = [reports.lifecycle.listener(), reports.summaries.listener()];
+    let end = wait_loop(&listeners, Some(SUPERVISOR_TICK), |_| {
+        let mut step = || -> Result<bool> {
+            let ready = set.handle_lifecycle(&reports.lifecycle)?;
+            if !set.started {
+                if set.all_running() {
+                    set.started = true;
+                    set.ports().send_control(ControlKind::Start);
+                    let pids: Vec<(Role, u32)> =
+                        set.processes.iter().map(|p| (p.role, p.pid)).collect();
+                    tracing::info!(robot = %set.config.robot, ?pids, "service set ready");
+                } else if let Some((role, status)) = set.processes.iter_mut().find_map(|p| {
+                    let status = p.child.as_mut().and_then(|c| c.try_wait().ok().flatten());
+                    status.map(|s| (p.role, s))
+                }) {
+                    bail!(
+                        "{role} ({}) {} before it was ready",
+                        executable_name(role),
+                        describe_status(status)
+                    );
+                } else if Instant::now() > ready_deadline {
+                    let missing: Vec<&str> = set
+                        .processes
+                        .iter()
+                        .filter(|p| p.state != ProcessState::Running)
+                        .map(|p| p.role.as_str())
+                        .collect();
+                    bail!("not ready after 30 s: {}", missing.join(", "));
+                }
+                return Ok(false);
+            }
             let mut complete = false;
             let mut write_error = None;
-            let drained = ports.summaries.drain(|s| {
+            reports.summaries.drain(|s| {
                 if !quiet {
+                    let capped = if s.capped != 0 { ", capped" } else { "" };
+                    let disturbed = if s.safe_stops + s.idle_steps > 0 {
+                        format!(", {} safe stops, {} idle steps", s.safe_stops, s.idle_steps)
+                    } else {
+                        String::new()
+                    };
                     println!(
-                        "episode {:>3}/{episodes}: {:>4} steps, {:>2} resets{}{}",
-                        s.episode,
-                        s.steps,
-                        s.resets,
-                        if s.capped != 0 { ", capped" } else { "" },
-                        if s.safe_stops != 0 {
-                            format!(", {} safe stops", s.safe_stops)
-                        } else {
-                            String::new()
-                        },
+                        "episode {:>3}/{episodes}: {:>4} steps, {:>2} resets{capped}{disturbed}",
+                        s.episode, s.steps, s.resets,
                     );
                 }
                 if let Err(e) = log.append(s) {
@@ -397,29 +645,34 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
                 }
                 complete |= s.run_complete != 0;
                 summaries.push(*s);
-            });
+            })?;
             if let Some(e) = write_error {
-                failure = Some(e.context(format!("cannot write {}", episodes_csv.display())));
-                return Next::End(LoopEnd::Failed(String::new()));
+                return Err(e.context(format!("cannot write {}", episodes_csv.display())));
             }
-            if let Err(e) = drained {
-                failure = Some(e.into());
-                return Next::End(LoopEnd::Failed(String::new()));
+            set.ports().poll_taps();
+            if let Some(chaos) = chaos.as_mut() {
+                chaos.step(&mut set, &ready)?;
             }
-            if complete {
-                return Next::End(LoopEnd::Finished);
+            set.supervise()?;
+            set.publish_status(summaries.len() as u32);
+            Ok(complete)
+        };
+        match step() {
+            Ok(true) => Next::End(LoopEnd::Finished),
+            Ok(false) => Next::Wait,
+            Err(e) => {
+                failure = Some(e);
+                Next::End(LoopEnd::Failed(String::new()))
             }
-            if let Some((role, status)) = exited_child(&mut set.children) {
-                failure = Some(anyhow!(
-                    "{role} ({}) {}; the set was stopped",
-                    executable_name(role),
-                    describe_status(status)
-                ));
-                return Next::End(LoopEnd::Failed(String::new()));
-            }
-            Next::Wait
-        },
-    );
+        }
+    });
+    drop(reports);
+    let restarts = set.processes.iter().map(|p| (p.role, p.restarts)).collect();
+    let pids = set
+        .processes
+        .iter()
+        .flat_map(|p| p.all_pids.iter().copied())
+        .collect();
     set.shutdown();
     if let Some(e) = failure {
         return Err(e);
@@ -430,6 +683,10 @@ pub fn run(config: RobotConfig, out_dir: &Path, quiet: bool) -> Result<RunReport
         interrupted,
         elapsed: started.elapsed(),
         episodes_csv,
+        run_dir: out_dir.to_path_buf(),
+        restarts,
+        pids,
+        chaos,
     })
 }
 

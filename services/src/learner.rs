@@ -38,7 +38,8 @@ pub struct Learner {
     epsilon: f64,
     rng: StdRng,
     pending: Option<Pending>,
-    last_answered_seq: u64,
+    /// The last sample answered and the answer, repeated if that sample comes again.
+    last_answer: Option<(u64, Decision)>,
     updates: u64,
     decisions: u64,
     explorations: u64,
@@ -57,7 +58,7 @@ impl Learner {
             epsilon: config.epsilon,
             rng,
             pending: None,
-            last_answered_seq: 0,
+            last_answer: None,
             updates: 0,
             decisions: 0,
             explorations: 0,
@@ -122,9 +123,47 @@ impl Learner {
         (action, false)
     }
 
-    /// Learns from the pending transition if `sample` is its outcome, then picks the action
-    /// that answers `sample`.
-    pub fn on_sample(&mut self, sample: &SensorSample) -> Decision {
+    /// Continues from the state a previous learner published: weights, counters, the pending
+    /// transition and the last answer.
+    pub fn restore(&mut self, state: &LearnerState) {
+        self.weights = Weights::from_fn(|a, i| state.weights[a * 3 + i]);
+        self.updates = state.updates;
+        self.decisions = state.decisions;
+        self.explorations = state.explorations;
+        self.pending = (state.pending_action != u32::MAX).then(|| Pending {
+            inputs: Vector3::from(state.pending_inputs),
+            action: state.pending_action as usize,
+            seq: state.last_answered_seq,
+        });
+        let action = self.pending.map_or(ACTION_STOP, |p| p.action as u32);
+        self.last_answer = (state.decisions > 0).then_some((
+            state.last_answered_seq,
+            Decision {
+                action,
+                explored: false,
+                learned: false,
+            },
+        ));
+    }
+
+    /// The answer to `sample`: for a new sample, learn from the pending transition if the
+    /// sample is its outcome, then pick the action; for the sample answered last, the same
+    /// answer again; for an older one, `None`.
+    pub fn on_sample(&mut self, sample: &SensorSample) -> Option<Decision> {
+        if let Some((seq, decision)) = self.last_answer {
+            if sample.seq == seq {
+                return Some(decision);
+            }
+            if sample.seq < seq {
+                return None;
+            }
+        }
+        let decision = self.decide(sample);
+        self.last_answer = Some((sample.seq, decision));
+        Some(decision)
+    }
+
+    fn decide(&mut self, sample: &SensorSample) -> Decision {
         let mut learned = false;
         if let Some(p) = self.pending.take() {
             if sample.follows_action() && sample.is_valid() && sample.seq == p.seq + 1 {
@@ -132,7 +171,6 @@ impl Learner {
                 learned = true;
             }
         }
-        self.last_answered_seq = sample.seq;
         if !sample.is_valid() {
             return Decision {
                 action: ACTION_STOP,
@@ -168,7 +206,7 @@ impl Learner {
         LearnerState {
             generation,
             stamp_ns,
-            last_answered_seq: self.last_answered_seq,
+            last_answered_seq: self.last_answer.map_or(0, |(seq, _)| seq),
             updates: self.updates,
             decisions: self.decisions,
             explorations: self.explorations,
@@ -297,11 +335,13 @@ mod tests {
     #[test]
     fn learns_from_the_outcome_of_its_own_action_only() {
         let mut l = Learner::new(&config(0.2), 3);
-        let first = l.on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED));
+        let first = l
+            .on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED))
+            .unwrap();
         assert!(!first.learned);
         let pending = l.pending().unwrap();
         let before = *l.weights();
-        let second = l.on_sample(&sample(1, [61.0, 65.0, 62.0], 0));
+        let second = l.on_sample(&sample(1, [61.0, 65.0, 62.0], 0)).unwrap();
         assert!(second.learned);
         let mut expected = Learner::new(&config(0.2), 3);
         expected.set_weights(before);
@@ -309,7 +349,9 @@ mod tests {
         assert_eq!(l.weights(), expected.weights());
         // A placed frame does not follow the pending action: nothing is learned.
         let w = *l.weights();
-        let third = l.on_sample(&sample(2, [60.0, 60.0, 60.0], FRAME_PLACED));
+        let third = l
+            .on_sample(&sample(2, [60.0, 60.0, 60.0], FRAME_PLACED))
+            .unwrap();
         assert!(!third.learned);
         assert_eq!(*l.weights(), w);
     }
@@ -320,10 +362,51 @@ mod tests {
         let mut l = Learner::new(&config(0.2), 3);
         l.on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED));
         let w = *l.weights();
-        let d = l.on_sample(&sample(1, [f64::NAN, 60.0, 60.0], SAMPLE_INVALID_LEFT));
+        let d = l
+            .on_sample(&sample(1, [f64::NAN, 60.0, 60.0], SAMPLE_INVALID_LEFT))
+            .unwrap();
         assert_eq!(d.action, ACTION_STOP);
         assert!(!d.learned);
         assert_eq!(*l.weights(), w);
         assert!(l.pending().is_none());
+    }
+
+    #[test]
+    fn a_repeated_sample_gets_the_same_answer_and_is_not_learned_twice() {
+        let mut l = Learner::new(&config(0.2), 5);
+        l.on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED))
+            .unwrap();
+        let first = l.on_sample(&sample(1, [61.0, 64.0, 60.0], 0)).unwrap();
+        let w = *l.weights();
+        let again = l.on_sample(&sample(1, [61.0, 64.0, 60.0], 0)).unwrap();
+        assert_eq!(first, again);
+        assert_eq!(*l.weights(), w);
+        assert!(l
+            .on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED))
+            .is_none());
+    }
+
+    #[test]
+    fn restored_learner_continues_exactly() {
+        let mut a = Learner::new(&config(0.0), 5);
+        a.on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED))
+            .unwrap();
+        let answer = a.on_sample(&sample(1, [61.0, 64.0, 60.0], 0)).unwrap();
+        let state = a.state(1, 0);
+        let mut b = Learner::new(&config(0.0), 99);
+        b.restore(&state);
+        assert_eq!(b.weights(), a.weights());
+        assert_eq!(b.pending(), a.pending());
+        // The sample answered last gets the same action from the restored learner.
+        assert_eq!(
+            b.on_sample(&sample(1, [61.0, 64.0, 60.0], 0))
+                .unwrap()
+                .action,
+            answer.action
+        );
+        // And it learns from the pending transition exactly as the original would.
+        a.on_sample(&sample(2, [62.0, 66.0, 61.0], 0)).unwrap();
+        b.on_sample(&sample(2, [62.0, 66.0, 61.0], 0)).unwrap();
+        assert_eq!(b.weights(), a.weights());
     }
 }

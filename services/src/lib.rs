@@ -7,6 +7,7 @@
 //! lets [`inprocess`] run the same code without IPC.
 
 pub mod actuator;
+pub mod chaos;
 pub mod inprocess;
 pub mod launcher;
 pub mod learner;

@@ -4,7 +4,7 @@
 //! Hot path ([`EpisodeJudge::judge`]): no heap allocation.
 
 use phototaxis_types::payloads::bridge_to_sensor::{
-    FRAME_OUT_OF_BOUNDS, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,
+    FRAME_IDLE, FRAME_OUT_OF_BOUNDS, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,
 };
 use phototaxis_types::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
 use phototaxis_types::payloads::{EpisodeEvent, EpisodeSummary, SensorSample, Verdict, FORWARD};
@@ -17,10 +17,13 @@ pub struct EpisodeJudge {
     episode: u32,
     steps: u32,
     resets: u32,
+    idle_steps: u32,
     safe_stops: u32,
     first_seq: Option<u64>,
     first_stamp_ns: u64,
     complete: bool,
+    /// The last verdict, re-sent when its sample arrives again (after a respawn somewhere).
+    last_event: Option<EpisodeEvent>,
 }
 
 impl EpisodeJudge {
@@ -32,11 +35,31 @@ impl EpisodeJudge {
             episode: 1,
             steps: 0,
             resets: 0,
+            idle_steps: 0,
             safe_stops: 0,
             first_seq: None,
             first_stamp_ns: 0,
             complete: false,
+            last_event: None,
         }
+    }
+
+    /// Continues from the last verdict a previous watchdog published.
+    pub fn restore(&mut self, last: &EpisodeEvent) {
+        let ended = Verdict::from_u32(last.verdict).is_some_and(Verdict::ends_episode);
+        self.complete = last.flags & EPISODE_RUN_COMPLETE != 0;
+        if ended {
+            self.episode = last.next_episode;
+            (self.steps, self.resets, self.idle_steps, self.safe_stops) = (0, 0, 0, 0);
+        } else {
+            self.episode = last.episode;
+            self.steps = last.steps;
+            self.resets = last.resets;
+            self.idle_steps = last.idle_steps;
+            self.safe_stops = last.safe_stops;
+        }
+        self.first_seq = None;
+        self.last_event = Some(*last);
     }
 
     pub fn is_complete(&self) -> bool {
@@ -52,8 +75,27 @@ impl EpisodeJudge {
         self.safe_stops += 1;
     }
 
-    /// The verdict on one sample; a summary when the sample ended an episode.
+    /// The verdict on one sample and a summary when the sample ended an episode. A sample
+    /// judged before gets the same verdict again (and no summary); an older one gets `None`.
     pub fn judge(
+        &mut self,
+        sample: &SensorSample,
+        now_ns: u64,
+    ) -> Option<(EpisodeEvent, Option<EpisodeSummary>)> {
+        if let Some(last) = self.last_event {
+            if sample.seq == last.seq {
+                return Some((last, None));
+            }
+            if sample.seq < last.seq {
+                return None;
+            }
+        }
+        let (event, summary) = self.judge_new(sample, now_ns);
+        self.last_event = Some(event);
+        Some((event, summary))
+    }
+
+    fn judge_new(
         &mut self,
         sample: &SensorSample,
         now_ns: u64,
@@ -64,6 +106,9 @@ impl EpisodeJudge {
         }
         let episode = self.episode;
         let mut verdict = Verdict::Continue;
+        if !self.complete && sample.flags & FRAME_IDLE != 0 {
+            self.idle_steps += 1;
+        }
         if !self.complete && sample.follows_action() {
             self.steps += 1;
             let forward = sample.readings[FORWARD];
@@ -93,6 +138,8 @@ impl EpisodeJudge {
             } else {
                 0
             },
+            idle_steps: self.idle_steps,
+            safe_stops: self.safe_stops,
         };
         if !verdict.ends_episode() {
             return (event, None);
@@ -109,9 +156,12 @@ impl EpisodeJudge {
             capped: (verdict == Verdict::Capped) as u32,
             safe_stops: self.safe_stops,
             run_complete: run_complete as u32,
+            idle_steps: self.idle_steps,
+            reserved: 0,
         };
         self.steps = 0;
         self.resets = 0;
+        self.idle_steps = 0;
         self.safe_stops = 0;
         self.first_seq = None;
         if run_complete {
@@ -146,21 +196,21 @@ mod tests {
     #[test]
     fn episode_counts_steps_resets_and_ends_at_goal() {
         let mut j = EpisodeJudge::new(80.0, 1000, 2);
-        let (e, s) = j.judge(&sample(0, 60.0, FRAME_PLACED), 0);
+        let (e, s) = j.judge(&sample(0, 60.0, FRAME_PLACED), 0).unwrap();
         assert_eq!(
             (Verdict::from_u32(e.verdict), e.steps, s),
             (Some(Verdict::Continue), 0, None)
         );
-        let (e, _) = j.judge(&sample(1, 62.0, 0), 0);
+        let (e, _) = j.judge(&sample(1, 62.0, 0), 0).unwrap();
         assert_eq!((e.steps, e.verdict), (1, Verdict::Continue as u32));
-        let (e, _) = j.judge(&sample(2, 62.0, FRAME_TOUCH_FRONT), 0);
+        let (e, _) = j.judge(&sample(2, 62.0, FRAME_TOUCH_FRONT), 0).unwrap();
         assert_eq!(
             (e.steps, e.resets, e.verdict),
             (2, 1, Verdict::Reset as u32)
         );
-        let (e, _) = j.judge(&sample(3, 60.0, FRAME_PLACED), 0);
+        let (e, _) = j.judge(&sample(3, 60.0, FRAME_PLACED), 0).unwrap();
         assert_eq!(e.steps, 2, "a placement is not a step");
-        let (e, s) = j.judge(&sample(4, 80.0, 0), 0);
+        let (e, s) = j.judge(&sample(4, 80.0, 0), 0).unwrap();
         assert_eq!(e.verdict, Verdict::Goal as u32);
         assert_eq!(e.next_episode, 2);
         let s = s.unwrap();
@@ -174,7 +224,7 @@ mod tests {
     #[test]
     fn goal_takes_precedence_over_a_collision() {
         let mut j = EpisodeJudge::new(80.0, 1000, 1);
-        let (e, s) = j.judge(&sample(1, 85.0, FRAME_TOUCH_FRONT), 0);
+        let (e, s) = j.judge(&sample(1, 85.0, FRAME_TOUCH_FRONT), 0).unwrap();
         assert_eq!(e.verdict, Verdict::Goal as u32);
         assert_eq!(s.unwrap().resets, 0);
     }
@@ -184,21 +234,58 @@ mod tests {
         let mut j = EpisodeJudge::new(80.0, 3, 1);
         for seq in 1..3 {
             assert_eq!(
-                j.judge(&sample(seq, 60.0, 0), 0).0.verdict,
+                j.judge(&sample(seq, 60.0, 0), 0).unwrap().0.verdict,
                 Verdict::Continue as u32
             );
         }
-        let (e, s) = j.judge(&sample(3, 60.0, 0), 0);
+        let (e, s) = j.judge(&sample(3, 60.0, 0), 0).unwrap();
         assert_eq!(e.verdict, Verdict::Capped as u32);
         assert_ne!(e.flags & EPISODE_RUN_COMPLETE, 0);
         let s = s.unwrap();
         assert_eq!((s.capped, s.run_complete, s.steps), (1, 1, 3));
         assert!(j.is_complete());
-        let (e, s) = j.judge(&sample(4, 90.0, 0), 0);
+        let (e, s) = j.judge(&sample(4, 90.0, 0), 0).unwrap();
         assert_eq!(
             (e.verdict, s),
             (Verdict::Continue as u32, None),
             "nothing after the run"
         );
+    }
+
+    #[test]
+    fn a_repeated_sample_gets_the_same_verdict_and_an_older_one_none() {
+        let mut j = EpisodeJudge::new(80.0, 1000, 2);
+        j.judge(&sample(0, 60.0, FRAME_PLACED), 0).unwrap();
+        let (first, _) = j.judge(&sample(1, 62.0, FRAME_TOUCH_FRONT), 0).unwrap();
+        let (again, summary) = j.judge(&sample(1, 62.0, FRAME_TOUCH_FRONT), 0).unwrap();
+        assert_eq!((first, summary), (again, None));
+        assert_eq!(again.resets, 1, "not counted twice");
+        assert!(j.judge(&sample(0, 60.0, FRAME_PLACED), 0).is_none());
+    }
+
+    #[test]
+    fn restore_continues_the_episode_of_the_last_verdict() {
+        let mut j = EpisodeJudge::new(80.0, 1000, 3);
+        for seq in 0..5 {
+            let flags = if seq == 0 { FRAME_PLACED } else { 0 };
+            j.judge(&sample(seq, 60.0, flags), 0).unwrap();
+        }
+        let (last, _) = j.judge(&sample(5, 60.0, FRAME_TOUCH_REAR), 0).unwrap();
+        let mut restored = EpisodeJudge::new(80.0, 1000, 3);
+        restored.restore(&last);
+        let (a, _) = j.judge(&sample(6, 81.0, 0), 0).unwrap();
+        let (b, _) = restored.judge(&sample(6, 81.0, 0), 0).unwrap();
+        assert_eq!(
+            (a.steps, a.resets, a.next_episode),
+            (b.steps, b.resets, b.next_episode)
+        );
+        assert_eq!((b.steps, b.resets, b.next_episode), (6, 1, 2));
+    }
+
+    #[test]
+    fn idle_frames_are_counted_not_stepped() {
+        let mut j = EpisodeJudge::new(80.0, 1000, 1);
+        let (e, _) = j.judge(&sample(1, 60.0, FRAME_IDLE), 0).unwrap();
+        assert_eq!((e.steps, e.idle_steps), (0, 1));
     }
 }

@@ -24,6 +24,7 @@ pub struct RobotConfig {
     pub learner: LearnerConfig,
     pub actuator: ActuatorConfig,
     pub watchdog: WatchdogConfig,
+    pub supervisor: SupervisorConfig,
     pub ipc: IpcConfig,
 }
 
@@ -37,6 +38,7 @@ impl Default for RobotConfig {
             learner: LearnerConfig::default(),
             actuator: ActuatorConfig::default(),
             watchdog: WatchdogConfig::default(),
+            supervisor: SupervisorConfig::default(),
             ipc: IpcConfig::default(),
         }
     }
@@ -72,6 +74,10 @@ pub struct RunConfig {
     pub period_ms: u64,
     /// An episode that has not reached the goal after this many steps ends as capped.
     pub max_steps_per_episode: u32,
+    /// Lockstep: the bridge publishes its current frame again when it is not answered within
+    /// this time (a sample lost while a process was being respawned); every service answers
+    /// a repeated frame with its earlier answer.
+    pub lockstep_resend_ms: u64,
 }
 
 impl Default for RunConfig {
@@ -82,6 +88,7 @@ impl Default for RunConfig {
             clock: Clock::Lockstep,
             period_ms: 450,
             max_steps_per_episode: 1000,
+            lockstep_resend_ms: 100,
         }
     }
 }
@@ -292,7 +299,7 @@ impl Default for LearnerConfig {
             epsilon: 0.2,
             init: WeightInit::Uniform,
             generation: 1,
-            state_every_steps: 100,
+            state_every_steps: 1,
         }
     }
 }
@@ -342,6 +349,8 @@ pub struct WatchdogConfig {
     pub lockstep_stale_ms: u64,
     /// Real-time: a sample stream silent for this many periods is stale.
     pub realtime_stale_periods: u32,
+    /// How often the watchdog checks that every process of the set is alive.
+    pub liveness_check_ms: u64,
 }
 
 impl Default for WatchdogConfig {
@@ -350,7 +359,63 @@ impl Default for WatchdogConfig {
             goal_reading: 80.0,
             lockstep_stale_ms: 5000,
             realtime_stale_periods: 3,
+            liveness_check_ms: 20,
         }
+    }
+}
+
+/// When the launcher restarts a process of the set that exited.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    Never,
+    /// After a crash: killed by a signal or a non-zero exit status.
+    OnFailure,
+    /// After any exit while the run goes on.
+    Always,
+}
+
+/// The restart policy of the set, in one place. A process is restarted after
+/// `backoff_initial_ms`, doubling with each restart inside `window_s` up to
+/// `backoff_max_ms`; more than `max_restarts` restarts of one process inside `window_s`
+/// stop the whole set.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorConfig {
+    pub policy: RestartPolicy,
+    /// Per-process policies, by process name (bridge, sensor, learner, actuator, watchdog).
+    pub overrides: std::collections::BTreeMap<String, RestartPolicy>,
+    pub backoff_initial_ms: u64,
+    pub backoff_max_ms: u64,
+    pub max_restarts: u32,
+    pub window_s: u64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            policy: RestartPolicy::OnFailure,
+            overrides: Default::default(),
+            backoff_initial_ms: 20,
+            backoff_max_ms: 2000,
+            max_restarts: 10,
+            window_s: 60,
+        }
+    }
+}
+
+impl SupervisorConfig {
+    pub fn policy_for(&self, role: crate::Role) -> RestartPolicy {
+        self.overrides
+            .get(role.as_str())
+            .copied()
+            .unwrap_or(self.policy)
+    }
+
+    /// Delay before restart number `restarts_in_window` (1-based) of a process.
+    pub fn backoff_ms(&self, restarts_in_window: u32) -> u64 {
+        let doublings = restarts_in_window.saturating_sub(1).min(20);
+        (self.backoff_initial_ms << doublings).min(self.backoff_max_ms)
     }
 }
 
@@ -646,6 +711,42 @@ impl RobotConfig {
             wd.realtime_stale_periods >= 1,
             "watchdog.realtime_stale_periods",
             wd.realtime_stale_periods,
+            "must be at least 1",
+        )?;
+        check(
+            wd.liveness_check_ms >= 1,
+            "watchdog.liveness_check_ms",
+            wd.liveness_check_ms,
+            "must be at least 1",
+        )?;
+        check(
+            run.lockstep_resend_ms >= 1,
+            "run.lockstep_resend_ms",
+            run.lockstep_resend_ms,
+            "must be at least 1",
+        )?;
+        let sup = &self.supervisor;
+        for name in sup.overrides.keys() {
+            let ok = name
+                .parse::<crate::Role>()
+                .is_ok_and(|r| r != crate::Role::Launcher);
+            check(
+                ok,
+                &format!("supervisor.overrides.{name}"),
+                format!("{name:?}"),
+                "not a process of the set (bridge, sensor, learner, actuator, watchdog)",
+            )?;
+        }
+        check(
+            sup.backoff_max_ms >= sup.backoff_initial_ms,
+            "supervisor.backoff_max_ms",
+            sup.backoff_max_ms,
+            "must be at least supervisor.backoff_initial_ms",
+        )?;
+        check(
+            sup.window_s >= 1,
+            "supervisor.window_s",
+            sup.window_s,
             "must be at least 1",
         )?;
         if let Some(prefix) = &self.ipc.prefix {

@@ -48,8 +48,8 @@ pub struct StreamSettings {
 pub fn stream_settings(stream: Stream) -> StreamSettings {
     let (max_publishers, buffer_size, history_size) = match stream {
         Stream::Frame | Stream::Sample | Stream::Motor | Stream::Episode => (4, 8, 0),
-        Stream::Action | Stream::LearnerState => (8, 8, 1),
-        Stream::Safety => (4, 8, 1),
+        Stream::Action | Stream::LearnerState => (8, 8, 0),
+        Stream::Safety | Stream::Status => (4, 8, 1),
         Stream::Summary => (4, 256, 0),
         Stream::Control => (4, 16, 1),
         Stream::Lifecycle => (32, 64, 0),
@@ -297,5 +297,101 @@ fn remove_matching(dir: &StdPath, prefix: &str, removed: &mut Vec<std::path::Pat
         if std::fs::remove_file(&path).is_ok() {
             removed.push(path);
         }
+    }
+}
+
+/// One iceoryx2 node of a robot, as `Node::list` sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RobotNode {
+    pub name: String,
+    /// The set's role, when the node is one of the set's processes.
+    pub role: Option<Role>,
+    pub pid: u32,
+    pub alive: bool,
+}
+
+/// Every node of `robot` under `prefix`, alive or dead.
+pub fn robot_nodes(robot: &str, prefix: &str) -> Result<Vec<RobotNode>, IpcError> {
+    use iceoryx2::node::NodeView;
+    let config = iceoryx_config(prefix)?;
+    let wanted = format!("phototaxis/{robot}/");
+    let mut nodes = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        let (view_details, alive) = match &state {
+            NodeState::Alive(view) => (view.details().clone(), true),
+            NodeState::Dead(view) => (view.details().clone(), false),
+            _ => (None, false),
+        };
+        if let Some(details) = view_details {
+            let name = details.name().as_str().to_string();
+            if let Some(role) = name.strip_prefix(&wanted) {
+                nodes.push(RobotNode {
+                    role: role.parse().ok(),
+                    name,
+                    pid: details.process_id().value() as u32,
+                    alive,
+                });
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_error("cannot list iceoryx2 nodes", e))?;
+    Ok(nodes)
+}
+
+/// Reads a stream without being woken by it: the launcher keeps the newest sample of each
+/// process's output stream this way (for status ages and resume files) at no cost to the
+/// hot path, since no listener is notified for it.
+#[derive(Debug)]
+pub struct Tap<T: Message> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    latest: Option<T>,
+}
+
+impl<T: Message> Tap<T> {
+    /// Takes in what arrived since the last poll; returns the newest sample seen so far.
+    pub fn poll(&mut self) -> Option<&T> {
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            self.latest = Some(*sample);
+        }
+        self.latest.as_ref()
+    }
+
+    pub fn latest(&self) -> Option<&T> {
+        self.latest.as_ref()
+    }
+}
+
+impl RobotIpc {
+    /// A [`Tap`] on the stream of `T`.
+    pub fn tap<T: Message>(&self) -> Result<Tap<T>, IpcError> {
+        let settings = stream_settings(T::STREAM);
+        let subscriber = self
+            .pubsub::<T>()?
+            .subscriber_builder()
+            .buffer_size(settings.buffer_size)
+            .create()
+            .map_err(|e| ipc_error(format!("{} tap", T::STREAM.as_str()), e))?;
+        Ok(Tap {
+            subscriber,
+            latest: None,
+        })
+    }
+
+    /// A node for a command-line tool looking at `robot` (not counted as part of the set).
+    pub fn open_tool(robot: &str, prefix: &str, tool: &str) -> Result<Self, IpcError> {
+        let config = iceoryx_config(prefix)?;
+        let node_name = format!("phototaxis-tool/{robot}/{tool}-{}", std::process::id());
+        let name = NodeName::new(&node_name)
+            .map_err(|e| ipc_error(format!("invalid node name {node_name:?}"), e))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_error(format!("cannot create node {node_name:?}"), e))?;
+        Ok(Self {
+            robot: robot.to_owned(),
+            node,
+        })
     }
 }

@@ -16,8 +16,10 @@ pub mod clock;
 pub mod config;
 pub mod exit;
 pub mod ipc;
+pub mod motor_log;
 pub mod names;
 pub mod payloads;
 pub mod process;
+pub mod resume;
 
 pub use names::{Role, Stream};

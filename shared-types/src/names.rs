@@ -128,6 +128,8 @@ pub enum Stream {
     Control,
     /// every process → launcher: ready / stopping reports.
     Lifecycle,
+    /// launcher → anyone: the set's process table.
+    Status,
 }
 
 impl Stream {
@@ -143,6 +145,7 @@ impl Stream {
             Stream::LearnerState => "learner-state",
             Stream::Control => "control",
             Stream::Lifecycle => "lifecycle",
+            Stream::Status => "status",
         }
     }
 }

@@ -16,6 +16,19 @@ pub struct ServiceArgs {
     /// The robot's resolved config file (the launcher writes it to the run folder).
     #[arg(long, value_name = "FILE")]
     pub config: PathBuf,
+    /// State to continue from after a respawn (written by the launcher).
+    #[arg(long, value_name = "FILE")]
+    pub resume: Option<PathBuf>,
+}
+
+impl ServiceArgs {
+    /// The run folder: where the resolved config lives, and the motor log and resume files.
+    pub fn run_dir(&self) -> PathBuf {
+        self.config
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."))
+    }
 }
 
 /// Logs go to stderr through tracing (iceoryx2's own logs included); `PHOTOTAXIS_LOG` takes
@@ -68,6 +81,19 @@ impl ServiceProcess {
             ipc,
             lifecycle,
             generation: 0,
+        }
+    }
+
+    /// The state to resume from, if the launcher passed one; exits with
+    /// [`exit::BAD_CONFIG`] when the file is unreadable.
+    pub fn resume_state<T: serde::de::DeserializeOwned>(&self, args: &ServiceArgs) -> Option<T> {
+        let path = args.resume.as_ref()?;
+        match crate::resume::read(path) {
+            Ok(state) => {
+                tracing::info!(role = %self.role, path = %path.display(), "resuming");
+                Some(state)
+            }
+            Err(e) => fail(self.role, exit::BAD_CONFIG, e),
         }
     }
 

@@ -2,8 +2,11 @@
 //! motor commands, under the same service names as a hardware bridge.
 //!
 //! Lockstep: frame n+1 is produced once the motor command and the watchdog's verdict for
-//! frame n are both here. Real time: one frame per period; a command that is missing, for
-//! another frame or past its deadline is not driven (the bridge's own dead-man).
+//! frame n are both here; frame n is published again when it goes unanswered for
+//! `run.lockstep_resend_ms` (a sample lost while a process was respawned). Real time: one
+//! frame per period. In both, a command past its own deadline, for another frame, or under a
+//! safe stop is never driven (the bridge's dead-man), and every drive and stop goes to the
+//! motor log. A respawned bridge resumes from the last frame its predecessor published.
 //! Per step nothing is allocated.
 
 use std::time::Duration;
@@ -11,14 +14,15 @@ use std::time::Duration;
 use clap::Parser;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{Clock, SeedStream};
+use phototaxis_types::motor_log::{MotorEvent, MotorLog};
 use phototaxis_types::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
 use phototaxis_types::payloads::{
-    ControlCommand, ControlKind, EpisodeEvent, MotorCommand, RawFrame, SafetyState,
+    ControlCommand, ControlKind, EpisodeEvent, MotorCommand, RawFrame, SafetyState, Verdict,
 };
 use phototaxis_types::process::{
-    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+    exit_after, fail, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
 };
-use phototaxis_types::Role;
+use phototaxis_types::{exit, Role};
 use sim_bridge::SimStepper;
 
 #[derive(Debug, Parser)]
@@ -46,25 +50,54 @@ fn main() {
     let control = process.ipc(process.ipc.inbox::<ControlCommand>());
     let config = &process.config;
     let clock = config.run.clock;
-    let mut stepper = SimStepper::new(config.world.clone(), config.run.seed_for(SeedStream::World));
+    let mut log = MotorLog::open(&cli.service.run_dir()).unwrap_or_else(|e| {
+        fail(
+            Role::Bridge,
+            exit::RUNTIME_FAILURE,
+            format!("cannot open the motor log: {e}"),
+        )
+    });
+    let resumed = process.resume_state::<RawFrame>(&cli.service);
+    // A respawned bridge draws other noise than the one it replaces.
+    let seed =
+        config.run.seed_for(SeedStream::World) ^ resumed.map_or(0, |f| f.seq.rotate_left(17));
+    let mut stepper = SimStepper::new(config.world.clone(), seed);
     let mut phase = Phase::WaitingForStart;
+    let mut current: Option<RawFrame> = None;
+    let mut last_sent_ns = 0;
     let mut motor: Option<MotorCommand> = None;
     let mut verdict: Option<EpisodeEvent> = None;
     let mut safe_stop = false;
     let mut idle_periods: u64 = 0;
+    let mut resends: u64 = 0;
     process.report_ready();
+    if let Some(last) = resumed {
+        phase = Phase::Running;
+        let frame = stepper.resume(&last);
+        current = Some(RawFrame {
+            stamp_ns: monotonic_ns(),
+            ..frame
+        });
+        log.record(MotorEvent::Start, monotonic_ns(), frame.seq, None);
+        tracing::warn!(seq = frame.seq, episode = frame.episode, pose = ?frame.pose, "resumed");
+    }
+    if let Some(frame) = current {
+        process.ipc(frames.send(frame));
+        last_sent_ns = frame.stamp_ns;
+    }
 
-    let tick = match clock {
-        Clock::Realtime => Some(Duration::from_millis(config.run.period_ms)),
-        Clock::Lockstep => None,
-    };
+    let tick = Duration::from_millis(match clock {
+        Clock::Realtime => config.run.period_ms,
+        Clock::Lockstep => config.run.lockstep_resend_ms,
+    });
+    let resend_ns = config.run.lockstep_resend_ms * 1_000_000;
     let listeners = [
         motors.listener(),
         verdicts.listener(),
         safety.listener(),
         control.listener(),
     ];
-    let end = wait_loop(&listeners, tick, |ticked| {
+    let end = wait_loop(&listeners, Some(tick), |ticked| {
         let mut start = false;
         let mut stop = false;
         let drained = control.drain(|c| match ControlKind::from_u32(c.kind) {
@@ -72,20 +105,20 @@ fn main() {
             Some(ControlKind::Stop) => stop = true,
             None => tracing::warn!(kind = c.kind, "unknown control command ignored"),
         });
+        let was_safe_stop = safe_stop;
+        let current_seq = current.map(|f| f.seq);
         let drained = drained
             .and_then(|_| safety.drain(|s| safe_stop = s.stopped != 0))
             .and_then(|_| {
-                let current = stepper.seq();
                 motors.drain(|m| {
-                    if m.seq == current {
+                    if Some(m.seq) == current_seq {
                         motor = Some(*m);
                     }
                 })
             })
             .and_then(|_| {
-                let current = stepper.seq();
                 verdicts.drain(|v| {
-                    if v.seq == current {
+                    if Some(v.seq) == current_seq {
                         verdict = Some(*v);
                     }
                 })
@@ -93,15 +126,21 @@ fn main() {
         if let Err(e) = drained {
             return Next::End(LoopEnd::Failed(e.to_string()));
         }
+        let now = monotonic_ns();
+        if safe_stop && !was_safe_stop && phase == Phase::Running {
+            let seq = current_seq.unwrap_or(0);
+            log.record(MotorEvent::Stop, now, seq, motor.as_ref());
+            tracing::warn!(seq, "safe stop: motors stopped");
+        }
         if stop && phase != Phase::Stopped {
             phase = Phase::Stopped;
             tracing::info!(seq = stepper.seq(), "stop requested: motors stopped");
             return Next::End(LoopEnd::Finished);
         }
-        let now = monotonic_ns();
-        let frame = match phase {
+        let next = match phase {
             Phase::WaitingForStart if start => {
                 phase = Phase::Running;
+                log.record(MotorEvent::Start, now, 0, None);
                 Some(stepper.first_frame(now))
             }
             Phase::Running => {
@@ -110,17 +149,48 @@ fn main() {
                     Clock::Realtime => ticked,
                 };
                 if !ready {
+                    // Lockstep: an unanswered frame goes out again, after a while or at once
+                    // when the launcher says a process was respawned (a repeated start).
+                    let overdue = now - last_sent_ns > resend_ns;
+                    match current {
+                        Some(frame) if clock == Clock::Lockstep && (overdue || start) => {
+                            resends += 1;
+                            if let Err(e) = frames.send(RawFrame {
+                                stamp_ns: now,
+                                ..frame
+                            }) {
+                                return Next::End(LoopEnd::Failed(e.to_string()));
+                            }
+                            last_sent_ns = now;
+                        }
+                        _ => {}
+                    }
                     None
                 } else if verdict.is_some_and(|v| v.flags & EPISODE_RUN_COMPLETE != 0) {
                     phase = Phase::Stopped;
+                    log.record(MotorEvent::Stop, now, stepper.seq(), None);
                     tracing::info!(seq = stepper.seq(), "run complete: motors stopped");
                     None
                 } else {
-                    let drivable = motor.filter(|m| {
-                        !safe_stop && (clock == Clock::Lockstep || now <= m.deadline_ns)
-                    });
+                    let drivable = motor.filter(|m| !safe_stop && now <= m.deadline_ns);
                     let frame = match verdict {
-                        Some(v) => stepper.next_frame(&v, drivable.as_ref(), now),
+                        Some(v) => {
+                            let places =
+                                Verdict::from_u32(v.verdict).is_some_and(Verdict::places_robot);
+                            match drivable {
+                                Some(m) if !places && !m.is_stop() => {
+                                    log.record(MotorEvent::Drive, now, m.seq, Some(&m));
+                                }
+                                Some(m) if !places && m.is_stop() => {
+                                    log.record(MotorEvent::Stop, now, m.seq, Some(&m));
+                                }
+                                _ => {}
+                            }
+                            if drivable.is_none() && !places {
+                                idle_periods += 1;
+                            }
+                            stepper.next_frame(&v, drivable.as_ref(), now)
+                        }
                         None => {
                             idle_periods += 1;
                             stepper.idle_frame(now)
@@ -133,15 +203,21 @@ fn main() {
             }
             _ => None,
         };
-        match frame.map(|f| frames.send(f)) {
-            Some(Err(e)) => Next::End(LoopEnd::Failed(e.to_string())),
-            _ => Next::Wait,
+        if let Some(frame) = next {
+            current = Some(frame);
+            last_sent_ns = now;
+            if let Err(e) = frames.send(frame) {
+                return Next::End(LoopEnd::Failed(e.to_string()));
+            }
         }
+        Next::Wait
     });
     // Whatever ended the loop, the motors are stopped before the process goes.
+    log.record(MotorEvent::Stop, monotonic_ns(), stepper.seq(), None);
     tracing::info!(
         seq = stepper.seq(),
         idle_periods,
+        resends,
         "bridge ending: motors stopped"
     );
     process.report_stopping();

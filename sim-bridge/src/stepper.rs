@@ -36,6 +36,19 @@ impl SimStepper {
         self.seq
     }
 
+    /// Continues from the last frame a previous bridge published: the robot stands where
+    /// that frame says, at that step and episode. Returns the frame to publish again.
+    pub fn resume(&mut self, last: &RawFrame) -> RawFrame {
+        let [x, y, heading_deg] = last.pose;
+        if x.is_finite() && y.is_finite() && heading_deg.is_finite() {
+            self.world
+                .set_pose(crate::world::Pose { x, y, heading_deg });
+        }
+        self.seq = last.seq;
+        self.episode = last.episode;
+        *last
+    }
+
     /// Frame 0: the robot placed at the start of episode 1.
     pub fn first_frame(&mut self, now_ns: u64) -> RawFrame {
         self.seq = 0;

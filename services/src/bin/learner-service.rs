@@ -33,6 +33,9 @@ fn main() {
     let states = process.ipc(process.ipc.outbox::<LearnerState>());
     let config = &process.config;
     let mut learner = Learner::new(&config.learner, config.run.seed_for(SeedStream::Learner));
+    if let Some(state) = process.resume_state::<LearnerState>(&cli.service) {
+        learner.restore(&state);
+    }
     let state_every = config.learner.state_every_steps;
     let mut answered: u64 = 0;
     process.report_ready();
@@ -49,25 +52,29 @@ fn main() {
             if result.is_err() {
                 return;
             }
-            let decision = learner.on_sample(sample);
+            let Some(decision) = learner.on_sample(sample) else {
+                return;
+            };
             let now = monotonic_ns();
-            result = actions.send(Action {
-                seq: sample.seq,
-                stamp_ns: now,
-                sample_stamp_ns: sample.stamp_ns,
-                generation,
-                action: decision.action,
-                flags: if decision.explored {
-                    ACTION_EXPLORED
-                } else {
-                    0
-                },
-            });
             answered += 1;
-            // Every N answers and whenever the robot was just placed (episode start or reset).
-            if result.is_ok() && (answered.is_multiple_of(state_every) || !sample.follows_action())
-            {
+            // The state goes out before the action it contains, so a learner killed between
+            // the two is resumed with the decision it was about to send.
+            if answered.is_multiple_of(state_every) || !sample.follows_action() {
                 result = states.send(learner.state(generation, now));
+            }
+            if result.is_ok() {
+                result = actions.send(Action {
+                    seq: sample.seq,
+                    stamp_ns: now,
+                    sample_stamp_ns: sample.stamp_ns,
+                    generation,
+                    action: decision.action,
+                    flags: if decision.explored {
+                        ACTION_EXPLORED
+                    } else {
+                        0
+                    },
+                });
             }
         });
         match (drained, result, stop) {

@@ -1,12 +1,19 @@
-//! phototaxis: the launcher and supervisor of robot service sets.
+//! phototaxis: the launcher and supervisor of robot service sets, and the tools to look at
+//! and break a running set from another terminal.
 
 use std::path::PathBuf;
+use std::time::{Duration, Instant};
 
 use clap::{Args, Parser, Subcommand};
-use phototaxis_services::launcher;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use phototaxis_services::chaos::{self, Chaos};
+use phototaxis_services::launcher::{self, alive_nodes};
 use phototaxis_types::config::{Clock, ConfigError, RobotConfig};
-use phototaxis_types::exit;
+use phototaxis_types::ipc::{robot_nodes, RobotIpc};
+use phototaxis_types::payloads::{ProcessState, SetStatus};
 use phototaxis_types::process::init_logging;
+use phototaxis_types::{exit, names, Role};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -21,8 +28,30 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Start one robot's service set (bridge + four services) and run its episodes.
+    /// Start one robot's service set (bridge + four services), supervise it and run its episodes.
     Run(RunArgs),
+    /// Show the processes of a running set: pid, state, restarts, age of the last sample.
+    Status(RobotArgs),
+    /// SIGKILL one process of a running set (the launcher then restarts it).
+    Kill {
+        #[command(flatten)]
+        robot: RobotArgs,
+        /// bridge, sensor, learner, actuator or watchdog.
+        service: Role,
+    },
+    /// Run a set (as `run` does) while killing random processes at random times, then check
+    /// the invariants; exits non-zero if one broke. Restart limits are raised to fit the
+    /// kills, backoff is capped at 50 ms, and without --episodes it runs 6 episodes per kill.
+    Chaos {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Number of processes to kill.
+        #[arg(long, default_value_t = 10)]
+        kills: u32,
+        /// Longest pause after a recovery before the next kill.
+        #[arg(long, value_name = "MS", default_value_t = 20)]
+        max_gap_ms: u64,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -42,12 +71,25 @@ struct RunArgs {
     /// Control period in real-time mode.
     #[arg(long, value_name = "MS")]
     period_ms: Option<u64>,
-    /// Folder for episodes.csv and the resolved config (default: phototaxis-runs/<robot>).
+    /// Folder for episodes.csv, the motor log and the resolved config
+    /// (default: phototaxis-runs/<robot>).
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
     /// Print no per-episode progress.
     #[arg(long)]
     quiet: bool,
+}
+
+#[derive(Debug, Args)]
+struct RobotArgs {
+    #[arg(long, default_value = "robot1")]
+    robot: String,
+    /// The robot's config file, if it sets its own `ipc.prefix`.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -91,52 +133,249 @@ fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
     Ok(config)
 }
 
-fn run(args: RunArgs) -> i32 {
-    let config = match resolve(&args) {
+/// Chaos mode caps the restart backoff at this, so kills follow each other quickly.
+const CHAOS_BACKOFF_MAX_MS: u64 = 50;
+/// Without `--episodes`, chaos runs this many episodes per planned kill, so the kills fit in
+/// the run (each recovery lets some steps through).
+const CHAOS_EPISODES_PER_KILL: u32 = 6;
+
+fn error(message: impl std::fmt::Display) -> i32 {
+    eprintln!("phototaxis: error: {message}");
+    exit::RUNTIME_FAILURE
+}
+
+fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
+    let mut config = match resolve(&args) {
         Ok(c) => c,
         Err(e) => {
             eprintln!("phototaxis: error: {e}");
             return exit::BAD_CONFIG;
         }
     };
+    let chaos = chaos.map(|(kills, max_gap_ms)| {
+        // Every kill is a restart: the limits must let the planned kills through, and the
+        // backoff meant for crash loops would only stretch the run.
+        let supervisor = &mut config.supervisor;
+        supervisor.max_restarts = supervisor.max_restarts.max(kills + 1);
+        supervisor.backoff_max_ms = supervisor.backoff_max_ms.min(CHAOS_BACKOFF_MAX_MS);
+        supervisor.backoff_initial_ms = supervisor.backoff_initial_ms.min(CHAOS_BACKOFF_MAX_MS);
+        if args.episodes.is_none() {
+            config.run.episodes = config.run.episodes.max(CHAOS_EPISODES_PER_KILL * kills);
+        }
+        Chaos::new(kills, config.run.seed ^ 0xC4A0_5EED, (0, max_gap_ms))
+    });
     let out = args
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(&config.robot));
+    let realtime = config.run.clock == Clock::Realtime;
     println!(
         "robot {}: {} episodes, seed {}, {} clock{}",
         config.robot,
         config.run.episodes,
         config.run.seed,
         config.run.clock,
-        if config.run.clock == Clock::Realtime {
+        if realtime {
             format!(", {} ms period", config.run.period_ms)
         } else {
             String::new()
         }
     );
-    match launcher::run(config, &out, args.quiet) {
-        Ok(report) => {
-            let steps: u64 = report.summaries.iter().map(|s| s.steps as u64).sum();
-            let seconds = report.elapsed.as_secs_f64();
-            if report.interrupted {
-                println!(
-                    "interrupted after {} episodes; set stopped",
-                    report.summaries.len()
-                );
-            }
+    let (episodes, prefix) = (config.run.episodes, config.prefix());
+    let report = match launcher::run(config, &out, args.quiet, chaos) {
+        Ok(report) => report,
+        Err(e) => return error(format!("{e:#}")),
+    };
+    let steps: u64 = report.summaries.iter().map(|s| s.steps as u64).sum();
+    let seconds = report.elapsed.as_secs_f64();
+    if report.interrupted {
+        println!(
+            "interrupted after {} episodes; set stopped",
+            report.summaries.len()
+        );
+    }
+    let restarts: u32 = report.restarts.values().sum();
+    println!(
+        "{} episodes, {steps} steps in {seconds:.2} s ({:.0} steps/s), {restarts} restarts; results in {}",
+        report.summaries.len(),
+        steps as f64 / seconds.max(1e-9),
+        report.run_dir.display()
+    );
+    let Some(chaos) = &report.chaos else {
+        return report.exit_code();
+    };
+    let (lines, invariants) = chaos::evaluate(chaos, &report, episodes, &prefix);
+    println!("chaos: {} kills", chaos.kills.len());
+    for line in lines {
+        println!("  {line}");
+    }
+    let mut broken = 0;
+    for inv in &invariants {
+        println!(
+            "  [{}] {}: {}",
+            if inv.held { "ok" } else { "BROKEN" },
+            inv.name,
+            inv.figures
+        );
+        broken += (!inv.held) as i32;
+    }
+    if broken > 0 {
+        println!("chaos: {broken} invariants broken");
+        exit::CHECK_FAILED
+    } else {
+        println!("chaos: every invariant held");
+        exit::OK
+    }
+}
+
+fn prefix_of(args: &RobotArgs) -> Result<String, String> {
+    names::validate_robot_name(&args.robot)?;
+    match &args.config {
+        Some(path) => RobotConfig::load(path)
+            .map(|c| c.prefix())
+            .map_err(|e| e.to_string()),
+        None => Ok(names::default_prefix(&args.robot)),
+    }
+}
+
+/// The newest status the robot's launcher published.
+fn fetch_status(args: &RobotArgs) -> Result<SetStatus, String> {
+    let prefix = prefix_of(args)?;
+    let alive = alive_nodes(&args.robot, &prefix).map_err(|e| e.to_string())?;
+    if !alive.iter().any(|(name, _)| name.ends_with("/launcher")) {
+        return Err(format!(
+            "robot {:?} is not running (no launcher found over iceoryx2)",
+            args.robot
+        ));
+    }
+    let ipc = RobotIpc::open_tool(&args.robot, &prefix, "status").map_err(|e| e.to_string())?;
+    let mut tap = ipc.tap::<SetStatus>().map_err(|e| e.to_string())?;
+    let deadline = Instant::now() + Duration::from_secs(3);
+    loop {
+        if let Some(status) = tap.poll() {
+            return Ok(*status);
+        }
+        if Instant::now() > deadline {
+            return Err(format!(
+                "the launcher of {:?} published no status within 3 s",
+                args.robot
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn state_name(code: u32) -> &'static str {
+    ProcessState::from_u32(code).map_or("unknown", ProcessState::as_str)
+}
+
+fn status(args: RobotArgs) -> i32 {
+    let status = match fetch_status(&args) {
+        Ok(s) => s,
+        Err(e) => return error(e),
+    };
+    let rows = Role::SERVICE_SET.iter().zip(status.processes.iter());
+    if args.json {
+        let processes: Vec<serde_json::Value> = rows
+            .map(|(role, p)| {
+                serde_json::json!({
+                    "name": role.as_str(),
+                    "pid": (p.pid != 0).then_some(p.pid),
+                    "state": state_name(p.state),
+                    "restarts": p.restarts,
+                    "last_exit": (p.last_exit != 0).then_some(p.last_exit),
+                    "last_sample_age_ms": p.last_sample_age_ms.is_finite().then_some(p.last_sample_age_ms),
+                })
+            })
+            .collect();
+        let doc = serde_json::json!({
+            "robot": args.robot,
+            "launcher_pid": status.launcher_pid,
+            "episodes_done": status.episodes_done,
+            "episodes": status.episodes,
+            "processes": processes,
+        });
+        println!("{doc}");
+        return exit::OK;
+    }
+    println!(
+        "robot {}: launcher pid {}, {}/{} episodes",
+        args.robot, status.launcher_pid, status.episodes_done, status.episodes
+    );
+    println!(
+        "{:<10}{:>8}  {:<11}{:>9}  {:>10}  {:>12}",
+        "process", "pid", "state", "restarts", "last exit", "last sample"
+    );
+    for (role, p) in rows {
+        let pid = if p.pid == 0 {
+            "-".to_string()
+        } else {
+            p.pid.to_string()
+        };
+        let last_exit = match p.last_exit {
+            0 => "-".to_string(),
+            code if code < 0 => format!("signal {}", -code),
+            code => format!("status {code}"),
+        };
+        let age = if p.last_sample_age_ms.is_finite() {
+            format!("{:.1} ms ago", p.last_sample_age_ms)
+        } else {
+            "none".to_string()
+        };
+        println!(
+            "{:<10}{pid:>8}  {:<11}{:>9}  {last_exit:>10}  {age:>12}",
+            role.as_str(),
+            state_name(p.state),
+            p.restarts
+        );
+    }
+    exit::OK
+}
+
+fn kill_service(args: RobotArgs, role: Role) -> i32 {
+    if role == Role::Launcher {
+        return error("the launcher is not a process of the set; kill it by its pid");
+    }
+    let status = match fetch_status(&args) {
+        Ok(s) => s,
+        Err(e) => return error(e),
+    };
+    let index = Role::SERVICE_SET
+        .iter()
+        .position(|r| *r == role)
+        .expect("a role of the set");
+    let process = status.processes[index];
+    if process.pid == 0 {
+        return error(format!(
+            "{role} of {:?} is not running ({})",
+            args.robot,
+            state_name(process.state)
+        ));
+    }
+    // The status may be a few ms old: only kill the pid iceoryx2 shows as that role's node.
+    let prefix = prefix_of(&args).unwrap_or_default();
+    let confirmed = robot_nodes(&args.robot, &prefix)
+        .map(|nodes| {
+            nodes
+                .iter()
+                .any(|n| n.alive && n.role == Some(role) && n.pid == process.pid)
+        })
+        .unwrap_or(false);
+    if !confirmed {
+        return error(format!(
+            "{role} of {:?} is changing (pid {} is not its node); try again",
+            args.robot, process.pid
+        ));
+    }
+    match kill(Pid::from_raw(process.pid as i32), Signal::SIGKILL) {
+        Ok(()) => {
             println!(
-                "{} episodes, {steps} steps in {seconds:.2} s ({:.0} steps/s); episodes in {}",
-                report.summaries.len(),
-                steps as f64 / seconds.max(1e-9),
-                report.episodes_csv.display()
+                "killed {role} (pid {}) of robot {}",
+                process.pid, args.robot
             );
-            report.exit_code()
+            exit::OK
         }
-        Err(e) => {
-            eprintln!("phototaxis: error: {e:#}");
-            exit::RUNTIME_FAILURE
-        }
+        Err(e) => error(format!("cannot kill {role} (pid {}): {e}", process.pid)),
     }
 }
 
@@ -144,7 +383,14 @@ fn main() {
     init_logging("warn");
     let cli = Cli::parse();
     let code = match cli.command {
-        Command::Run(args) => run(args),
+        Command::Run(args) => run(args, None),
+        Command::Status(args) => status(args),
+        Command::Kill { robot, service } => kill_service(robot, service),
+        Command::Chaos {
+            run: args,
+            kills,
+            max_gap_ms,
+        } => run(args, Some((kills, max_gap_ms))),
     };
     std::process::exit(code);
 }

@@ -1,12 +1,14 @@
 //! watchdog-service: episode control (goal, reset, cap) on every sample, and the safe stop
-//! when the sample stream goes stale. Blocks on wake-ups and a staleness timer; allocates
-//! nothing per sample.
+//! when a process of the set is dead or missing (iceoryx2 node states) or the sample stream
+//! goes stale. The stop is lifted only when every process is alive again and a fresh sample
+//! arrived after the stop. Blocks on wake-ups and a check timer; allocates nothing per sample.
 
 use std::time::Duration;
 
 use clap::Parser;
 use phototaxis_services::watchdog::EpisodeJudge;
 use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::ipc::robot_nodes;
 use phototaxis_types::payloads::{
     ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState,
     SensorSample,
@@ -26,22 +28,45 @@ struct Cli {
 struct Safety {
     seq: u64,
     stopped: bool,
+    stopped_since_ns: u64,
     safe_stops: u64,
 }
 
 impl Safety {
-    fn state(&mut self, stopped: bool, reason: SafetyReason, last_sample_seq: u64) -> SafetyState {
+    fn state(&mut self, stop: Option<(SafetyReason, u32)>, last_sample_seq: u64) -> SafetyState {
         self.seq += 1;
-        self.stopped = stopped;
+        let now = monotonic_ns();
+        if stop.is_some() && !self.stopped {
+            self.stopped_since_ns = now;
+        }
+        self.stopped = stop.is_some();
+        let (reason, detail) = stop.unwrap_or((SafetyReason::Clear, 0));
         SafetyState {
             seq: self.seq,
-            stamp_ns: monotonic_ns(),
+            stamp_ns: now,
             last_sample_seq,
             safe_stops: self.safe_stops,
-            stopped: stopped as u32,
+            stopped: self.stopped as u32,
             reason: reason as u32,
+            detail,
+            reserved: 0,
         }
     }
+}
+
+/// The first process of the set (other than the watchdog) that is not alive.
+fn first_dead(robot: &str, prefix: &str) -> Option<Role> {
+    let nodes = match robot_nodes(robot, prefix) {
+        Ok(nodes) => nodes,
+        Err(e) => {
+            tracing::warn!("cannot check liveness: {e}");
+            return None;
+        }
+    };
+    Role::SERVICE_SET
+        .into_iter()
+        .filter(|role| *role != Role::Watchdog)
+        .find(|role| !nodes.iter().any(|n| n.role == Some(*role) && n.alive))
 }
 
 fn main() {
@@ -53,27 +78,37 @@ fn main() {
     let summaries = process.ipc(process.ipc.outbox::<EpisodeSummary>());
     let safety_out = process.ipc(process.ipc.outbox::<SafetyState>());
     let config = &process.config;
+    let (robot, prefix) = (config.robot.clone(), config.prefix());
     let mut judge = EpisodeJudge::new(
         config.watchdog.goal_reading,
         config.run.max_steps_per_episode,
         config.run.episodes,
     );
+    let resumed = process.resume_state::<EpisodeEvent>(&cli.service);
+    if let Some(last) = &resumed {
+        judge.restore(last);
+    }
     let stale_ms = config.sample_stale_ms();
     let stale_ns = stale_ms * 1_000_000;
     let mut safety = Safety {
         seq: 0,
         stopped: false,
+        stopped_since_ns: 0,
         safe_stops: 0,
     };
-    process.ipc(safety_out.send(safety.state(false, SafetyReason::Clear, 0)));
+    // A resumed watchdog starts stopped: it lifts the stop once it has seen the set whole
+    // and a fresh sample.
+    let initial = resumed.map(|_| (SafetyReason::ServiceDead, Role::Watchdog as u32));
+    process.ipc(safety_out.send(safety.state(initial, 0)));
     let mut last_sample: Option<(u64, u64)> = None; // (seq, arrival)
+    let mut dead: Option<Role> = None;
     process.report_ready();
 
-    let check_every = Duration::from_millis((stale_ms / 4).max(1));
+    let check_ms = config.watchdog.liveness_check_ms.min((stale_ms / 4).max(1));
     let end = wait_loop(
         &[samples.listener(), control.listener()],
-        Some(check_every),
-        |_| {
+        Some(Duration::from_millis(check_ms)),
+        |ticked| {
             let mut stop = false;
             if let Err(e) =
                 control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
@@ -86,27 +121,37 @@ fn main() {
                     return;
                 }
                 let now = monotonic_ns();
+                let Some((event, summary)) = judge.judge(sample, now) else {
+                    return;
+                };
                 last_sample = Some((sample.seq, now));
-                if safety.stopped {
-                    tracing::warn!(seq = sample.seq, "samples flow again: safe stop lifted");
-                    result = safety_out.send(safety.state(false, SafetyReason::Clear, sample.seq));
-                }
-                let (event, summary) = judge.judge(sample, now);
-                if result.is_ok() {
-                    result = episodes.send(event);
-                }
+                result = episodes.send(event);
                 if let (Ok(()), Some(summary)) = (&result, summary) {
                     result = summaries.send(summary);
                 }
             });
+            let armed = last_sample.is_some() && !judge.is_complete();
+            if ticked && armed {
+                dead = first_dead(&robot, &prefix);
+            }
             let now = monotonic_ns();
-            if let (Ok(()), Some((seq, arrived))) = (&result, last_sample) {
-                if !safety.stopped && !judge.is_complete() && now.saturating_sub(arrived) > stale_ns
-                {
+            if let (Ok(()), Some((seq, arrived)), true) = (&result, last_sample, armed) {
+                let wanted = match dead {
+                    Some(role) => Some((SafetyReason::ServiceDead, role as u32)),
+                    None if now.saturating_sub(arrived) > stale_ns => {
+                        Some((SafetyReason::SampleStale, 0))
+                    }
+                    None => None,
+                };
+                if let (Some((reason, detail)), false) = (wanted, safety.stopped) {
                     safety.safe_stops += 1;
                     judge.count_safe_stop();
-                    tracing::warn!(seq, "no sample for {stale_ms} ms: safe stop");
-                    result = safety_out.send(safety.state(true, SafetyReason::SampleStale, seq));
+                    let what = Role::from_u32(detail).map_or(String::new(), |r| format!(" ({r})"));
+                    tracing::warn!(seq, ?reason, "safe stop{what}");
+                    result = safety_out.send(safety.state(wanted, seq));
+                } else if wanted.is_none() && safety.stopped && arrived > safety.stopped_since_ns {
+                    tracing::warn!(seq, "every process alive and samples fresh: stop lifted");
+                    result = safety_out.send(safety.state(None, seq));
                 }
             }
             match (drained, result, stop) {
@@ -117,7 +162,7 @@ fn main() {
         },
     );
     let seq = last_sample.map_or(0, |(seq, _)| seq);
-    let _ = safety_out.send(safety.state(true, SafetyReason::NotRunning, seq));
+    let _ = safety_out.send(safety.state(Some((SafetyReason::NotRunning, 0)), seq));
     process.report_stopping();
     exit_after(Role::Watchdog, end)
 }

@@ -3,7 +3,7 @@
 use iceoryx2::prelude::*;
 
 /// Three raw light readings and the contact state, as the robot (or the simulation) saw them.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("phototaxis::RawFrame::v1")]
 #[repr(C)]
 pub struct RawFrame {

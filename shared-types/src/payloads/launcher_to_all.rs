@@ -33,3 +33,67 @@ impl ControlKind {
         }
     }
 }
+
+/// The launcher's view of one process of the set.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("phototaxis::ProcessStatus::v1")]
+#[repr(C)]
+pub struct ProcessStatus {
+    /// Age of the newest sample the process published; NaN when none was seen.
+    pub last_sample_age_ms: f64,
+    /// 0 while no process runs.
+    pub pid: u32,
+    /// A [`ProcessState`] code.
+    pub state: u32,
+    pub restarts: u32,
+    /// Exit status of the last exit (negative: killed by that signal); 0 when none.
+    pub last_exit: i32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ProcessState {
+    Starting = 1,
+    Running = 2,
+    /// Exited; a respawn is scheduled.
+    Restarting = 3,
+    /// Exited and not restarted.
+    Stopped = 4,
+}
+
+impl ProcessState {
+    pub fn from_u32(value: u32) -> Option<Self> {
+        match value {
+            1 => Some(ProcessState::Starting),
+            2 => Some(ProcessState::Running),
+            3 => Some(ProcessState::Restarting),
+            4 => Some(ProcessState::Stopped),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ProcessState::Starting => "starting",
+            ProcessState::Running => "running",
+            ProcessState::Restarting => "restarting",
+            ProcessState::Stopped => "stopped",
+        }
+    }
+}
+
+/// The launcher's status of its set, published periodically (history 1) for `phototaxis
+/// status` and `phototaxis kill`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("phototaxis::SetStatus::v1")]
+#[repr(C)]
+pub struct SetStatus {
+    pub stamp_ns: u64,
+    pub launcher_pid: u32,
+    /// Episodes finished so far, of `episodes`.
+    pub episodes_done: u32,
+    pub episodes: u32,
+    pub reserved: u32,
+    /// In the order of [`crate::Role::SERVICE_SET`].
+    pub processes: [ProcessStatus; 5],
+}

@@ -3,7 +3,7 @@
 use iceoryx2::prelude::*;
 
 /// Weights and counters of one learner generation.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("phototaxis::LearnerState::v1")]
 #[repr(C)]
 pub struct LearnerState {

@@ -17,7 +17,7 @@ pub mod watchdog_to_all;
 
 pub use actuator_to_bridge::MotorCommand;
 pub use bridge_to_sensor::RawFrame;
-pub use launcher_to_all::{ControlCommand, ControlKind};
+pub use launcher_to_all::{ControlCommand, ControlKind, ProcessState, ProcessStatus, SetStatus};
 pub use learner_to_actuator::Action;
 pub use learner_to_all::LearnerState;
 pub use sensor_to_services::SensorSample;
@@ -54,6 +54,7 @@ bind_stream! {
     LearnerState => Stream::LearnerState,
     ControlCommand => Stream::Control,
     Lifecycle => Stream::Lifecycle,
+    SetStatus => Stream::Status,
 }
 
 #[cfg(test)]
@@ -63,68 +64,30 @@ mod layout_tests {
     use super::*;
     use core::mem::{align_of, size_of};
 
+    macro_rules! assert_layout {
+        ($($ty:ty => $size:expr),* $(,)?) => {
+            $(
+                assert_eq!(size_of::<$ty>(), $size, "size of {}", stringify!($ty));
+                assert_eq!(align_of::<$ty>(), 8, "alignment of {}", stringify!($ty));
+            )*
+        };
+    }
+
     #[test]
     fn payload_layouts_are_stable() {
-        let expected: [(&str, usize, usize, usize); 10] = [
-            (
-                "RawFrame",
-                size_of::<RawFrame>(),
-                align_of::<RawFrame>(),
-                72,
-            ),
-            (
-                "SensorSample",
-                size_of::<SensorSample>(),
-                align_of::<SensorSample>(),
-                80,
-            ),
-            ("Action", size_of::<Action>(), align_of::<Action>(), 40),
-            (
-                "MotorCommand",
-                size_of::<MotorCommand>(),
-                align_of::<MotorCommand>(),
-                56,
-            ),
-            (
-                "SafetyState",
-                size_of::<SafetyState>(),
-                align_of::<SafetyState>(),
-                40,
-            ),
-            (
-                "EpisodeEvent",
-                size_of::<EpisodeEvent>(),
-                align_of::<EpisodeEvent>(),
-                40,
-            ),
-            (
-                "EpisodeSummary",
-                size_of::<EpisodeSummary>(),
-                align_of::<EpisodeSummary>(),
-                56,
-            ),
-            (
-                "LearnerState",
-                size_of::<LearnerState>(),
-                align_of::<LearnerState>(),
-                200,
-            ),
-            (
-                "ControlCommand",
-                size_of::<ControlCommand>(),
-                align_of::<ControlCommand>(),
-                32,
-            ),
-            (
-                "Lifecycle",
-                size_of::<Lifecycle>(),
-                align_of::<Lifecycle>(),
-                32,
-            ),
-        ];
-        for (name, size, align, want) in expected {
-            assert_eq!(size, want, "size of {name}");
-            assert_eq!(align, 8, "alignment of {name}");
+        assert_layout! {
+            RawFrame => 72,
+            SensorSample => 80,
+            Action => 40,
+            MotorCommand => 56,
+            SafetyState => 48,
+            EpisodeEvent => 48,
+            EpisodeSummary => 64,
+            LearnerState => 200,
+            ControlCommand => 32,
+            Lifecycle => 32,
+            ProcessStatus => 24,
+            SetStatus => 144,
         }
     }
 
@@ -145,11 +108,17 @@ mod layout_tests {
                 LearnerState::type_name(),
                 ControlCommand::type_name(),
                 Lifecycle::type_name(),
+                ProcessStatus::type_name(),
+                SetStatus::type_name(),
             ]
         };
         for name in names {
             assert!(name.starts_with("phototaxis::"), "{name}");
-            assert!(name.ends_with("::v1"), "{name}");
+            let version = name.rsplit("::").next().unwrap_or("");
+            assert!(
+                version.starts_with('v') && version[1..].parse::<u32>().is_ok(),
+                "{name}"
+            );
         }
     }
 }

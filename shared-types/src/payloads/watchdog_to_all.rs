@@ -4,7 +4,7 @@ use iceoryx2::prelude::*;
 
 /// Whether the robot must stand still, and why.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::SafetyState::v1")]
+#[type_name("phototaxis::SafetyState::v2")]
 #[repr(C)]
 pub struct SafetyState {
     /// Counts safety publications.
@@ -18,6 +18,9 @@ pub struct SafetyState {
     pub stopped: u32,
     /// A [`SafetyReason`] code.
     pub reason: u32,
+    /// For [`SafetyReason::ServiceDead`]: the [`crate::Role`] code of the first dead process.
+    pub detail: u32,
+    pub reserved: u32,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -28,6 +31,8 @@ pub enum SafetyReason {
     SampleStale = 1,
     /// The run has not started or is over.
     NotRunning = 2,
+    /// A process of the set is dead or missing (iceoryx2 node state).
+    ServiceDead = 3,
 }
 
 impl SafetyReason {
@@ -35,6 +40,7 @@ impl SafetyReason {
         match value {
             1 => SafetyReason::SampleStale,
             2 => SafetyReason::NotRunning,
+            3 => SafetyReason::ServiceDead,
             _ => SafetyReason::Clear,
         }
     }
@@ -77,8 +83,8 @@ impl Verdict {
 }
 
 /// The watchdog's answer to every sample: what the bridge does before the next frame.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::EpisodeEvent::v1")]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
+#[type_name("phototaxis::EpisodeEvent::v2")]
 #[repr(C)]
 pub struct EpisodeEvent {
     /// The sequence number of the sample judged.
@@ -96,6 +102,11 @@ pub struct EpisodeEvent {
     pub resets: u32,
     /// `EPISODE_*` bits.
     pub flags: u32,
+    /// Frames of the episode so far on which nothing was driven (safe stop, missing or
+    /// expired command).
+    pub idle_steps: u32,
+    /// Safe stops of the episode so far.
+    pub safe_stops: u32,
 }
 
 /// The episode that just ended was the run's last: the bridge stops and waits.
@@ -103,7 +114,7 @@ pub const EPISODE_RUN_COMPLETE: u32 = 1 << 0;
 
 /// One finished episode, for the launcher's progress and `episodes.csv`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::EpisodeSummary::v1")]
+#[type_name("phototaxis::EpisodeSummary::v2")]
 #[repr(C)]
 pub struct EpisodeSummary {
     pub stamp_ns: u64,
@@ -121,4 +132,7 @@ pub struct EpisodeSummary {
     pub safe_stops: u32,
     /// 1 when this was the run's last episode.
     pub run_complete: u32,
+    /// Frames on which nothing was driven (a non-zero value means the result was disturbed).
+    pub idle_steps: u32,
+    pub reserved: u32,
 }
