@@ -111,6 +111,7 @@ pub(crate) struct Supervised {
     pub restarts: u32,
     restart_times: VecDeque<Instant>,
     last_exit: i32,
+    ready_ns: u64,
     respawn_at: Option<Instant>,
     resume_file: Option<PathBuf>,
     /// Every pid this role ever had, to check none is left over.
@@ -129,6 +130,7 @@ impl Supervised {
             restarts: 0,
             restart_times: VecDeque::new(),
             last_exit: 0,
+            ready_ns: 0,
             respawn_at: None,
             resume_file: None,
             all_pids: vec![pid],
@@ -161,6 +163,7 @@ impl Supervised {
             last_sample_age_ms: last_sample_stamp_ns.map_or(f64::NAN, |stamp| {
                 monotonic_ns().saturating_sub(stamp) as f64 / 1e6
             }),
+            ready_stamp_ns: self.ready_ns,
             pid: self.pid,
             state: self.state as u32,
             restarts: self.restarts,
@@ -370,6 +373,7 @@ impl ServiceSet {
                 .find(|p| p.role == role && p.pid == pid)
             {
                 p.state = ProcessState::Running;
+                p.ready_ns = stamp;
                 became_ready.push((role, stamp));
             }
         }
@@ -414,6 +418,7 @@ impl ServiceSet {
                 let p = &mut self.processes[i];
                 p.child = None;
                 p.pid = 0;
+                p.ready_ns = 0;
                 p.last_exit = status_code(status);
                 if !restart {
                     p.state = ProcessState::Stopped;
@@ -469,6 +474,7 @@ impl ServiceSet {
         let ports = self.ports.as_ref().expect("ports live until shutdown");
         let mut processes = [ProcessStatus {
             last_sample_age_ms: f64::NAN,
+            ready_stamp_ns: 0,
             pid: 0,
             state: 0,
             restarts: 0,
@@ -511,11 +517,7 @@ impl ServiceSet {
             p.end(Signal::SIGTERM, grace);
         }
         self.ports = None;
-        let prefix = self.config.prefix();
-        if let Ok(node) = RobotIpc::open(&self.config.robot, &prefix, Role::Launcher) {
-            node.node().try_cleanup_dead_nodes();
-        }
-        let removed = px_ipc::remove_leftover_files(&prefix);
+        let removed = px_ipc::clean_up_after_dead(&self.config.prefix());
         if !removed.is_empty() {
             tracing::debug!(count = removed.len(), "removed leftover iceoryx2 files");
         }
@@ -564,8 +566,8 @@ pub fn run(
     }
     let _ = std::fs::remove_dir_all(out_dir.join("resume"));
 
-    // Nothing alive uses the prefix: whatever a crashed run left is garbage.
-    let leftovers = px_ipc::remove_leftover_files(&prefix);
+    // No process of the set is alive: whatever a crashed run left is garbage.
+    let leftovers = px_ipc::clean_up_after_dead(&prefix);
     if !leftovers.is_empty() {
         tracing::info!(
             count = leftovers.len(),

@@ -360,6 +360,15 @@ impl<T: Message> Tap<T> {
     pub fn latest(&self) -> Option<&T> {
         self.latest.as_ref()
     }
+
+    /// Like [`Tap::poll`], handing every new sample to `on_sample`, oldest first.
+    pub fn poll_each(&mut self, mut on_sample: impl FnMut(&T)) -> Option<&T> {
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            on_sample(&sample);
+            self.latest = Some(*sample);
+        }
+        self.latest.as_ref()
+    }
 }
 
 impl RobotIpc {
@@ -393,5 +402,42 @@ impl RobotIpc {
             robot: robot.to_owned(),
             node,
         })
+    }
+}
+
+/// Names of the alive nodes under `prefix`, whatever they are (set processes or tools).
+pub fn alive_node_names(prefix: &str) -> Result<Vec<String>, IpcError> {
+    use iceoryx2::node::NodeView;
+    let config = iceoryx_config(prefix)?;
+    let mut names = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Alive(view) = &state {
+            names.push(
+                view.details()
+                    .as_ref()
+                    .map_or(String::new(), |d| d.name().as_str().to_string()),
+            );
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_error("cannot list iceoryx2 nodes", e))?;
+    Ok(names)
+}
+
+/// Removes what dead processes of `prefix` left: their nodes through iceoryx2 and then any
+/// file of the prefix — the latter only when no process at all uses the prefix any more, so
+/// a tool looking at the robot is never pulled from under its feet. Returns the files removed.
+pub fn clean_up_after_dead(prefix: &str) -> Vec<std::path::PathBuf> {
+    if let Ok(config) = iceoryx_config(prefix) {
+        let _ = Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Dead(view) = state {
+                let _ = view.try_remove_stale_resources();
+            }
+            CallbackProgression::Continue
+        });
+    }
+    match alive_node_names(prefix) {
+        Ok(alive) if alive.is_empty() => remove_leftover_files(prefix),
+        _ => Vec::new(),
     }
 }

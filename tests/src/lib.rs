@@ -129,6 +129,21 @@ impl LauncherGuard {
         }
     }
 
+    /// Waits until the six processes of the set are alive over iceoryx2 (so an observer
+    /// created afterwards is not mistaken for a crash's leftovers).
+    pub fn wait_up(&self, timeout: Duration) {
+        let prefix = names::default_prefix(&self.robot);
+        let up = wait_until(timeout, || {
+            phototaxis_services::launcher::alive_nodes(&self.robot, &prefix)
+                .is_ok_and(|n| n.len() == 6)
+        });
+        assert!(
+            up,
+            "the set of {} did not come up within {timeout:?}",
+            self.robot
+        );
+    }
+
     pub fn pid(&self) -> u32 {
         self.child.as_ref().expect("running").id()
     }
@@ -223,3 +238,88 @@ pub fn read_episodes(path: &Path) -> Vec<EpisodeRow> {
         })
         .collect()
 }
+
+/// Watches a running robot from the test process, as `phototaxis status` does: taps on the
+/// set's streams that never wake the test or slow the set.
+pub struct Observer {
+    pub status: ipc::Tap<SetStatus>,
+    pub samples: ipc::Tap<SensorSample>,
+    pub frames: ipc::Tap<RawFrame>,
+    pub learner_states: ipc::Tap<LearnerState>,
+    /// Every learner state and frame seen, in order of arrival.
+    pub state_log: Vec<LearnerState>,
+    pub frame_log: Vec<RawFrame>,
+    _ipc: ipc::RobotIpc,
+}
+
+impl std::fmt::Debug for Observer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Observer")
+            .field("states", &self.state_log.len())
+            .finish()
+    }
+}
+
+impl Observer {
+    pub fn new(robot: &str) -> Self {
+        let node = ipc::RobotIpc::open_tool(robot, &names::default_prefix(robot), "test")
+            .expect("observer node");
+        Self {
+            status: node.tap().expect("status tap"),
+            samples: node.tap().expect("sample tap"),
+            frames: node.tap().expect("frame tap"),
+            learner_states: node.tap().expect("learner-state tap"),
+            state_log: Vec::new(),
+            frame_log: Vec::new(),
+            _ipc: node,
+        }
+    }
+
+    pub fn poll(&mut self) {
+        self.status.poll();
+        self.samples.poll();
+        let states = &mut self.state_log;
+        self.learner_states.poll_each(|s| states.push(*s));
+        let frames = &mut self.frame_log;
+        self.frames.poll_each(|f| frames.push(*f));
+    }
+
+    /// Polls until `condition` holds or `timeout` passes.
+    pub fn wait_for(
+        &mut self,
+        timeout: Duration,
+        mut condition: impl FnMut(&Observer) -> bool,
+    ) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            self.poll();
+            if condition(self) {
+                return true;
+            }
+            if Instant::now() > deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    /// The launcher's view of `role`.
+    pub fn process(&self, role: Role) -> Option<ProcessStatus> {
+        let index = Role::SERVICE_SET.iter().position(|r| *r == role)?;
+        self.status.latest().map(|s| s.processes[index])
+    }
+
+    pub fn all_running(&self) -> bool {
+        self.status.latest().is_some_and(|s| {
+            s.processes
+                .iter()
+                .all(|p| p.state == ProcessState::Running as u32)
+        })
+    }
+}
+
+pub use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::payloads::{
+    LearnerState, ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus,
+};
+use phototaxis_types::Role;

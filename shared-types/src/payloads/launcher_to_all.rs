@@ -36,11 +36,13 @@ impl ControlKind {
 
 /// The launcher's view of one process of the set.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::ProcessStatus::v1")]
+#[type_name("phototaxis::ProcessStatus::v2")]
 #[repr(C)]
 pub struct ProcessStatus {
     /// Age of the newest sample the process published; NaN when none was seen.
     pub last_sample_age_ms: f64,
+    /// When the running process reported ready (monotonic ns); 0 before.
+    pub ready_stamp_ns: u64,
     /// 0 while no process runs.
     pub pid: u32,
     /// A [`ProcessState`] code.
@@ -85,7 +87,7 @@ impl ProcessState {
 /// The launcher's status of its set, published periodically (history 1) for `phototaxis
 /// status` and `phototaxis kill`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::SetStatus::v1")]
+#[type_name("phototaxis::SetStatus::v2")]
 #[repr(C)]
 pub struct SetStatus {
     pub stamp_ns: u64,

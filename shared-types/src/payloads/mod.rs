@@ -86,8 +86,8 @@ mod layout_tests {
             LearnerState => 200,
             ControlCommand => 32,
             Lifecycle => 32,
-            ProcessStatus => 24,
-            SetStatus => 144,
+            ProcessStatus => 32,
+            SetStatus => 184,
         }
     }
 

@@ -1,0 +1,333 @@
+//! Fault injection with real processes: kill each process of a running set (and the
+//! launcher) with SIGKILL and check that the robot stops, the process comes back, samples
+//! flow again and learning goes on where it was.
+
+use std::time::Duration;
+
+use nix::sys::signal::Signal;
+use phototaxis_system_tests::*;
+use phototaxis_types::motor_log::{self, MotorEvent};
+use phototaxis_types::payloads::bridge_to_sensor::FRAME_PLACED;
+use phototaxis_types::payloads::{ProcessState, RawFrame};
+use phototaxis_types::resume;
+use phototaxis_types::Role;
+
+const PERIOD_MS: u64 = 20;
+/// The sample deadline of a real-time run: `watchdog.realtime_stale_periods` (3) periods.
+const SAMPLE_DEADLINE_MS: u64 = 3 * PERIOD_MS;
+const BOUND: Duration = Duration::from_secs(20);
+
+fn kill_via_cli(robot: &str, role: Role) -> u32 {
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args(["kill", "--robot", robot, role.as_str()])
+        .output()
+        .expect("run phototaxis kill");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "phototaxis kill {role} failed: {}\n{stdout}{}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let pid = stdout
+        .split("(pid ")
+        .nth(1)
+        .and_then(|rest| rest.split(')').next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("no pid in {stdout:?}"));
+    pid
+}
+
+/// Kills `role` of a running real-time set and checks what must follow.
+fn kill_and_recover(role: Role) {
+    let robot = unique_robot(&format!("kill-{}", role.as_str()));
+    let period = PERIOD_MS.to_string();
+    let mut set = LauncherGuard::run(
+        &robot,
+        &[
+            "--clock",
+            "realtime",
+            "--period-ms",
+            &period,
+            "--episodes",
+            "1000",
+        ],
+    );
+    set.wait_up(BOUND);
+    let mut obs = Observer::new(&robot);
+    let learning = obs.wait_for(BOUND, |o| {
+        o.all_running() && o.state_log.last().is_some_and(|s| s.updates >= 20)
+    });
+    assert!(
+        learning,
+        "{robot}: the set did not come up and learn: status {:?}",
+        obs.status.latest()
+    );
+
+    let before = *obs.state_log.last().expect("a learner state");
+    let frame_before = *obs.frame_log.last().expect("a frame");
+    let pid = kill_via_cli(&robot, role);
+    // Taken when `phototaxis kill` has returned, so the process is surely dead from here on
+    // (the kill itself was a little earlier).
+    let kill_ns = monotonic_ns();
+    assert!(
+        wait_until(BOUND, || !is_alive(pid)),
+        "{role} (pid {pid}) survived SIGKILL"
+    );
+
+    let respawned = obs.wait_for(BOUND, |o| {
+        o.process(role).is_some_and(|p| {
+            p.restarts == 1 && p.state == ProcessState::Running as u32 && p.pid != pid
+        })
+    });
+    assert!(
+        respawned,
+        "{role} was not respawned: {:?}",
+        obs.process(role)
+    );
+    let flowing = obs.wait_for(BOUND, |o| {
+        o.samples.latest().is_some_and(|s| s.stamp_ns > kill_ns)
+    });
+    assert!(flowing, "no sample after the kill of {role}");
+    let goes_on = obs.wait_for(BOUND, |o| {
+        o.state_log
+            .last()
+            .is_some_and(|s| s.updates >= before.updates + 10)
+    });
+    assert!(
+        goes_on,
+        "learning did not go on after the kill of {role}: last {:?}",
+        obs.state_log.last().map(|s| s.updates)
+    );
+
+    // The learner keeps its weights: the first state after the kill continues the last one
+    // before it, changed at most by one NLMS update of the pending action's row.
+    let last_before = obs
+        .state_log
+        .iter()
+        .rev()
+        .find(|s| s.stamp_ns < kill_ns)
+        .copied()
+        .unwrap_or(before);
+    let first_after = obs
+        .state_log
+        .iter()
+        .find(|s| s.stamp_ns > kill_ns)
+        .copied()
+        .expect("a state after");
+    assert!(
+        first_after.updates == last_before.updates
+            || first_after.updates == last_before.updates + 1,
+        "{role}: updates {} before the kill, {} after",
+        last_before.updates,
+        first_after.updates
+    );
+    for (i, (a, b)) in last_before
+        .weights
+        .iter()
+        .zip(first_after.weights.iter())
+        .enumerate()
+    {
+        let in_learned_row = first_after.updates > last_before.updates
+            && i / 3 == last_before.pending_action as usize;
+        assert!(
+            in_learned_row || a == b,
+            "{role}: weight {i} changed across the kill: {a} -> {b}"
+        );
+    }
+
+    if role == Role::Bridge {
+        // The respawned bridge comes back with the robot where it was: the frame it resumes
+        // from is the last one its predecessor published (the launcher's resume file), at
+        // most one step after the last one this test saw, and it publishes it again first.
+        let resume: RawFrame =
+            phototaxis_types::resume::read(&resume::path(set.out.path(), Role::Bridge))
+                .expect("the launcher wrote the bridge's resume file");
+        let first_new = obs
+            .frame_log
+            .iter()
+            .find(|f| f.stamp_ns > kill_ns)
+            .copied()
+            .expect("a frame after");
+        let last_old = obs
+            .frame_log
+            .iter()
+            .rev()
+            .find(|f| f.stamp_ns < kill_ns)
+            .copied()
+            .unwrap_or(frame_before);
+        assert_eq!(
+            (first_new.seq, first_new.pose, first_new.episode),
+            (resume.seq, resume.pose, resume.episode)
+        );
+        assert!(
+            resume.seq == last_old.seq || resume.seq == last_old.seq + 1,
+            "resumed at {} after {}",
+            resume.seq,
+            last_old.seq
+        );
+        let moved = ((resume.pose[0] - last_old.pose[0]).powi(2)
+            + (resume.pose[1] - last_old.pose[1]).powi(2))
+        .sqrt();
+        assert!(
+            moved < 8.0 || resume.flags & FRAME_PLACED != 0,
+            "the robot jumped {moved:.1} cm across the respawn"
+        );
+    }
+    let ready_again_ns = obs.process(role).map(|p| p.ready_stamp_ns).unwrap_or(0);
+    assert!(
+        ready_again_ns > kill_ns,
+        "{role}: ready stamp {ready_again_ns} is not after the kill"
+    );
+    drop(obs);
+    set.signal(Signal::SIGINT);
+    let (status, stdout, stderr) = set.wait(BOUND);
+    assert_eq!(
+        status.code(),
+        Some(130),
+        "stdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert_no_leftovers(&robot);
+
+    // The motor log: stopped after the kill, never driven between the sample deadline (plus
+    // one period) and the moment the respawned process was ready.
+    let log = motor_log::read(set.out.path()).expect("motor log");
+    assert!(
+        log.iter().all(|e| !e.drove_on_expired_command()),
+        "a command was driven past its deadline"
+    );
+    let quiet_from = kill_ns + (SAMPLE_DEADLINE_MS + PERIOD_MS) * 1_000_000;
+    let drove: Vec<_> = log
+        .iter()
+        .filter(|e| {
+            e.event == MotorEvent::Drive && e.time_ns > quiet_from && e.time_ns < ready_again_ns
+        })
+        .collect();
+    assert!(
+        drove.is_empty(),
+        "{role}: motors driven while the set was broken: {drove:?}"
+    );
+    if role != Role::Bridge && role != Role::Watchdog {
+        let stop = log
+            .iter()
+            .find(|e| e.event == MotorEvent::Stop && e.time_ns > kill_ns);
+        let stop =
+            stop.unwrap_or_else(|| panic!("{role}: no stop in the motor log after the kill"));
+        eprintln!(
+            "{role}: kill -> stop at the bridge {:.1} ms",
+            (stop.time_ns - kill_ns) as f64 / 1e6
+        );
+    }
+    let episodes = read_episodes(&set.episodes_csv());
+    for (i, e) in episodes.iter().enumerate() {
+        assert_eq!(
+            e.episode as usize,
+            i + 1,
+            "episodes are numbered without gaps or repeats: {episodes:?}"
+        );
+    }
+}
+
+#[test]
+fn killing_the_sensor_stops_the_robot_and_it_recovers() {
+    kill_and_recover(Role::Sensor);
+}
+
+#[test]
+fn killing_the_actuator_stops_the_robot_and_it_recovers() {
+    kill_and_recover(Role::Actuator);
+}
+
+#[test]
+fn killing_the_learner_keeps_its_weights() {
+    kill_and_recover(Role::Learner);
+}
+
+#[test]
+fn killing_the_watchdog_keeps_the_episode_counts() {
+    kill_and_recover(Role::Watchdog);
+}
+
+#[test]
+fn killing_the_bridge_resumes_the_robot_where_it_was() {
+    kill_and_recover(Role::Bridge);
+}
+
+#[test]
+fn killing_the_launcher_stops_every_child_and_a_new_run_cleans_up() {
+    let robot = unique_robot("kill-launcher");
+    let period = PERIOD_MS.to_string();
+    let mut set = LauncherGuard::run(
+        &robot,
+        &[
+            "--clock",
+            "realtime",
+            "--period-ms",
+            &period,
+            "--episodes",
+            "1000",
+        ],
+    );
+    set.wait_up(BOUND);
+    let mut obs = Observer::new(&robot);
+    let up = obs.wait_for(BOUND, |o| o.all_running() && o.samples.latest().is_some());
+    assert!(
+        up,
+        "set did not come up: {:?} {:?}",
+        obs.status.latest(),
+        obs.samples.latest()
+    );
+    let children = children_of(set.pid());
+    assert_eq!(children.len(), 5, "{children:?}");
+    drop(obs);
+    set.signal(Signal::SIGKILL);
+    let (status, _, _) = set.wait(BOUND);
+    assert!(status.code().is_none(), "the launcher was killed: {status}");
+    for pid in &children {
+        assert!(
+            wait_until(BOUND, || !is_alive(*pid)),
+            "child {pid} ({:?}) outlived the launcher",
+            exe_name(*pid)
+        );
+    }
+    let log = motor_log::read(set.out.path()).expect("motor log");
+    assert_eq!(
+        log.last().map(|e| e.event),
+        Some(MotorEvent::Stop),
+        "the bridge stopped the motors last"
+    );
+
+    // The crash left the launcher's iceoryx2 files; the next run of the robot removes them.
+    let mut again = LauncherGuard::run(&robot, &["--episodes", "2"]);
+    let (status, stdout, stderr) = again.wait(BOUND);
+    assert!(status.success(), "{status}\n{stdout}\n{stderr}");
+    assert_eq!(read_episodes(&again.episodes_csv()).len(), 2);
+    assert_no_leftovers(&robot);
+}
+
+#[test]
+fn chaos_run_of_fifty_kills_keeps_every_invariant() {
+    let robot = unique_robot("chaos");
+    let out = tempfile::tempdir().unwrap();
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args([
+            "chaos", "--robot", &robot, "--kills", "50", "--seed", "3", "--quiet", "--out",
+        ])
+        .arg(out.path())
+        .output()
+        .expect("run chaos");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "chaos failed: {}\n{stdout}",
+        output.status
+    );
+    assert!(
+        stdout.contains("[ok] every planned kill happened: 50 of 50 kills"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("every invariant held"), "{stdout}");
+    assert!(!stdout.contains("BROKEN"), "{stdout}");
+    eprintln!("{stdout}");
+    assert_no_leftovers(&robot);
+}
