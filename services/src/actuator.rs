@@ -17,8 +17,25 @@ pub struct Actuator {
     validity_ns: u64,
     highest_generation: u64,
     safe_stop: bool,
+    last: Option<(u64, u64)>,
+    pub counters: ActionCounters,
+}
+
+/// What the actuator saw of the action stream: the evidence that every sample was answered
+/// by exactly one learner.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ActionCounters {
+    /// Actions acted on.
+    pub accepted: u64,
     /// Actions dropped because a newer learner generation is active.
     pub fenced: u64,
+    /// The same sample answered again by the same generation (a repeated frame).
+    pub repeats: u64,
+    /// The same sample answered by two generations.
+    pub duplicates: u64,
+    /// Samples skipped between two accepted actions.
+    pub gaps: u64,
+    pub highest_generation: u64,
 }
 
 impl Actuator {
@@ -37,7 +54,8 @@ impl Actuator {
             validity_ns: validity_ms * 1_000_000,
             highest_generation: 0,
             safe_stop: false,
-            fenced: 0,
+            last: None,
+            counters: ActionCounters::default(),
         }
     }
 
@@ -56,10 +74,25 @@ impl Actuator {
     /// The motor command answering `action`, or `None` when its generation is stale.
     pub fn on_action(&mut self, action: &Action, now_ns: u64) -> Option<MotorCommand> {
         if action.generation < self.highest_generation {
-            self.fenced += 1;
+            self.counters.fenced += 1;
             return None;
         }
         self.highest_generation = action.generation;
+        let c = &mut self.counters;
+        c.accepted += 1;
+        c.highest_generation = action.generation;
+        match self.last {
+            Some((seq, generation)) if action.seq == seq => {
+                if generation == action.generation {
+                    c.repeats += 1;
+                } else {
+                    c.duplicates += 1;
+                }
+            }
+            Some((seq, _)) if action.seq > seq + 1 => c.gaps += action.seq - seq - 1,
+            _ => {}
+        }
+        self.last = Some((action.seq, action.generation));
         let index = action.action as usize;
         if self.safe_stop {
             return Some(self.stop(action.seq, now_ns, MOTOR_SAFE_STOP));
@@ -143,7 +176,7 @@ mod tests {
             a.on_action(&action(2, 1, 0), 0).is_none(),
             "generation 1 after 2"
         );
-        assert_eq!(a.fenced, 1);
+        assert_eq!(a.counters.fenced, 1);
         assert!(a.on_action(&action(2, 3, 0), 0).is_some());
     }
 
@@ -158,5 +191,15 @@ mod tests {
         let c = a.on_action(&action(2, 1, 0), 0).unwrap();
         assert!(c.is_stop() && c.flags & MOTOR_SAFE_STOP != 0);
         assert_eq!(c.wheel_speed, [0.0, 0.0]);
+    }
+
+    #[test]
+    fn counters_tell_repeats_duplicates_and_gaps_apart() {
+        let mut a = Actuator::new(&ActuatorConfig::default(), 900);
+        for (seq, generation) in [(0, 1), (1, 1), (1, 1), (2, 1), (2, 2), (5, 2)] {
+            a.on_action(&action(seq, generation, 0), 0);
+        }
+        let c = a.counters;
+        assert_eq!((c.accepted, c.repeats, c.duplicates, c.gaps), (6, 1, 1, 2));
     }
 }

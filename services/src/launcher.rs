@@ -17,9 +17,11 @@ use nix::unistd::Pid;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{RestartPolicy, RobotConfig};
 use phototaxis_types::ipc::{self as px_ipc, Inbox, Outbox, RobotIpc, Tap};
+use phototaxis_types::payloads::tool_to_launcher::{get_str, put_str, MAX_MESSAGE};
 use phototaxis_types::payloads::{
-    Action, ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, LearnerState, Lifecycle,
-    LifecycleState, MotorCommand, ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus,
+    Action, AdminKind, AdminReply, AdminRequest, ControlCommand, ControlKind, EpisodeEvent,
+    EpisodeSummary, Handover, HandoverKind, LearnerState, Lifecycle, LifecycleState, MotorCommand,
+    ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus, StartMode,
 };
 use phototaxis_types::process::{wait_loop, LoopEnd, Next};
 use phototaxis_types::{exit, names, resume, Role};
@@ -56,10 +58,23 @@ fn executable(role: Role) -> Result<PathBuf> {
 
 /// Starts one child in its own process group (so a terminal's Ctrl-C reaches only the
 /// launcher, which then stops the set in order) that gets SIGTERM when the launcher dies.
-fn spawn(role: Role, config_file: &Path, resume_file: Option<&Path>) -> Result<Child> {
-    let exe = executable(role)?;
+fn spawn(
+    role: Role,
+    exe: Option<&Path>,
+    config_file: &Path,
+    resume_file: Option<&Path>,
+    extra: &[String],
+) -> Result<Child> {
+    let exe = match exe {
+        Some(path) => path.to_path_buf(),
+        None => executable(role)?,
+    };
     let mut command = Command::new(&exe);
-    command.arg("--config").arg(config_file).process_group(0);
+    command
+        .arg("--config")
+        .arg(config_file)
+        .args(extra)
+        .process_group(0);
     if let Some(file) = resume_file {
         command.arg("--resume").arg(file);
     }
@@ -114,13 +129,18 @@ pub(crate) struct Supervised {
     ready_ns: u64,
     respawn_at: Option<Instant>,
     resume_file: Option<PathBuf>,
+    /// What a (re)spawn of this role runs: its executable (None: the installed one), config
+    /// and extra arguments (the learner's generation).
+    exe: Option<PathBuf>,
+    config_file: PathBuf,
+    extra_args: Vec<String>,
     /// Every pid this role ever had, to check none is left over.
     pub all_pids: Vec<u32>,
 }
 
 impl Supervised {
-    fn start(role: Role, config_file: &Path) -> Result<Self> {
-        let child = spawn(role, config_file, None)?;
+    fn start(role: Role, config_file: &Path, extra_args: Vec<String>) -> Result<Self> {
+        let child = spawn(role, None, config_file, None, &extra_args)?;
         let pid = child.id();
         Ok(Self {
             role,
@@ -133,6 +153,9 @@ impl Supervised {
             ready_ns: 0,
             respawn_at: None,
             resume_file: None,
+            exe: None,
+            config_file: config_file.to_path_buf(),
+            extra_args,
             all_pids: vec![pid],
         })
     }
@@ -212,12 +235,15 @@ impl EpisodeLog {
 struct Reports {
     lifecycle: Inbox<Lifecycle>,
     summaries: Inbox<EpisodeSummary>,
+    admin: Inbox<AdminRequest>,
 }
 
 /// The launcher's other ports: commands out and taps on every process's output.
 pub(crate) struct LauncherPorts {
     control: Outbox<ControlCommand>,
     status: Outbox<SetStatus>,
+    admin_reply: Outbox<AdminReply>,
+    handovers: Tap<Handover>,
     pub frames: Tap<RawFrame>,
     pub samples: Tap<SensorSample>,
     actions: Tap<Action>,
@@ -233,6 +259,8 @@ impl LauncherPorts {
         Ok(Self {
             control: robot_ipc.outbox()?,
             status: robot_ipc.outbox()?,
+            admin_reply: robot_ipc.outbox()?,
+            handovers: robot_ipc.tap()?,
             frames: robot_ipc.tap()?,
             samples: robot_ipc.tap()?,
             actions: robot_ipc.tap()?,
@@ -329,11 +357,22 @@ impl RunReport {
 /// The running set of one robot; dropping it shuts the set down.
 pub(crate) struct ServiceSet {
     config: RobotConfig,
-    config_file: PathBuf,
     run_dir: PathBuf,
     pub processes: Vec<Supervised>,
     pub ports: Option<LauncherPorts>,
     started: bool,
+    swap: Option<PendingSwap>,
+    /// Learners that handed over (or were replaced) and must end by the deadline.
+    retiring: Vec<(Child, Instant)>,
+    learner_generation: u64,
+}
+
+/// A learner hand-over in progress.
+struct PendingSwap {
+    request: AdminRequest,
+    received_ns: u64,
+    new_pid: u32,
+    generation: u64,
 }
 
 impl ServiceSet {
@@ -362,6 +401,9 @@ impl ServiceSet {
             if report.state == LifecycleState::Ready as u32 {
                 if let Some(role) = Role::from_u32(report.role) {
                     ready.push((role, report.pid, report.stamp_ns));
+                    if let Some(swap) = self.swap.as_mut().filter(|s| s.new_pid == report.pid) {
+                        swap.request.reserved = report.mode;
+                    }
                 }
             }
         })?;
@@ -458,7 +500,13 @@ impl ServiceSet {
                 // Resources of the dead process go before its successor opens its ports.
                 self.ports().ipc.node().try_cleanup_dead_nodes();
                 let p = &mut self.processes[i];
-                let child = spawn(p.role, &self.config_file, p.resume_file.as_deref())?;
+                let child = spawn(
+                    p.role,
+                    p.exe.as_deref(),
+                    &p.config_file,
+                    p.resume_file.as_deref(),
+                    &p.extra_args,
+                )?;
                 p.pid = child.id();
                 p.all_pids.push(p.pid);
                 p.child = Some(child);
@@ -468,6 +516,217 @@ impl ServiceSet {
             }
         }
         Ok(())
+    }
+
+    fn reply(
+        &self,
+        request: &AdminRequest,
+        ok: bool,
+        generation: u64,
+        handover_ns: u64,
+        mode: u32,
+        message: &str,
+    ) {
+        let mut reply = AdminReply {
+            id: request.id,
+            stamp_ns: monotonic_ns(),
+            generation,
+            handover_ns,
+            ok: ok as u32,
+            mode,
+            message_len: 0,
+            reserved: 0,
+            message: [0; MAX_MESSAGE],
+        };
+        reply.message_len = put_str(&mut reply.message, message);
+        if let Some(ports) = &self.ports {
+            if let Err(e) = ports.admin_reply.send(reply) {
+                tracing::warn!("cannot reply to request {}: {e}", request.id);
+            }
+        }
+    }
+
+    /// Starts a learner hand-over: the successor (next generation, possibly another
+    /// executable or other learner options) takes over from the running learner.
+    fn handle_admin(&mut self, request: &AdminRequest) {
+        if request.kind != AdminKind::SwapLearner as u32 {
+            return self.reply(
+                request,
+                false,
+                0,
+                0,
+                0,
+                &format!("unknown request kind {}", request.kind),
+            );
+        }
+        match self.start_swap(request) {
+            Ok(()) => {}
+            Err(e) => self.reply(
+                request,
+                false,
+                self.learner_generation,
+                0,
+                0,
+                &format!("{e:#}"),
+            ),
+        }
+    }
+
+    fn start_swap(&mut self, request: &AdminRequest) -> Result<()> {
+        if !self.started {
+            bail!("the run has not started yet");
+        }
+        if self.swap.is_some() {
+            bail!("a learner hand-over is already in progress");
+        }
+        if self.process(Role::Learner).state != ProcessState::Running {
+            bail!(
+                "the learner is not running ({})",
+                self.process(Role::Learner).state.as_str()
+            );
+        }
+        let options = get_str(&request.options, request.options_len);
+        let exe = get_str(&request.exe, request.exe_len);
+        let exe = (!exe.is_empty()).then(|| PathBuf::from(exe));
+        if let Some(path) = &exe {
+            if !path.is_file() {
+                bail!("learner executable {} does not exist", path.display());
+            }
+        }
+        let generation = self.learner_generation + 1;
+        let mut config = self.config.clone();
+        let mut learner = toml::Value::try_from(&config.learner).context("learner config")?;
+        let changes: toml::Table =
+            toml::from_str(&options).map_err(|e| anyhow!("learner options {options:?}: {e}"))?;
+        if let Some(table) = learner.as_table_mut() {
+            table.extend(changes);
+        }
+        config.learner = learner.try_into().map_err(|e: toml::de::Error| {
+            anyhow!("learner options {options:?}: {}", e.to_string().trim())
+        })?;
+        config.learner.generation = generation;
+        config
+            .validate()
+            .map_err(|e| anyhow!("learner options: {e}"))?;
+        let config_file = self
+            .run_dir
+            .join(format!("config.learner-{generation}.toml"));
+        std::fs::write(&config_file, config.to_toml())
+            .with_context(|| format!("cannot write {}", config_file.display()))?;
+        let extra = vec![
+            "--generation".to_string(),
+            generation.to_string(),
+            "--takeover".to_string(),
+        ];
+        let child = spawn(Role::Learner, exe.as_deref(), &config_file, None, &extra)?;
+        let new_pid = child.id();
+        let timeout =
+            Duration::from_millis(config.learner.handover_timeout_ms) + Duration::from_secs(5);
+        let learner = self
+            .processes
+            .iter_mut()
+            .find(|p| p.role == Role::Learner)
+            .expect("learner");
+        if let Some(old) = learner.child.replace(child) {
+            self.retiring.push((old, Instant::now() + timeout));
+        }
+        learner.pid = new_pid;
+        learner.all_pids.push(new_pid);
+        learner.state = ProcessState::Starting;
+        learner.exe = exe;
+        learner.config_file = config_file;
+        learner.extra_args = vec!["--generation".to_string(), generation.to_string()];
+        self.learner_generation = generation;
+        self.swap = Some(PendingSwap {
+            request: *request,
+            received_ns: monotonic_ns(),
+            new_pid,
+            generation,
+        });
+        tracing::info!(generation, pid = new_pid, "learner hand-over started");
+        Ok(())
+    }
+
+    /// Replies to the swap once its new learner reported ready.
+    fn finish_swap(&mut self, ready: &[(Role, u64)]) {
+        let Some(swap) = &self.swap else { return };
+        let learner = self.process(Role::Learner);
+        if learner.pid != swap.new_pid {
+            // The successor died before it was ready; its respawn carries on the generation.
+            if learner.state == ProcessState::Running {
+                let (request, generation) = (swap.request, swap.generation);
+                self.swap = None;
+                self.reply(
+                    &request,
+                    false,
+                    generation,
+                    0,
+                    0,
+                    "the new learner died during the hand-over",
+                );
+            }
+            return;
+        }
+        let Some((_, ready_ns)) = ready.iter().find(|(r, _)| *r == Role::Learner) else {
+            return;
+        };
+        let mut handover_ns = 0;
+        if let Some(ports) = self.ports.as_mut() {
+            let mut request_ns = None;
+            let mut final_ns = None;
+            ports.handovers.poll_each(|h| {
+                if h.to_generation == swap.generation {
+                    match HandoverKind::from_u32(h.kind) {
+                        Some(HandoverKind::Request) => request_ns = Some(h.stamp_ns),
+                        Some(HandoverKind::Final) => final_ns = Some(h.stamp_ns),
+                        _ => {}
+                    }
+                }
+            });
+            if let (Some(a), Some(b)) = (request_ns, final_ns) {
+                handover_ns = b.saturating_sub(a);
+            }
+        }
+        let mode = StartMode::from_u32(swap.request.reserved);
+        let total_ms = ready_ns.saturating_sub(swap.received_ns) as f64 / 1e6;
+        let message = format!(
+            "{}; active {total_ms:.1} ms after the request",
+            mode.as_str()
+        );
+        let (request, generation) = (swap.request, swap.generation);
+        self.swap = None;
+        self.reply(
+            &request,
+            true,
+            generation,
+            handover_ns,
+            mode as u32,
+            &message,
+        );
+        tracing::info!(
+            generation,
+            ?mode,
+            handover_us = handover_ns / 1000,
+            "learner hand-over done"
+        );
+    }
+
+    /// Ends learners that were replaced: they end by themselves after handing over; one that
+    /// does not (it hangs) is killed at its deadline.
+    fn reap_retiring(&mut self) {
+        let now = Instant::now();
+        self.retiring.retain_mut(|(child, deadline)| {
+            if matches!(child.try_wait(), Ok(Some(_))) {
+                return false;
+            }
+            if now > *deadline {
+                tracing::warn!(pid = child.id(), "replaced learner did not end: killing it");
+                let _ = child.kill();
+                let _ = child.wait();
+                return false;
+            }
+            true
+        });
     }
 
     fn publish_status(&mut self, episodes_done: u32) {
@@ -512,6 +771,10 @@ impl ServiceSet {
         }
         if let Some(bridge) = self.processes.iter_mut().find(|p| p.role == Role::Bridge) {
             bridge.end(Signal::SIGTERM, grace);
+        }
+        for (mut child, _) in self.retiring.drain(..) {
+            let _ = child.kill();
+            let _ = child.wait();
         }
         for p in &mut self.processes {
             p.end(Signal::SIGTERM, grace);
@@ -565,6 +828,13 @@ pub fn run(
             .with_context(|| format!("cannot replace {}", motor_log.display()))?;
     }
     let _ = std::fs::remove_dir_all(out_dir.join("resume"));
+    // A checkpoint of an earlier run in this folder is kept, under another name.
+    let checkpoint = crate::checkpoint::path(out_dir);
+    if checkpoint.exists() {
+        let aside = crate::checkpoint::set_aside(&checkpoint, "previous-run")
+            .with_context(|| format!("cannot move {} aside", checkpoint.display()))?;
+        tracing::info!("kept the earlier run's checkpoint as {}", aside.display());
+    }
 
     // No process of the set is alive: whatever a crashed run left is garbage.
     let leftovers = px_ipc::clean_up_after_dead(&prefix);
@@ -579,24 +849,39 @@ pub fn run(
     let reports = Reports {
         lifecycle: robot_ipc.inbox()?,
         summaries: robot_ipc.inbox()?,
+        admin: robot_ipc.inbox()?,
     };
     let mut set = ServiceSet {
         config: config.clone(),
-        config_file: config_file.clone(),
         run_dir: out_dir.to_path_buf(),
         processes: Vec::new(),
         ports: Some(LauncherPorts::open(robot_ipc)?),
         started: false,
+        swap: None,
+        retiring: Vec::new(),
+        learner_generation: config.learner.generation,
     };
     for role in Role::SERVICE_SET {
-        set.processes.push(Supervised::start(role, &config_file)?);
+        let extra = match role {
+            Role::Learner => vec![
+                "--generation".to_string(),
+                config.learner.generation.to_string(),
+            ],
+            _ => Vec::new(),
+        };
+        set.processes
+            .push(Supervised::start(role, &config_file, extra)?);
     }
 
     let ready_deadline = Instant::now() + Duration::from_secs(30);
     let mut summaries: Vec<EpisodeSummary> = Vec::new();
     let episodes = config.run.episodes;
     let mut failure: Option<anyhow::Error> = None;
-    let listeners = [reports.lifecycle.listener(), reports.summaries.listener()];
+    let listeners = [
+        reports.lifecycle.listener(),
+        reports.summaries.listener(),
+        reports.admin.listener(),
+    ];
     let end = wait_loop(&listeners, Some(SUPERVISOR_TICK), |_| {
         let mut step = || -> Result<bool> {
             let ready = set.handle_lifecycle(&reports.lifecycle)?;
@@ -651,6 +936,13 @@ pub fn run(
             if let Some(e) = write_error {
                 return Err(e.context(format!("cannot write {}", episodes_csv.display())));
             }
+            let mut requests = Vec::new();
+            reports.admin.drain(|r| requests.push(*r))?;
+            for request in requests {
+                set.handle_admin(&request);
+            }
+            set.finish_swap(&ready);
+            set.reap_retiring();
             set.ports().poll_taps();
             if let Some(chaos) = chaos.as_mut() {
                 chaos.step(&mut set, &ready)?;

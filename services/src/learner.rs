@@ -4,7 +4,7 @@
 //! Hot path ([`Learner::on_sample`]): no heap allocation.
 
 use nalgebra::{SMatrix, SVector, Vector3};
-use phototaxis_types::config::{LearnerConfig, WeightInit};
+use phototaxis_types::config::{LearnerConfig, Policy, WeightInit};
 use phototaxis_types::payloads::learner_to_actuator::{ACTION_COUNT, ACTION_STOP};
 use phototaxis_types::payloads::{LearnerState, SensorSample, FORWARD};
 use rand::rngs::StdRng;
@@ -35,7 +35,9 @@ pub struct Decision {
 pub struct Learner {
     weights: Weights,
     alpha: f64,
+    policy: Policy,
     epsilon: f64,
+    tau: f64,
     rng: StdRng,
     pending: Option<Pending>,
     /// The last sample answered and the answer, repeated if that sample comes again.
@@ -55,7 +57,9 @@ impl Learner {
         Self {
             weights,
             alpha: config.alpha,
+            policy: config.policy,
             epsilon: config.epsilon,
+            tau: config.tau,
             rng,
             pending: None,
             last_answer: None,
@@ -97,9 +101,38 @@ impl Learner {
         self.updates += 1;
     }
 
-    /// Epsilon-greedy: with probability epsilon a uniformly random action (all five), else
-    /// the greedy one with ties broken at random. Returns the action and whether it explored.
+    /// The action for `inputs` under the configured policy, and whether it explored (was
+    /// not the greedy choice).
     pub fn choose(&mut self, inputs: &Vector3<f64>) -> (usize, bool) {
+        match self.policy {
+            Policy::EpsilonGreedy => self.choose_epsilon_greedy(inputs),
+            Policy::Softmax => self.choose_softmax(inputs),
+        }
+    }
+
+    /// Boltzmann exploration: P(a) proportional to exp(value_a / tau).
+    fn choose_softmax(&mut self, inputs: &Vector3<f64>) -> (usize, bool) {
+        self.decisions += 1;
+        let values = self.values(inputs);
+        let best = values.max();
+        let weights = values.map(|v| ((v - best) / self.tau).exp());
+        let mut pick = self.rng.random::<f64>() * weights.sum();
+        let mut action = ACTION_COUNT - 1;
+        for (i, w) in weights.iter().enumerate() {
+            if pick < *w {
+                action = i;
+                break;
+            }
+            pick -= w;
+        }
+        let explored = values[action] < best;
+        self.explorations += explored as u64;
+        (action, explored)
+    }
+
+    /// Epsilon-greedy: with probability epsilon a uniformly random action (all five), else
+    /// the greedy one with ties broken at random.
+    fn choose_epsilon_greedy(&mut self, inputs: &Vector3<f64>) -> (usize, bool) {
         self.decisions += 1;
         if self.rng.random::<f64>() < self.epsilon {
             self.explorations += 1;
@@ -213,7 +246,7 @@ impl Learner {
             weights,
             pending_inputs,
             pending_action,
-            reserved: 0,
+            flags: 0,
         }
     }
 }
@@ -408,5 +441,32 @@ mod tests {
         a.on_sample(&sample(2, [62.0, 66.0, 61.0], 0)).unwrap();
         b.on_sample(&sample(2, [62.0, 66.0, 61.0], 0)).unwrap();
         assert_eq!(b.weights(), a.weights());
+    }
+
+    #[test]
+    fn softmax_prefers_higher_values_by_their_temperature() {
+        let softmax = |tau| LearnerConfig {
+            policy: Policy::Softmax,
+            tau,
+            init: WeightInit::Zero,
+            ..config(0.0)
+        };
+        let mut w = Weights::zeros();
+        w[(1, 1)] = 1.0 / 60.0; // action 1 predicts 1 more than the others at forward 60
+        let counts = |tau: f64| {
+            let mut l = Learner::new(&softmax(tau), 4);
+            l.set_weights(w);
+            let mut seen = [0u32; ACTION_COUNT];
+            for _ in 0..20_000 {
+                seen[l.choose(&Vector3::new(0.0, 60.0, 0.0)).0] += 1;
+            }
+            seen
+        };
+        // tau = 1: P(1) = e / (e + 4) = 0.405.
+        let hot = counts(1.0);
+        let p = hot[1] as f64 / 20_000.0;
+        assert!((p - 0.405).abs() < 0.02, "{hot:?}");
+        // A small tau is nearly greedy.
+        assert!(counts(0.05)[1] > 19_900);
     }
 }

@@ -8,6 +8,7 @@
 
 pub mod actuator;
 pub mod chaos;
+pub mod checkpoint;
 pub mod inprocess;
 pub mod launcher;
 pub mod learner;

@@ -50,6 +50,7 @@ pub fn stream_settings(stream: Stream) -> StreamSettings {
         Stream::Frame | Stream::Sample | Stream::Motor | Stream::Episode => (4, 8, 0),
         Stream::Action | Stream::LearnerState => (8, 8, 0),
         Stream::Safety | Stream::Status => (4, 8, 1),
+        Stream::Handover | Stream::AdminRequest | Stream::AdminReply => (8, 16, 0),
         Stream::Summary => (4, 256, 0),
         Stream::Control => (4, 16, 1),
         Stream::Lifecycle => (32, 64, 0),

@@ -130,6 +130,12 @@ pub enum Stream {
     Lifecycle,
     /// launcher → anyone: the set's process table.
     Status,
+    /// learner ↔ learner: hand-over requests and final states.
+    Handover,
+    /// tool → launcher: administrative requests.
+    AdminRequest,
+    /// launcher → tool: their replies.
+    AdminReply,
 }
 
 impl Stream {
@@ -146,6 +152,9 @@ impl Stream {
             Stream::Control => "control",
             Stream::Lifecycle => "lifecycle",
             Stream::Status => "status",
+            Stream::Handover => "handover",
+            Stream::AdminRequest => "admin-request",
+            Stream::AdminReply => "admin-reply",
         }
     }
 }

@@ -8,7 +8,7 @@ use crate::config::RobotConfig;
 use crate::exit;
 use crate::ipc::{IpcError, Outbox, RobotIpc};
 use crate::names::Role;
-use crate::payloads::{Lifecycle, LifecycleState};
+use crate::payloads::{Lifecycle, LifecycleState, StartMode};
 
 /// The command line every service process takes.
 #[derive(Debug, Clone, clap::Args)]
@@ -66,6 +66,7 @@ pub struct ServiceProcess {
     pub ipc: RobotIpc,
     lifecycle: Outbox<Lifecycle>,
     generation: u64,
+    mode: StartMode,
 }
 
 impl ServiceProcess {
@@ -81,6 +82,7 @@ impl ServiceProcess {
             ipc,
             lifecycle,
             generation: 0,
+            mode: StartMode::Fresh,
         }
     }
 
@@ -95,6 +97,11 @@ impl ServiceProcess {
             }
             Err(e) => fail(self.role, exit::BAD_CONFIG, e),
         }
+    }
+
+    /// What the process started from, for its ready report.
+    pub fn set_start_mode(&mut self, mode: StartMode) {
+        self.mode = mode;
     }
 
     pub fn set_generation(&mut self, generation: u64) {
@@ -118,7 +125,7 @@ impl ServiceProcess {
             pid: std::process::id(),
             role: self.role as u32,
             state: state as u32,
-            reserved: 0,
+            mode: self.mode as u32,
         };
         if let Err(e) = self.lifecycle.send(report) {
             tracing::warn!("cannot report {state:?}: {e}");

@@ -101,11 +101,10 @@ fn main() {
     );
     let seq = last_action.map_or(0, |(seq, _)| seq);
     let _ = motors.send(actuator.stop(seq, monotonic_ns(), 0));
-    if actuator.fenced > 0 {
-        tracing::info!(
-            fenced = actuator.fenced,
-            "actions of older learner generations dropped"
-        );
+    let counters = actuator.counters;
+    let path = cli.service.run_dir().join("actuator-counters.toml");
+    if let Err(e) = phototaxis_types::resume::write(&path, &counters) {
+        tracing::warn!("cannot write {}: {e}", path.display());
     }
     process.report_stopping();
     exit_after(Role::Actuator, end)

@@ -1,25 +1,49 @@
-//! learner-service: samples in, actions out; publishes its state (weights, counters).
-//! Blocks on the sample stream's wake-ups; allocates nothing per sample.
+//! learner-service: samples in, actions out; publishes its state (weights, counters) before
+//! every action, writes checkpoints, and hands over to a successor without losing a step.
+//! Blocks on wake-ups; allocates nothing per sample.
+//!
+//! Start: from `--resume` (its predecessor's last published state, after a crash), from the
+//! running learner's hand-over (`--takeover`), else from the run's checkpoint if there is
+//! one, else fresh. A checkpoint that cannot be read is moved aside, never overwritten.
+
+use std::time::Duration;
 
 use clap::Parser;
+use phototaxis_services::checkpoint;
 use phototaxis_services::learner::Learner;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::SeedStream;
 use phototaxis_types::payloads::learner_to_actuator::ACTION_EXPLORED;
-use phototaxis_types::payloads::{Action, ControlCommand, ControlKind, LearnerState, SensorSample};
+use phototaxis_types::payloads::learner_to_all::LEARNER_HANDED_OVER;
+use phototaxis_types::payloads::{
+    Action, ControlCommand, ControlKind, Handover, HandoverKind, LearnerState, SensorSample,
+    StartMode,
+};
 use phototaxis_types::process::{
     exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
 };
 use phototaxis_types::Role;
 
 #[derive(Debug, Parser)]
-#[command(about = "phototaxis learner-service: the paper's NLMS Adaline, epsilon-greedy")]
+#[command(about = "phototaxis learner-service: the paper's NLMS Adaline")]
 struct Cli {
     #[command(flatten)]
     service: ServiceArgs,
     /// Learner generation (default: the config's `learner.generation`).
     #[arg(long)]
     generation: Option<u64>,
+    /// Take over from the running learner (hand-over of its complete state).
+    #[arg(long)]
+    takeover: bool,
+}
+
+/// Samples a successor holds while it waits for the hand-over.
+const MAX_QUEUED: usize = 64;
+
+enum Phase {
+    Active,
+    AwaitingHandover { deadline_ns: u64, requested_ns: u64 },
+    Retired,
 }
 
 fn main() {
@@ -29,62 +53,235 @@ fn main() {
     process.set_generation(generation);
     let samples = process.ipc(process.ipc.inbox::<SensorSample>());
     let control = process.ipc(process.ipc.inbox::<ControlCommand>());
+    let handovers = process.ipc(process.ipc.inbox::<Handover>());
+    let handover_out = process.ipc(process.ipc.outbox::<Handover>());
     let actions = process.ipc(process.ipc.outbox::<Action>());
     let states = process.ipc(process.ipc.outbox::<LearnerState>());
-    let config = &process.config;
-    let mut learner = Learner::new(&config.learner, config.run.seed_for(SeedStream::Learner));
+    let config = process.config.clone();
+    let robot = config.robot.clone();
+    // Generation 1 draws exactly what the in-process path draws; successors draw anew.
+    let seed =
+        config.run.seed_for(SeedStream::Learner) ^ (generation - 1).wrapping_mul(0x9E37_79B9);
+    let mut learner = Learner::new(&config.learner, seed);
+    let checkpoint_path = checkpoint::path(&cli.service.run_dir());
+
+    let from_checkpoint = |learner: &mut Learner| -> bool {
+        match checkpoint::load(&checkpoint_path, &robot) {
+            Ok(Some(state)) => {
+                learner.restore(&state);
+                true
+            }
+            Ok(None) => false,
+            Err(e) => {
+                match checkpoint::set_aside(&checkpoint_path, "unreadable") {
+                    Ok(aside) => tracing::error!("{e}; kept aside as {}", aside.display()),
+                    Err(move_error) => tracing::error!("{e}; cannot move it aside: {move_error}"),
+                }
+                false
+            }
+        }
+    };
+
+    let mut phase = Phase::Active;
     if let Some(state) = process.resume_state::<LearnerState>(&cli.service) {
         learner.restore(&state);
+        process.set_start_mode(StartMode::Resumed);
+    } else if cli.takeover {
+        let now = monotonic_ns();
+        let timeout_ns = config.learner.handover_timeout_ms * 1_000_000;
+        phase = Phase::AwaitingHandover {
+            deadline_ns: now + timeout_ns,
+            requested_ns: now,
+        };
+    } else if from_checkpoint(&mut learner) {
+        process.set_start_mode(StartMode::Checkpoint);
+        tracing::warn!(path = %checkpoint_path.display(), "started from the checkpoint");
     }
-    let state_every = config.learner.state_every_steps;
-    let mut answered: u64 = 0;
-    process.report_ready();
 
-    let end = wait_loop(&[samples.listener(), control.listener()], None, |_| {
-        let mut stop = false;
-        if let Err(e) =
-            control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
-        {
-            return Next::End(LoopEnd::Failed(e.to_string()));
+    let send_handover = |kind: HandoverKind, state: LearnerState, to: u64| {
+        handover_out.send(Handover {
+            stamp_ns: monotonic_ns(),
+            from_generation: generation,
+            to_generation: to,
+            kind: kind as u32,
+            reserved: 0,
+            state,
+        })
+    };
+    if let Phase::AwaitingHandover { .. } = phase {
+        // Samples from now on reach this process too; only then may the running learner
+        // stop answering.
+        process.ipc(send_handover(
+            HandoverKind::Request,
+            learner.state(generation, 0),
+            generation,
+        ));
+    } else {
+        process.report_ready();
+    }
+
+    let state_every = config.learner.state_every_steps;
+    let checkpoint_every = config.learner.checkpoint_every_steps;
+    let mut answered: u64 = 0;
+    let mut queued: Vec<SensorSample> = Vec::with_capacity(MAX_QUEUED);
+    let timeout_tick =
+        Duration::from_millis((config.learner.handover_timeout_ms / 4).clamp(5, 100));
+    let tick = cli.takeover.then_some(timeout_tick);
+
+    let mut answer = |learner: &mut Learner, sample: &SensorSample| -> Result<(), String> {
+        let Some(decision) = learner.on_sample(sample) else {
+            return Ok(());
+        };
+        let now = monotonic_ns();
+        answered += 1;
+        // The state goes out before the action it contains, so a learner killed between
+        // the two is resumed with the decision it was about to send.
+        if answered.is_multiple_of(state_every) || !sample.follows_action() {
+            states
+                .send(learner.state(generation, now))
+                .map_err(|e| e.to_string())?;
         }
-        let mut result = Ok(());
-        let drained = samples.drain(|sample| {
-            if result.is_err() {
-                return;
+        actions
+            .send(Action {
+                seq: sample.seq,
+                stamp_ns: now,
+                sample_stamp_ns: sample.stamp_ns,
+                generation,
+                action: decision.action,
+                flags: if decision.explored {
+                    ACTION_EXPLORED
+                } else {
+                    0
+                },
+            })
+            .map_err(|e| e.to_string())?;
+        if answered.is_multiple_of(checkpoint_every) {
+            if let Err(e) =
+                checkpoint::save(&checkpoint_path, &robot, &learner.state(generation, now))
+            {
+                tracing::warn!("cannot write the checkpoint: {e}");
             }
-            let Some(decision) = learner.on_sample(sample) else {
-                return;
-            };
+        }
+        Ok(())
+    };
+
+    let end = wait_loop(
+        &[samples.listener(), control.listener(), handovers.listener()],
+        tick,
+        |_| {
+            let mut stop = false;
+            if let Err(e) =
+                control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
+            {
+                return Next::End(LoopEnd::Failed(e.to_string()));
+            }
+            let mut successor: Option<u64> = None;
+            let mut handed: Option<Handover> = None;
+            let drained = handovers.drain(|h| match HandoverKind::from_u32(h.kind) {
+                Some(HandoverKind::Request) if h.to_generation > generation => {
+                    successor = Some(h.to_generation)
+                }
+                Some(HandoverKind::Final) if h.to_generation == generation => handed = Some(*h),
+                _ => {}
+            });
+            if let Err(e) = drained {
+                return Next::End(LoopEnd::Failed(e.to_string()));
+            }
             let now = monotonic_ns();
-            answered += 1;
-            // The state goes out before the action it contains, so a learner killed between
-            // the two is resumed with the decision it was about to send.
-            if answered.is_multiple_of(state_every) || !sample.follows_action() {
-                result = states.send(learner.state(generation, now));
-            }
-            if result.is_ok() {
-                result = actions.send(Action {
-                    seq: sample.seq,
-                    stamp_ns: now,
-                    sample_stamp_ns: sample.stamp_ns,
-                    generation,
-                    action: decision.action,
-                    flags: if decision.explored {
-                        ACTION_EXPLORED
+            // A successor that got the hand-over (or gave up waiting for it) becomes active.
+            if let Phase::AwaitingHandover {
+                deadline_ns,
+                requested_ns,
+            } = phase
+            {
+                let mode = if let Some(h) = handed {
+                    learner.restore(&h.state);
+                    tracing::info!(
+                        from = h.from_generation,
+                        handover_us = (h.stamp_ns.saturating_sub(requested_ns)) / 1000,
+                        "took over"
+                    );
+                    Some(StartMode::HandedOver)
+                } else if now > deadline_ns {
+                    let mode = if from_checkpoint(&mut learner) {
+                        StartMode::Checkpoint
                     } else {
-                        0
-                    },
-                });
+                        StartMode::Fresh
+                    };
+                    tracing::warn!(
+                        "no hand-over within {} ms: started {}",
+                        config.learner.handover_timeout_ms,
+                        mode.as_str()
+                    );
+                    Some(mode)
+                } else {
+                    None
+                };
+                if let Some(mode) = mode {
+                    phase = Phase::Active;
+                    let taken = learner.state(generation, now);
+                    if let Err(e) = send_handover(HandoverKind::Active, taken, generation) {
+                        return Next::End(LoopEnd::Failed(e.to_string()));
+                    }
+                    process.set_start_mode(mode);
+                    process.report_ready();
+                    // Answer what arrived meanwhile and was not answered before the hand-over.
+                    let last = taken.last_answered_seq;
+                    let fresh = taken.decisions == 0;
+                    for sample in std::mem::take(&mut queued) {
+                        if fresh || sample.seq > last {
+                            if let Err(e) = answer(&mut learner, &sample) {
+                                return Next::End(LoopEnd::Failed(e));
+                            }
+                        }
+                    }
+                }
             }
-        });
-        match (drained, result, stop) {
-            (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
-            (_, _, true) => Next::End(LoopEnd::Finished),
-            _ => Next::Wait,
+            let mut result = Ok(());
+            let drained = samples.drain(|sample| match phase {
+                Phase::AwaitingHandover { .. } => {
+                    if queued.len() == MAX_QUEUED {
+                        queued.remove(0);
+                    }
+                    queued.push(*sample);
+                }
+                Phase::Active if result.is_ok() => result = answer(&mut learner, sample),
+                _ => {}
+            });
+            if let Err(e) = drained {
+                return Next::End(LoopEnd::Failed(e.to_string()));
+            }
+            if let Err(e) = result {
+                return Next::End(LoopEnd::Failed(e));
+            }
+            // Everything received is answered: hand over and end.
+            if let (Some(to), Phase::Active) = (successor, &phase) {
+                let mut state = learner.state(generation, monotonic_ns());
+                state.flags |= LEARNER_HANDED_OVER;
+                if let Err(e) = checkpoint::save(&checkpoint_path, &robot, &state) {
+                    tracing::warn!("cannot write the checkpoint: {e}");
+                }
+                if let Err(e) = send_handover(HandoverKind::Final, state, to) {
+                    return Next::End(LoopEnd::Failed(e.to_string()));
+                }
+                tracing::info!(to, last_answered = state.last_answered_seq, "handed over");
+                phase = Phase::Retired;
+                return Next::End(LoopEnd::Finished);
+            }
+            if stop {
+                Next::End(LoopEnd::Finished)
+            } else {
+                Next::Wait
+            }
+        },
+    );
+    if !matches!(phase, Phase::Retired) {
+        let state = learner.state(generation, monotonic_ns());
+        let _ = states.send(state);
+        if let Err(e) = checkpoint::save(&checkpoint_path, &robot, &state) {
+            tracing::warn!("cannot write the checkpoint: {e}");
         }
-    });
-    // The last state, so whoever watches has the final weights.
-    let _ = states.send(learner.state(generation, monotonic_ns()));
+    }
     process.report_stopping();
     exit_after(Role::Learner, end)
 }

@@ -39,6 +39,26 @@ enum Command {
         /// bridge, sensor, learner, actuator or watchdog.
         service: Role,
     },
+    /// Replace the running learner by a new process (a new build or other options) that takes
+    /// over its complete state; returns once the new learner is active.
+    SwapLearner {
+        #[command(flatten)]
+        robot: RobotArgs,
+        /// Executable of the new learner (default: the installed learner-service).
+        #[arg(long, value_name = "PATH")]
+        exe: Option<PathBuf>,
+        #[arg(long, value_enum)]
+        policy: Option<PolicyArg>,
+        #[arg(long)]
+        epsilon: Option<f64>,
+        #[arg(long)]
+        tau: Option<f64>,
+        #[arg(long)]
+        alpha: Option<f64>,
+        /// Swap this many times in a row and print the hand-over times (median, max).
+        #[arg(long, default_value_t = 1)]
+        repeat: u32,
+    },
     /// Run a set (as `run` does) while killing random processes at random times, then check
     /// the invariants; exits non-zero if one broke. Restart limits are raised to fit the
     /// kills, backoff is capped at 50 ms, and without --episodes it runs 6 episodes per kill.
@@ -90,6 +110,12 @@ struct RobotArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum PolicyArg {
+    EpsilonGreedy,
+    Softmax,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -379,6 +405,96 @@ fn kill_service(args: RobotArgs, role: Role) -> i32 {
     }
 }
 
+struct SwapOptions {
+    exe: Option<PathBuf>,
+    learner_toml: String,
+    repeat: u32,
+}
+
+fn swap_learner(args: RobotArgs, options: SwapOptions) -> i32 {
+    use phototaxis_types::payloads::tool_to_launcher::{get_str, put_str, MAX_OPTIONS, MAX_PATH};
+    use phototaxis_types::payloads::{AdminKind, AdminReply, AdminRequest, StartMode};
+    let prefix = match prefix_of(&args) {
+        Ok(p) => p,
+        Err(e) => return error(e),
+    };
+    if let Err(e) = fetch_status(&args) {
+        return error(e);
+    }
+    let exe = match &options.exe {
+        Some(path) => match std::fs::canonicalize(path) {
+            Ok(p) => p.to_string_lossy().into_owned(),
+            Err(e) => return error(format!("learner executable {}: {e}", path.display())),
+        },
+        None => String::new(),
+    };
+    if exe.len() > MAX_PATH || options.learner_toml.len() > MAX_OPTIONS {
+        return error("executable path or learner options too long");
+    }
+    let ipc = match RobotIpc::open_tool(&args.robot, &prefix, "swap") {
+        Ok(ipc) => ipc,
+        Err(e) => return error(e),
+    };
+    let (requests, mut replies) = match (ipc.outbox::<AdminRequest>(), ipc.tap::<AdminReply>()) {
+        (Ok(r), Ok(t)) => (r, t),
+        (Err(e), _) | (_, Err(e)) => return error(e),
+    };
+    let mut handover_ms = Vec::new();
+    for i in 0..options.repeat {
+        let id = (std::process::id() as u64) << 32 | i as u64;
+        let mut request = AdminRequest {
+            id,
+            stamp_ns: phototaxis_types::clock::monotonic_ns(),
+            kind: AdminKind::SwapLearner as u32,
+            exe_len: 0,
+            options_len: 0,
+            reserved: 0,
+            exe: [0; MAX_PATH],
+            options: [0; MAX_OPTIONS],
+        };
+        request.exe_len = put_str(&mut request.exe, &exe);
+        request.options_len = put_str(&mut request.options, &options.learner_toml);
+        if let Err(e) = requests.send(request) {
+            return error(e);
+        }
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let reply = loop {
+            let mut found = None;
+            replies.poll_each(|r| {
+                if r.id == id {
+                    found = Some(*r);
+                }
+            });
+            if let Some(r) = found {
+                break r;
+            }
+            if Instant::now() > deadline {
+                return error("the launcher did not answer within 30 s");
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        let message = get_str(&reply.message, reply.message_len);
+        if reply.ok == 0 {
+            return error(format!("swap refused: {message}"));
+        }
+        let ms = reply.handover_ns as f64 / 1e6;
+        handover_ms.push(ms);
+        let how = StartMode::from_u32(reply.mode);
+        println!(
+            "learner generation {} active ({}): hand-over {ms:.3} ms; {message}",
+            reply.generation,
+            how.as_str()
+        );
+    }
+    if options.repeat > 1 {
+        handover_ms.sort_by(f64::total_cmp);
+        let median = handover_ms[handover_ms.len() / 2];
+        let max = handover_ms[handover_ms.len() - 1];
+        println!("{} swaps: hand-over median {median:.3} ms, max {max:.3} ms (request -> final state of the old learner)", options.repeat);
+    }
+    exit::OK
+}
+
 fn main() {
     init_logging("warn");
     let cli = Cli::parse();
@@ -391,6 +507,37 @@ fn main() {
             kills,
             max_gap_ms,
         } => run(args, Some((kills, max_gap_ms))),
+        Command::SwapLearner {
+            robot,
+            exe,
+            policy,
+            epsilon,
+            tau,
+            alpha,
+            repeat,
+        } => {
+            let mut toml = String::new();
+            if let Some(policy) = policy {
+                let name = match policy {
+                    PolicyArg::EpsilonGreedy => "epsilon-greedy",
+                    PolicyArg::Softmax => "softmax",
+                };
+                toml.push_str(&format!("policy = \"{name}\"\n"));
+            }
+            for (key, value) in [("epsilon", epsilon), ("tau", tau), ("alpha", alpha)] {
+                if let Some(v) = value {
+                    toml.push_str(&format!("{key} = {v:?}\n"));
+                }
+            }
+            swap_learner(
+                robot,
+                SwapOptions {
+                    exe,
+                    learner_toml: toml,
+                    repeat,
+                },
+            )
+        }
     };
     std::process::exit(code);
 }

@@ -4,7 +4,7 @@ use iceoryx2::prelude::*;
 
 /// Weights and counters of one learner generation.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("phototaxis::LearnerState::v1")]
+#[type_name("phototaxis::LearnerState::v2")]
 #[repr(C)]
 pub struct LearnerState {
     pub generation: u64,
@@ -22,5 +22,9 @@ pub struct LearnerState {
     pub pending_inputs: [f64; 3],
     /// Action of the pending transition, or `u32::MAX` when nothing is pending.
     pub pending_action: u32,
-    pub reserved: u32,
+    /// `LEARNER_*` bits.
+    pub flags: u32,
 }
+
+/// This is the learner's last state: it handed over to its successor and ended.
+pub const LEARNER_HANDED_OVER: u32 = 1 << 0;

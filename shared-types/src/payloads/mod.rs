@@ -11,8 +11,10 @@ pub mod bridge_to_sensor;
 pub mod launcher_to_all;
 pub mod learner_to_actuator;
 pub mod learner_to_all;
+pub mod learner_to_learner;
 pub mod sensor_to_services;
 pub mod services_to_launcher;
+pub mod tool_to_launcher;
 pub mod watchdog_to_all;
 
 pub use actuator_to_bridge::MotorCommand;
@@ -20,8 +22,10 @@ pub use bridge_to_sensor::RawFrame;
 pub use launcher_to_all::{ControlCommand, ControlKind, ProcessState, ProcessStatus, SetStatus};
 pub use learner_to_actuator::Action;
 pub use learner_to_all::LearnerState;
+pub use learner_to_learner::{Handover, HandoverKind};
 pub use sensor_to_services::SensorSample;
-pub use services_to_launcher::{Lifecycle, LifecycleState};
+pub use services_to_launcher::{Lifecycle, LifecycleState, StartMode};
+pub use tool_to_launcher::{AdminKind, AdminReply, AdminRequest};
 pub use watchdog_to_all::{EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, Verdict};
 
 use crate::names::Stream;
@@ -55,6 +59,9 @@ bind_stream! {
     ControlCommand => Stream::Control,
     Lifecycle => Stream::Lifecycle,
     SetStatus => Stream::Status,
+    Handover => Stream::Handover,
+    AdminRequest => Stream::AdminRequest,
+    AdminReply => Stream::AdminReply,
 }
 
 #[cfg(test)]
@@ -88,6 +95,9 @@ mod layout_tests {
             Lifecycle => 32,
             ProcessStatus => 32,
             SetStatus => 184,
+            Handover => 232,
+            AdminRequest => 800,
+            AdminReply => 304,
         }
     }
 
@@ -110,6 +120,9 @@ mod layout_tests {
                 Lifecycle::type_name(),
                 ProcessStatus::type_name(),
                 SetStatus::type_name(),
+                Handover::type_name(),
+                AdminRequest::type_name(),
+                AdminReply::type_name(),
             ]
         };
         for name in names {
