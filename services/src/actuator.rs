@@ -17,7 +17,8 @@ pub struct Actuator {
     validity_ns: u64,
     highest_generation: u64,
     safe_stop: bool,
-    last: Option<(u64, u64)>,
+    /// Sequence number and action of the last accepted action.
+    last: Option<(u64, u32)>,
     pub counters: ActionCounters,
 }
 
@@ -29,9 +30,10 @@ pub struct ActionCounters {
     pub accepted: u64,
     /// Actions dropped because a newer learner generation is active.
     pub fenced: u64,
-    /// The same sample answered again by the same generation (a repeated frame).
+    /// The same sample answered again with the same action (a repeated frame, answered by
+    /// the learner or by its successor from the handed-over state).
     pub repeats: u64,
-    /// The same sample answered by two generations.
+    /// The same sample answered with two different actions: two learners decided on it.
     pub duplicates: u64,
     /// Samples skipped between two accepted actions.
     pub gaps: u64,
@@ -82,8 +84,8 @@ impl Actuator {
         c.accepted += 1;
         c.highest_generation = action.generation;
         match self.last {
-            Some((seq, generation)) if action.seq == seq => {
-                if generation == action.generation {
+            Some((seq, chosen)) if action.seq == seq => {
+                if chosen == action.action {
                     c.repeats += 1;
                 } else {
                     c.duplicates += 1;
@@ -92,7 +94,7 @@ impl Actuator {
             Some((seq, _)) if action.seq > seq + 1 => c.gaps += action.seq - seq - 1,
             _ => {}
         }
-        self.last = Some((action.seq, action.generation));
+        self.last = Some((action.seq, action.action));
         let index = action.action as usize;
         if self.safe_stop {
             return Some(self.stop(action.seq, now_ns, MOTOR_SAFE_STOP));
@@ -196,8 +198,16 @@ mod tests {
     #[test]
     fn counters_tell_repeats_duplicates_and_gaps_apart() {
         let mut a = Actuator::new(&ActuatorConfig::default(), 900);
-        for (seq, generation) in [(0, 1), (1, 1), (1, 1), (2, 1), (2, 2), (5, 2)] {
-            a.on_action(&action(seq, generation, 0), 0);
+        let answers = [
+            (0, 1, 0),
+            (1, 1, 2),
+            (1, 1, 2),
+            (2, 1, 0),
+            (2, 2, 3),
+            (5, 2, 0),
+        ];
+        for (seq, generation, chosen) in answers {
+            a.on_action(&action(seq, generation, chosen), 0);
         }
         let c = a.counters;
         assert_eq!((c.accepted, c.repeats, c.duplicates, c.gaps), (6, 1, 1, 2));

@@ -127,6 +127,8 @@ pub(crate) struct Supervised {
     restart_times: VecDeque<Instant>,
     last_exit: i32,
     ready_ns: u64,
+    /// Respawned after an exit and not ready yet.
+    respawned: bool,
     respawn_at: Option<Instant>,
     resume_file: Option<PathBuf>,
     /// What a (re)spawn of this role runs: its executable (None: the installed one), config
@@ -151,6 +153,7 @@ impl Supervised {
             restart_times: VecDeque::new(),
             last_exit: 0,
             ready_ns: 0,
+            respawned: false,
             respawn_at: None,
             resume_file: None,
             exe: None,
@@ -408,19 +411,23 @@ impl ServiceSet {
             }
         })?;
         let mut became_ready = Vec::new();
+        let mut respawned = false;
         for (role, pid, stamp) in ready {
-            if let Some(p) = self
+            let found = self
                 .processes
                 .iter_mut()
-                .find(|p| p.role == role && p.pid == pid)
-            {
+                .find(|p| p.role == role && p.pid == pid);
+            if let Some(p) = found {
                 p.state = ProcessState::Running;
                 p.ready_ns = stamp;
+                respawned |= std::mem::take(&mut p.respawned);
                 became_ready.push((role, stamp));
             }
         }
-        // A respawned bridge that has no frame to resume from waits for the start command.
-        if self.started && !became_ready.is_empty() {
+        // After a respawn the sample in flight may be lost: the start command makes a waiting
+        // bridge start and a running one publish its frame again. (A hand-over loses nothing
+        // and needs no repeat.)
+        if self.started && respawned {
             self.ports().send_control(ControlKind::Start);
         }
         Ok(became_ready)
@@ -511,6 +518,7 @@ impl ServiceSet {
                 p.all_pids.push(p.pid);
                 p.child = Some(child);
                 p.restarts += 1;
+                p.respawned = true;
                 p.respawn_at = None;
                 p.state = ProcessState::Starting;
             }

@@ -209,6 +209,7 @@ pub struct EpisodeRow {
     pub resets: u32,
     pub capped: u32,
     pub safe_stops: u32,
+    pub idle_steps: u32,
 }
 
 /// Reads episodes.csv, checking its header.
@@ -218,14 +219,14 @@ pub fn read_episodes(path: &Path) -> Vec<EpisodeRow> {
     let mut lines = text.lines();
     let header = lines.next().expect("header");
     assert!(
-        header.starts_with("episode,steps,resets,capped,safe_stops"),
+        header.starts_with("episode,steps,resets,capped,safe_stops,idle_steps"),
         "header: {header}"
     );
     lines
         .map(|line| {
             let f: Vec<u32> = line
                 .split(',')
-                .take(5)
+                .take(6)
                 .map(|v| v.parse().expect("integer column"))
                 .collect();
             EpisodeRow {
@@ -234,6 +235,7 @@ pub fn read_episodes(path: &Path) -> Vec<EpisodeRow> {
                 resets: f[2],
                 capped: f[3],
                 safe_stops: f[4],
+                idle_steps: f[5],
             }
         })
         .collect()
@@ -246,6 +248,9 @@ pub struct Observer {
     pub samples: ipc::Tap<SensorSample>,
     pub frames: ipc::Tap<RawFrame>,
     pub learner_states: ipc::Tap<LearnerState>,
+    pub handovers: ipc::Tap<Handover>,
+    /// Every hand-over message seen.
+    pub handover_log: Vec<Handover>,
     /// Every learner state and frame seen, in order of arrival.
     pub state_log: Vec<LearnerState>,
     pub frame_log: Vec<RawFrame>,
@@ -269,6 +274,8 @@ impl Observer {
             samples: node.tap().expect("sample tap"),
             frames: node.tap().expect("frame tap"),
             learner_states: node.tap().expect("learner-state tap"),
+            handovers: node.tap().expect("handover tap"),
+            handover_log: Vec::new(),
             state_log: Vec::new(),
             frame_log: Vec::new(),
             _ipc: node,
@@ -282,6 +289,8 @@ impl Observer {
         self.learner_states.poll_each(|s| states.push(*s));
         let frames = &mut self.frame_log;
         self.frames.poll_each(|f| frames.push(*f));
+        let handovers = &mut self.handover_log;
+        self.handovers.poll_each(|h| handovers.push(*h));
     }
 
     /// Polls until `condition` holds or `timeout` passes.
@@ -320,6 +329,22 @@ impl Observer {
 
 pub use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::payloads::{
-    LearnerState, ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus,
+    Handover, LearnerState, ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus,
 };
 use phototaxis_types::Role;
+
+/// Runs a `phototaxis` subcommand to its end; panics with its output when it fails.
+pub fn phototaxis_ok(args: &[&str]) -> String {
+    let output = Command::new(bin("phototaxis"))
+        .args(args)
+        .output()
+        .expect("run phototaxis");
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(
+        output.status.success(),
+        "phototaxis {args:?} failed: {}\n{stdout}{}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    stdout
+}

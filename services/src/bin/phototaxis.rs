@@ -55,6 +55,10 @@ enum Command {
         tau: Option<f64>,
         #[arg(long)]
         alpha: Option<f64>,
+        /// How long the new learner waits for the hand-over before it starts from the last
+        /// checkpoint.
+        #[arg(long, value_name = "MS")]
+        handover_timeout_ms: Option<u64>,
         /// Swap this many times in a row and print the hand-over times (median, max).
         #[arg(long, default_value_t = 1)]
         repeat: u32,
@@ -514,6 +518,7 @@ fn main() {
             epsilon,
             tau,
             alpha,
+            handover_timeout_ms,
             repeat,
         } => {
             let mut toml = String::new();
@@ -528,6 +533,9 @@ fn main() {
                 if let Some(v) = value {
                     toml.push_str(&format!("{key} = {v:?}\n"));
                 }
+            }
+            if let Some(ms) = handover_timeout_ms {
+                toml.push_str(&format!("handover_timeout_ms = {ms}\n"));
             }
             swap_learner(
                 robot,
