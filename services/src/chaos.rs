@@ -13,6 +13,7 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::motor_log::{self, MotorEvent};
+use phototaxis_types::process::is_alive;
 use phototaxis_types::Role;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -123,15 +124,6 @@ fn median_max(mut values: Vec<f64>) -> String {
         "median {median:.1} ms, max {max:.1} ms over {}",
         values.len()
     )
-}
-
-fn is_alive(pid: u32) -> bool {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let state = stat
-        .rsplit(')')
-        .next()
-        .and_then(|rest| rest.split_whitespace().next());
-    !matches!(state, None | Some("Z") | Some("X"))
 }
 
 /// Detection and recovery figures and the invariants of a finished chaos run.

@@ -85,9 +85,18 @@ pub struct RobotIpc {
 impl RobotIpc {
     /// Creates this process's node (which also cleans up nodes of dead processes).
     pub fn open(robot: &str, prefix: &str, role: Role) -> Result<Self, IpcError> {
+        Self::with_node_name(robot, prefix, &names::node_name(robot, role))
+    }
+
+    /// A node for a command-line tool looking at `robot` (not counted as part of the set).
+    pub fn open_tool(robot: &str, prefix: &str, tool: &str) -> Result<Self, IpcError> {
+        let node_name = format!("phototaxis-tool/{robot}/{tool}-{}", std::process::id());
+        Self::with_node_name(robot, prefix, &node_name)
+    }
+
+    fn with_node_name(robot: &str, prefix: &str, node_name: &str) -> Result<Self, IpcError> {
         let config = iceoryx_config(prefix)?;
-        let node_name = names::node_name(robot, role);
-        let name = NodeName::new(&node_name)
+        let name = NodeName::new(node_name)
             .map_err(|e| ipc_error(format!("invalid node name {node_name:?}"), e))?;
         let node = NodeBuilder::new()
             .name(&name)
@@ -385,23 +394,6 @@ impl RobotIpc {
         Ok(Tap {
             subscriber,
             latest: None,
-        })
-    }
-
-    /// A node for a command-line tool looking at `robot` (not counted as part of the set).
-    pub fn open_tool(robot: &str, prefix: &str, tool: &str) -> Result<Self, IpcError> {
-        let config = iceoryx_config(prefix)?;
-        let node_name = format!("phototaxis-tool/{robot}/{tool}-{}", std::process::id());
-        let name = NodeName::new(&node_name)
-            .map_err(|e| ipc_error(format!("invalid node name {node_name:?}"), e))?;
-        let node = NodeBuilder::new()
-            .name(&name)
-            .config(&config)
-            .create::<ipc::Service>()
-            .map_err(|e| ipc_error(format!("cannot create node {node_name:?}"), e))?;
-        Ok(Self {
-            robot: robot.to_owned(),
-            node,
         })
     }
 }

@@ -214,3 +214,13 @@ pub fn exit_after(role: Role, end: LoopEnd) -> ! {
         LoopEnd::Failed(message) => fail(role, exit::RUNTIME_FAILURE, message),
     }
 }
+
+/// True while process `pid` exists and is not a zombie (it has not ended).
+pub fn is_alive(pid: u32) -> bool {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let state = stat
+        .rsplit(')')
+        .next()
+        .and_then(|rest| rest.split_whitespace().next());
+    !matches!(state, None | Some("Z") | Some("X"))
+}

@@ -88,15 +88,7 @@ pub fn exe_name(pid: u32) -> Option<String> {
         .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
 }
 
-pub fn is_alive(pid: u32) -> bool {
-    // A zombie still answers kill(0); its state letter says it is gone.
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let state = stat
-        .rsplit(')')
-        .next()
-        .and_then(|rest| rest.split_whitespace().next());
-    !matches!(state, None | Some("Z") | Some("X"))
-}
+pub use phototaxis_types::process::is_alive;
 
 /// A `phototaxis` launcher started by a test; dropping it interrupts it (then kills it) and
 /// removes the robot's files, so a failing test leaves nothing behind.
@@ -178,6 +170,20 @@ impl LauncherGuard {
             String::from_utf8_lossy(&output.stdout).into_owned(),
             String::from_utf8_lossy(&output.stderr).into_owned(),
         )
+    }
+
+    /// Ctrl-C: the set must stop cleanly (exit status 130) and leave no file behind.
+    pub fn interrupt(mut self, timeout: Duration) -> Self {
+        self.signal(Signal::SIGINT);
+        let (status, stdout, stderr) = self.wait(timeout);
+        assert_eq!(
+            status.code(),
+            Some(130),
+            "{}: stdout:\n{stdout}\nstderr:\n{stderr}",
+            self.robot
+        );
+        assert_no_leftovers(&self.robot);
+        self
     }
 
     pub fn episodes_csv(&self) -> PathBuf {

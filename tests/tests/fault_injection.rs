@@ -42,7 +42,7 @@ fn kill_via_cli(robot: &str, role: Role) -> u32 {
 fn kill_and_recover(role: Role) {
     let robot = unique_robot(&format!("kill-{}", role.as_str()));
     let period = PERIOD_MS.to_string();
-    let mut set = LauncherGuard::run(
+    let set = LauncherGuard::run(
         &robot,
         &[
             "--clock",
@@ -180,14 +180,7 @@ fn kill_and_recover(role: Role) {
         "{role}: ready stamp {ready_again_ns} is not after the kill"
     );
     drop(obs);
-    set.signal(Signal::SIGINT);
-    let (status, stdout, stderr) = set.wait(BOUND);
-    assert_eq!(
-        status.code(),
-        Some(130),
-        "stdout:\n{stdout}\nstderr:\n{stderr}"
-    );
-    assert_no_leftovers(&robot);
+    let set = set.interrupt(BOUND);
 
     // The motor log: stopped after the kill, never driven between the sample deadline (plus
     // one period) and the moment the respawned process was ready.

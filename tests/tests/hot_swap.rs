@@ -20,16 +20,8 @@ fn counters(set: &LauncherGuard) -> ActionCounters {
         .expect("actuator counters")
 }
 
-fn stop(mut set: LauncherGuard) -> LauncherGuard {
-    set.signal(Signal::SIGINT);
-    let (status, stdout, stderr) = set.wait(BOUND);
-    assert_eq!(
-        status.code(),
-        Some(130),
-        "stdout:\n{stdout}\nstderr:\n{stderr}"
-    );
-    assert_no_leftovers(&set.robot);
-    set
+fn stop(set: LauncherGuard) -> LauncherGuard {
+    set.interrupt(BOUND)
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> f64 {

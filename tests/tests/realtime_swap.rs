@@ -6,7 +6,6 @@
 
 use std::time::Duration;
 
-use nix::sys::signal::Signal;
 use phototaxis_services::actuator::ActionCounters;
 use phototaxis_system_tests::*;
 
@@ -39,15 +38,7 @@ fn real_time_swaps_hand_over_every_sample_exactly_once() {
         "episodes stopped"
     );
     drop(obs);
-    let mut set = set;
-    set.signal(Signal::SIGINT);
-    let (status, stdout, stderr) = set.wait(BOUND);
-    assert_eq!(
-        status.code(),
-        Some(130),
-        "stdout:\n{stdout}\nstderr:\n{stderr}"
-    );
-    assert_no_leftovers(&set.robot);
+    let set = set.interrupt(BOUND);
     let episodes = read_episodes(&set.episodes_csv());
     let idle: u32 = episodes.iter().map(|e| e.idle_steps).sum();
     eprintln!(
