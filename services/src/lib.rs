@@ -9,6 +9,7 @@
 pub mod actuator;
 pub mod chaos;
 pub mod checkpoint;
+pub mod experiment;
 pub mod inprocess;
 pub mod launcher;
 pub mod learner;
