@@ -13,5 +13,6 @@ pub mod experiment;
 pub mod inprocess;
 pub mod launcher;
 pub mod learner;
+pub mod plots;
 pub mod sensor;
 pub mod watchdog;

@@ -63,6 +63,11 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         repeat: u32,
     },
+    /// Reproduce an experiment through the process set (one robot set per run).
+    Experiment {
+        #[command(subcommand)]
+        which: ExperimentKind,
+    },
     /// Run a set (as `run` does) while killing random processes at random times, then check
     /// the invariants; exits non-zero if one broke. Restart limits are raised to fit the
     /// kills, backoff is capped at 50 ms, and without --episodes it runs 6 episodes per kill.
@@ -114,6 +119,49 @@ struct RobotArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+enum ExperimentKind {
+    /// The paper's Fig. 3 and 4: no fault, left sensor x 0.1 from the start, from episode 4.
+    Paper(PaperArgs),
+}
+
+#[derive(Debug, Args)]
+struct PaperArgs {
+    /// Runs per case.
+    #[arg(long, default_value_t = 10)]
+    runs: u32,
+    #[arg(long, default_value_t = 10)]
+    episodes: u32,
+    /// Run i of every case uses seed S + i.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Folder for paper.csv, fig3.png, fig4.png, criteria.txt and the runs.
+    #[arg(long, value_name = "DIR", default_value = "phototaxis-runs/paper")]
+    out: PathBuf,
+    /// Robot sets running at once.
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// A robot config to start from (its fault plan is replaced by each case's).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    policy: Option<PolicyArg>,
+    #[arg(long)]
+    tau: Option<f64>,
+    #[arg(long)]
+    epsilon: Option<f64>,
+    #[arg(long)]
+    alpha: Option<f64>,
+    #[arg(long, value_enum)]
+    init: Option<InitArg>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum InitArg {
+    Uniform,
+    Zero,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -499,11 +547,200 @@ fn swap_learner(args: RobotArgs, options: SwapOptions) -> i32 {
     exit::OK
 }
 
+fn paper_experiment(args: PaperArgs) -> i32 {
+    use phototaxis_services::experiment::{self, Case, Episode, Results};
+    use phototaxis_types::config::{Policy, WeightInit};
+    let started = Instant::now();
+    let mut base = match &args.config {
+        Some(path) => match RobotConfig::load(path) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("phototaxis: error: {e}");
+                return exit::BAD_CONFIG;
+            }
+        },
+        None => RobotConfig::default(),
+    };
+    base.run.episodes = args.episodes;
+    if let Some(p) = args.policy {
+        base.learner.policy = match p {
+            PolicyArg::EpsilonGreedy => Policy::EpsilonGreedy,
+            PolicyArg::Softmax => Policy::Softmax,
+        };
+    }
+    if let Some(v) = args.tau {
+        base.learner.tau = v;
+    }
+    if let Some(v) = args.epsilon {
+        base.learner.epsilon = v;
+    }
+    if let Some(v) = args.alpha {
+        base.learner.alpha = v;
+    }
+    if let Some(init) = args.init {
+        base.learner.init = match init {
+            InitArg::Uniform => WeightInit::Uniform,
+            InitArg::Zero => WeightInit::Zero,
+        };
+    }
+    if let Err(e) = base.validate() {
+        eprintln!("phototaxis: error: config with command-line overrides: {e}");
+        return exit::BAD_CONFIG;
+    }
+    if args.runs == 0 || args.jobs == 0 {
+        eprintln!("phototaxis: error: --runs and --jobs must be at least 1");
+        return exit::BAD_CONFIG;
+    }
+    if let Err(e) = std::fs::create_dir_all(args.out.join("runs")) {
+        return error(format!("cannot create {}: {e}", args.out.display()));
+    }
+    let me = match std::env::current_exe() {
+        Ok(p) => p,
+        Err(e) => return error(format!("cannot find the phototaxis executable: {e}")),
+    };
+    // One config file per case; each run is `phototaxis run` with it, as a user would.
+    let mut work = Vec::new();
+    for (c, case) in Case::ALL.iter().enumerate() {
+        let mut config = base.clone();
+        case.apply(&mut config);
+        let file = args.out.join(format!("{}.toml", case.name()));
+        if let Err(e) = std::fs::write(&file, config.to_toml()) {
+            return error(format!("cannot write {}: {e}", file.display()));
+        }
+        for run in 0..args.runs {
+            work.push((c, *case, run, file.clone()));
+        }
+    }
+    let total = work.len();
+    let bar = indicatif::ProgressBar::new(total as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} runs {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let mut per_case: Vec<Vec<Vec<Episode>>> = vec![vec![Vec::new(); args.runs as usize]; Case::ALL.len()];
+    let mut running: Vec<(std::process::Child, usize, u32, PathBuf)> = Vec::new();
+    let mut next = 0;
+    let mut steps_total: u64 = 0;
+    while next < total || !running.is_empty() {
+        while running.len() < args.jobs && next < total {
+            let (c, case, run, file) = &work[next];
+            let robot = format!("paper{}-{c}-{run}", std::process::id());
+            let dir = args.out.join("runs").join(case.name()).join(run.to_string());
+            let log = match std::fs::File::create(args.out.join("runs").join(format!("{}-{run}.log", case.name()))) {
+                Ok(f) => f,
+                Err(e) => return error(format!("cannot create a run log in {}: {e}", args.out.display())),
+            };
+            let child = std::process::Command::new(&me)
+                .arg("run")
+                .arg("--config")
+                .arg(file)
+                .args(["--robot", &robot, "--seed", &(args.seed + *run as u64).to_string(), "--quiet", "--out"])
+                .arg(&dir)
+                .stdout(std::process::Stdio::null())
+                .stderr(log)
+                .spawn();
+            match child {
+                Ok(child) => running.push((child, *c, *run, dir)),
+                Err(e) => return error(format!("cannot start a run: {e}")),
+            }
+            next += 1;
+        }
+        let mut i = 0;
+        while i < running.len() {
+            let finished = match running[i].0.try_wait() {
+                Ok(status) => status,
+                Err(e) => return error(format!("cannot wait for a run: {e}")),
+            };
+            let Some(status) = finished else {
+                i += 1;
+                continue;
+            };
+            let (_, c, run, dir) = running.remove(i);
+            let case = Case::ALL[c];
+            if !status.success() {
+                for (mut other, ..) in running.drain(..) {
+                    let _ = other.kill();
+                    let _ = other.wait();
+                }
+                return error(format!(
+                    "run {run} of {} failed ({status}); its log: {}",
+                    case.name(),
+                    args.out.join("runs").join(format!("{}-{run}.log", case.name())).display()
+                ));
+            }
+            let episodes = match read_episodes(&dir.join("episodes.csv")) {
+                Ok(e) => e,
+                Err(e) => return error(e),
+            };
+            steps_total += episodes.iter().map(|e| e.steps as u64).sum::<u64>();
+            per_case[c][run as usize] = episodes;
+            bar.inc(1);
+            bar.set_message(format!("{:.0} steps/s", steps_total as f64 / started.elapsed().as_secs_f64()));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    bar.finish_and_clear();
+    let results = Results {
+        cases: Case::ALL.iter().zip(per_case.iter()).map(|(case, runs)| (*case, experiment::aggregate(runs))).collect(),
+    };
+    let criteria = experiment::criteria(&results);
+    let criteria_text = experiment::criteria_text(&criteria, args.runs);
+    let elapsed = started.elapsed().as_secs_f64();
+    println!("{}", results.table());
+    print!("{criteria_text}");
+    println!(
+        "{} runs x {} episodes per case, {steps_total} steps in {elapsed:.1} s ({:.0} steps/s through the process set, {} sets at a time)",
+        args.runs,
+        args.episodes,
+        steps_total as f64 / elapsed,
+        args.jobs
+    );
+    let outputs = [
+        ("paper.csv", results.csv()),
+        ("criteria.txt", criteria_text),
+    ];
+    for (name, text) in outputs {
+        let path = args.out.join(name);
+        if let Err(e) = std::fs::write(&path, text) {
+            return error(format!("cannot write {}: {e}", path.display()));
+        }
+    }
+    let fig3 = args.out.join("fig3.png");
+    let fig4 = args.out.join("fig4.png");
+    let plotted = phototaxis_services::plots::steps_figure(&results, args.runs, &fig3)
+        .and_then(|_| phototaxis_services::plots::resets_figure(&results, args.runs, &fig4));
+    if let Err(e) = plotted {
+        return error(format!("{e:#} (paper.csv and criteria.txt are written)"));
+    }
+    println!("wrote {}: paper.csv, criteria.txt, fig3.png, fig4.png", args.out.display());
+    exit::OK
+}
+
+/// Steps, resets and caps of every episode in a run's episodes.csv.
+fn read_episodes(path: &std::path::Path) -> Result<Vec<phototaxis_services::experiment::Episode>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    text.lines()
+        .skip(1)
+        .enumerate()
+        .map(|(n, line)| {
+            let f: Vec<&str> = line.split(',').collect();
+            let field = |i: usize| -> Result<u32, String> {
+                f.get(i)
+                    .and_then(|v| v.parse().ok())
+                    .ok_or_else(|| format!("{} line {}: bad column {i}: {line:?}", path.display(), n + 2))
+            };
+            Ok(phototaxis_services::experiment::Episode { steps: field(1)?, resets: field(2)?, capped: field(3)? != 0 })
+        })
+        .collect()
+}
+
 fn main() {
     init_logging("warn");
     let cli = Cli::parse();
     let code = match cli.command {
         Command::Run(args) => run(args, None),
+        Command::Experiment { which: ExperimentKind::Paper(args) } => paper_experiment(args),
         Command::Status(args) => status(args),
         Command::Kill { robot, service } => kill_service(robot, service),
         Command::Chaos {
