@@ -64,7 +64,12 @@ pub fn resets_figure(results: &Results, runs: u32, path: &Path) -> Result<()> {
 }
 
 fn draw_steps(results: &Results, runs: u32, path: &Path) -> DrawResult {
-    let episodes = results.cases.iter().map(|(_, s)| s.len()).max().unwrap_or(1) as u32;
+    let episodes = results
+        .cases
+        .iter()
+        .map(|(_, s)| s.len())
+        .max()
+        .unwrap_or(1) as u32;
     let top = results
         .cases
         .iter()
@@ -73,12 +78,14 @@ fn draw_steps(results: &Results, runs: u32, path: &Path) -> DrawResult {
     let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("Steps to goal per episode (mean of {runs} runs, band: ± 1 SD)"), ("sans-serif", 22))
+        .caption(
+            format!("Steps to goal per episode (mean of {runs} runs, band: ± 1 SD)"),
+            ("sans-serif", 22),
+        )
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.5f64..episodes as f64 + 0.5, 0f64..top * 1.05)
-        ?;
+        .build_cartesian_2d(0.5f64..episodes as f64 + 0.5, 0f64..top * 1.05)?;
     chart
         .configure_mesh()
         .x_desc("episode")
@@ -86,19 +93,26 @@ fn draw_steps(results: &Results, runs: u32, path: &Path) -> DrawResult {
         .x_labels(episodes as usize)
         .x_label_formatter(&|x| format!("{x:.0}"))
         .label_style(("sans-serif", 16))
-        .draw()
-        ?;
+        .draw()?;
     for (case, stats) in &results.cases {
         let c = colour(*case);
-        let upper: Vec<(f64, f64)> = stats.iter().map(|s| (s.episode as f64, s.mean_steps + s.sd_steps)).collect();
-        let lower: Vec<(f64, f64)> =
-            stats.iter().rev().map(|s| (s.episode as f64, (s.mean_steps - s.sd_steps).max(0.0))).collect();
+        let upper: Vec<(f64, f64)> = stats
+            .iter()
+            .map(|s| (s.episode as f64, s.mean_steps + s.sd_steps))
+            .collect();
+        let lower: Vec<(f64, f64)> = stats
+            .iter()
+            .rev()
+            .map(|s| (s.episode as f64, (s.mean_steps - s.sd_steps).max(0.0)))
+            .collect();
         let band: Vec<(f64, f64)> = upper.into_iter().chain(lower).collect();
         chart.draw_series(std::iter::once(Polygon::new(band, c.mix(0.12))))?;
-        let line: Vec<(f64, f64)> = stats.iter().map(|s| (s.episode as f64, s.mean_steps)).collect();
+        let line: Vec<(f64, f64)> = stats
+            .iter()
+            .map(|s| (s.episode as f64, s.mean_steps))
+            .collect();
         chart
-            .draw_series(LineSeries::new(line.clone(), c.stroke_width(3)))
-            ?
+            .draw_series(LineSeries::new(line.clone(), c.stroke_width(3)))?
             .label(label(*case))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 25, y)], c.stroke_width(3)));
         chart.draw_series(line.iter().map(|p| Circle::new(*p, 4, c.filled())))?;
@@ -108,24 +122,34 @@ fn draw_steps(results: &Results, runs: u32, path: &Path) -> DrawResult {
         .background_style(WHITE.mix(0.9))
         .border_style(BLACK)
         .label_font(("sans-serif", 16))
-        .draw()
-        ?;
+        .draw()?;
     root.present()?;
     Ok(())
 }
 
 fn draw_resets(results: &Results, runs: u32, path: &Path) -> DrawResult {
-    let episodes = results.cases.iter().map(|(_, s)| s.len()).max().unwrap_or(1) as u32;
-    let top = results.cases.iter().flat_map(|(_, s)| s.iter().map(|e| e.mean_resets)).fold(0.1, f64::max);
+    let episodes = results
+        .cases
+        .iter()
+        .map(|(_, s)| s.len())
+        .max()
+        .unwrap_or(1) as u32;
+    let top = results
+        .cases
+        .iter()
+        .flat_map(|(_, s)| s.iter().map(|e| e.mean_resets))
+        .fold(0.1, f64::max);
     let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("Resets per episode (mean of {runs} runs)"), ("sans-serif", 22))
+        .caption(
+            format!("Resets per episode (mean of {runs} runs)"),
+            ("sans-serif", 22),
+        )
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.5f64..episodes as f64 + 0.5, 0f64..top * 1.15)
-        ?;
+        .build_cartesian_2d(0.5f64..episodes as f64 + 0.5, 0f64..top * 1.15)?;
     chart
         .configure_mesh()
         .x_desc("episode")
@@ -133,8 +157,7 @@ fn draw_resets(results: &Results, runs: u32, path: &Path) -> DrawResult {
         .x_labels(episodes as usize)
         .x_label_formatter(&|x| format!("{x:.0}"))
         .label_style(("sans-serif", 16))
-        .draw()
-        ?;
+        .draw()?;
     let width = 0.8 / results.cases.len().max(1) as f64;
     for (i, (case, stats)) in results.cases.iter().enumerate() {
         let c = colour(*case);
@@ -143,8 +166,7 @@ fn draw_resets(results: &Results, runs: u32, path: &Path) -> DrawResult {
             .draw_series(stats.iter().map(|s| {
                 let x0 = s.episode as f64 + offset;
                 Rectangle::new([(x0, 0.0), (x0 + width * 0.9, s.mean_resets)], c.filled())
-            }))
-            ?
+            }))?
             .label(label(*case))
             .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], c.filled()));
     }
@@ -153,8 +175,7 @@ fn draw_resets(results: &Results, runs: u32, path: &Path) -> DrawResult {
         .background_style(WHITE.mix(0.9))
         .border_style(BLACK)
         .label_font(("sans-serif", 16))
-        .draw()
-        ?;
+        .draw()?;
     root.present()?;
     Ok(())
 }

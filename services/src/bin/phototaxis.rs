@@ -614,11 +614,14 @@ fn paper_experiment(args: PaperArgs) -> i32 {
     let total = work.len();
     let bar = indicatif::ProgressBar::new(total as u64);
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} runs {msg}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} runs {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
     );
-    let mut per_case: Vec<Vec<Vec<Episode>>> = vec![vec![Vec::new(); args.runs as usize]; Case::ALL.len()];
+    let mut per_case: Vec<Vec<Vec<Episode>>> =
+        vec![vec![Vec::new(); args.runs as usize]; Case::ALL.len()];
     let mut running: Vec<(std::process::Child, usize, u32, PathBuf)> = Vec::new();
     let mut next = 0;
     let mut steps_total: u64 = 0;
@@ -626,16 +629,36 @@ fn paper_experiment(args: PaperArgs) -> i32 {
         while running.len() < args.jobs && next < total {
             let (c, case, run, file) = &work[next];
             let robot = format!("paper{}-{c}-{run}", std::process::id());
-            let dir = args.out.join("runs").join(case.name()).join(run.to_string());
-            let log = match std::fs::File::create(args.out.join("runs").join(format!("{}-{run}.log", case.name()))) {
+            let dir = args
+                .out
+                .join("runs")
+                .join(case.name())
+                .join(run.to_string());
+            let log = match std::fs::File::create(
+                args.out
+                    .join("runs")
+                    .join(format!("{}-{run}.log", case.name())),
+            ) {
                 Ok(f) => f,
-                Err(e) => return error(format!("cannot create a run log in {}: {e}", args.out.display())),
+                Err(e) => {
+                    return error(format!(
+                        "cannot create a run log in {}: {e}",
+                        args.out.display()
+                    ))
+                }
             };
             let child = std::process::Command::new(&me)
                 .arg("run")
                 .arg("--config")
                 .arg(file)
-                .args(["--robot", &robot, "--seed", &(args.seed + *run as u64).to_string(), "--quiet", "--out"])
+                .args([
+                    "--robot",
+                    &robot,
+                    "--seed",
+                    &(args.seed + *run as u64).to_string(),
+                    "--quiet",
+                    "--out",
+                ])
                 .arg(&dir)
                 .stdout(std::process::Stdio::null())
                 .stderr(log)
@@ -666,7 +689,10 @@ fn paper_experiment(args: PaperArgs) -> i32 {
                 return error(format!(
                     "run {run} of {} failed ({status}); its log: {}",
                     case.name(),
-                    args.out.join("runs").join(format!("{}-{run}.log", case.name())).display()
+                    args.out
+                        .join("runs")
+                        .join(format!("{}-{run}.log", case.name()))
+                        .display()
                 ));
             }
             let episodes = match read_episodes(&dir.join("episodes.csv")) {
@@ -676,13 +702,20 @@ fn paper_experiment(args: PaperArgs) -> i32 {
             steps_total += episodes.iter().map(|e| e.steps as u64).sum::<u64>();
             per_case[c][run as usize] = episodes;
             bar.inc(1);
-            bar.set_message(format!("{:.0} steps/s", steps_total as f64 / started.elapsed().as_secs_f64()));
+            bar.set_message(format!(
+                "{:.0} steps/s",
+                steps_total as f64 / started.elapsed().as_secs_f64()
+            ));
         }
         std::thread::sleep(Duration::from_millis(2));
     }
     bar.finish_and_clear();
     let results = Results {
-        cases: Case::ALL.iter().zip(per_case.iter()).map(|(case, runs)| (*case, experiment::aggregate(runs))).collect(),
+        cases: Case::ALL
+            .iter()
+            .zip(per_case.iter())
+            .map(|(case, runs)| (*case, experiment::aggregate(runs)))
+            .collect(),
     };
     let criteria = experiment::criteria(&results);
     let criteria_text = experiment::criteria_text(&criteria, args.runs);
@@ -713,12 +746,17 @@ fn paper_experiment(args: PaperArgs) -> i32 {
     if let Err(e) = plotted {
         return error(format!("{e:#} (paper.csv and criteria.txt are written)"));
     }
-    println!("wrote {}: paper.csv, criteria.txt, fig3.png, fig4.png", args.out.display());
+    println!(
+        "wrote {}: paper.csv, criteria.txt, fig3.png, fig4.png",
+        args.out.display()
+    );
     exit::OK
 }
 
 /// Steps, resets and caps of every episode in a run's episodes.csv.
-fn read_episodes(path: &std::path::Path) -> Result<Vec<phototaxis_services::experiment::Episode>, String> {
+fn read_episodes(
+    path: &std::path::Path,
+) -> Result<Vec<phototaxis_services::experiment::Episode>, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     text.lines()
         .skip(1)
@@ -726,11 +764,19 @@ fn read_episodes(path: &std::path::Path) -> Result<Vec<phototaxis_services::expe
         .map(|(n, line)| {
             let f: Vec<&str> = line.split(',').collect();
             let field = |i: usize| -> Result<u32, String> {
-                f.get(i)
-                    .and_then(|v| v.parse().ok())
-                    .ok_or_else(|| format!("{} line {}: bad column {i}: {line:?}", path.display(), n + 2))
+                f.get(i).and_then(|v| v.parse().ok()).ok_or_else(|| {
+                    format!(
+                        "{} line {}: bad column {i}: {line:?}",
+                        path.display(),
+                        n + 2
+                    )
+                })
             };
-            Ok(phototaxis_services::experiment::Episode { steps: field(1)?, resets: field(2)?, capped: field(3)? != 0 })
+            Ok(phototaxis_services::experiment::Episode {
+                steps: field(1)?,
+                resets: field(2)?,
+                capped: field(3)? != 0,
+            })
         })
         .collect()
 }
@@ -740,7 +786,9 @@ fn main() {
     let cli = Cli::parse();
     let code = match cli.command {
         Command::Run(args) => run(args, None),
-        Command::Experiment { which: ExperimentKind::Paper(args) } => paper_experiment(args),
+        Command::Experiment {
+            which: ExperimentKind::Paper(args),
+        } => paper_experiment(args),
         Command::Status(args) => status(args),
         Command::Kill { robot, service } => kill_service(robot, service),
         Command::Chaos {
