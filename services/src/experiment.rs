@@ -15,16 +15,27 @@ pub enum Case {
     NoFault,
     FaultFromStart,
     FaultFromEpisode4,
+    /// Beyond the paper: the lamp moves to [`MOVED_LAMP`] from episode [`LAMP_MOVES_FROM`] on.
+    LampMoves,
 }
 
+/// Where the lamp moves in the moving-lamp experiment: ahead and to the left of the start.
+pub const MOVED_LAMP: [f64; 2] = [100.0, 45.0];
+/// The first episode with the lamp at [`MOVED_LAMP`] (it moves after episode 5).
+pub const LAMP_MOVES_FROM: u32 = 6;
+
 impl Case {
+    /// The paper's three cases.
     pub const ALL: [Case; 3] = [Case::NoFault, Case::FaultFromStart, Case::FaultFromEpisode4];
+    /// The moving-lamp experiment: the lamp stays (no fault) or moves.
+    pub const MOVING_LAMP: [Case; 2] = [Case::NoFault, Case::LampMoves];
 
     pub fn name(self) -> &'static str {
         match self {
             Case::NoFault => "no-fault",
             Case::FaultFromStart => "fault-from-start",
             Case::FaultFromEpisode4 => "fault-from-episode-4",
+            Case::LampMoves => "lamp-moves",
         }
     }
 
@@ -32,6 +43,13 @@ impl Case {
     pub fn apply(self, config: &mut RobotConfig) {
         let from_episode = match self {
             Case::NoFault => return,
+            Case::LampMoves => {
+                config.world.lamp_moves = Some(phototaxis_types::config::LampMove {
+                    from_episode: LAMP_MOVES_FROM,
+                    position: MOVED_LAMP,
+                });
+                return;
+            }
             Case::FaultFromStart => 1,
             Case::FaultFromEpisode4 => 4,
         };

@@ -53,6 +53,7 @@ impl Learner {
         let weights = match config.init {
             WeightInit::Uniform => Weights::from_fn(|_, _| rng.random::<f64>()),
             WeightInit::Zero => Weights::zeros(),
+            WeightInit::Optimistic => Weights::from_element(2.0 / 3.0),
         };
         Self {
             weights,

@@ -38,6 +38,7 @@ fn colour(case: Case) -> RGBColor {
         Case::NoFault => RGBColor(31, 119, 180),
         Case::FaultFromStart => RGBColor(214, 39, 40),
         Case::FaultFromEpisode4 => RGBColor(44, 160, 44),
+        Case::LampMoves => RGBColor(255, 127, 14),
     }
 }
 
@@ -46,6 +47,7 @@ fn label(case: Case) -> &'static str {
         Case::NoFault => "no fault",
         Case::FaultFromStart => "left sensor x 0.1 from the start",
         Case::FaultFromEpisode4 => "left sensor x 0.1 from episode 4",
+        Case::LampMoves => "lamp moves after episode 5",
     }
 }
 

@@ -102,6 +102,8 @@ pub struct WorldConfig {
     pub start_noise_xy_cm: f64,
     pub start_noise_heading_deg: f64,
     pub lamp_position: [f64; 2],
+    /// A non-stationary goal: the lamp moves to another place from an episode on.
+    pub lamp_moves: Option<LampMove>,
     pub lamp_radius_cm: f64,
     /// Distance of the light sensor ahead of the axle.
     pub sensor_offset_cm: f64,
@@ -126,6 +128,7 @@ impl Default for WorldConfig {
             start_noise_xy_cm: 1.0,
             start_noise_heading_deg: 3.0,
             lamp_position: [121.0, 0.0],
+            lamp_moves: None,
             lamp_radius_cm: 3.0,
             sensor_offset_cm: 8.0,
             body_radius_cm: 8.0,
@@ -139,6 +142,14 @@ impl Default for WorldConfig {
             motion: MotionConfig::default(),
         }
     }
+}
+
+/// The lamp moves to `position` at the start of episode `from_episode`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LampMove {
+    pub from_episode: u32,
+    pub position: [f64; 2],
 }
 
 /// `mu = ambient + gain * ln(1 + g * intensity^2 / (d^2 + softening^2))`,
@@ -276,6 +287,10 @@ pub enum WeightInit {
     /// U[0, 1) per weight, like the paper.
     Uniform,
     Zero,
+    /// Every weight 2/3: at the start pose every action predicts about 120, more than any
+    /// reading can be, so each action is tried before the learner settles (optimism in the
+    /// face of uncertainty).
+    Optimistic,
 }
 
 /// How the learner picks its action from the predicted values.
@@ -612,6 +627,16 @@ impl RobotConfig {
         non_negative("world.start_noise_heading_deg", w.start_noise_heading_deg)?;
         finite("world.lamp_position[0]", w.lamp_position[0])?;
         finite("world.lamp_position[1]", w.lamp_position[1])?;
+        if let Some(m) = &w.lamp_moves {
+            finite("world.lamp_moves.position[0]", m.position[0])?;
+            finite("world.lamp_moves.position[1]", m.position[1])?;
+            check(
+                m.from_episode >= 2,
+                "world.lamp_moves.from_episode",
+                m.from_episode,
+                "must be at least 2",
+            )?;
+        }
         non_negative("world.lamp_radius_cm", w.lamp_radius_cm)?;
         non_negative("world.sensor_offset_cm", w.sensor_offset_cm)?;
         non_negative("world.body_radius_cm", w.body_radius_cm)?;

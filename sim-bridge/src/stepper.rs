@@ -46,6 +46,7 @@ impl SimStepper {
         }
         self.seq = last.seq;
         self.episode = last.episode;
+        self.move_lamp_for_episode();
         *last
     }
 
@@ -82,6 +83,7 @@ impl SimStepper {
             }
         };
         self.episode = verdict.next_episode;
+        self.move_lamp_for_episode();
         self.seq += 1;
         self.frame(flags, now_ns)
     }
@@ -91,6 +93,15 @@ impl SimStepper {
     pub fn idle_frame(&mut self, now_ns: u64) -> RawFrame {
         self.seq += 1;
         self.frame(FRAME_IDLE, now_ns)
+    }
+
+    /// The configured lamp move takes effect from its episode on.
+    fn move_lamp_for_episode(&mut self) {
+        if let Some(m) = self.world.config().lamp_moves {
+            if self.episode >= m.from_episode && self.world.lamp() != m.position {
+                self.world.set_lamp(m.position);
+            }
+        }
     }
 
     fn frame(&mut self, mut flags: u32, now_ns: u64) -> RawFrame {
@@ -114,5 +125,44 @@ impl SimStepper {
             episode: self.episode,
             flags,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use phototaxis_types::config::LampMove;
+
+    fn verdict(seq: u64, verdict: Verdict, next_episode: u32) -> EpisodeEvent {
+        EpisodeEvent {
+            seq,
+            stamp_ns: 0,
+            episode: next_episode.saturating_sub(1).max(1),
+            next_episode,
+            verdict: verdict as u32,
+            steps: 0,
+            resets: 0,
+            flags: 0,
+            idle_steps: 0,
+            safe_stops: 0,
+        }
+    }
+
+    #[test]
+    fn the_lamp_moves_from_its_episode_on_and_a_resumed_bridge_knows() {
+        let config = WorldConfig {
+            lamp_moves: Some(LampMove { from_episode: 3, position: [80.0, 30.0] }),
+            ..WorldConfig::default()
+        };
+        let mut s = SimStepper::new(config.clone(), 1);
+        let first = s.first_frame(0);
+        assert_eq!(s.world().lamp(), [121.0, 0.0]);
+        s.next_frame(&verdict(first.seq, Verdict::Goal, 2), None, 0);
+        assert_eq!(s.world().lamp(), [121.0, 0.0], "episode 2");
+        let frame = s.next_frame(&verdict(1, Verdict::Goal, 3), None, 0);
+        assert_eq!(s.world().lamp(), [80.0, 30.0], "episode 3");
+        let mut resumed = SimStepper::new(config, 2);
+        resumed.resume(&frame);
+        assert_eq!(resumed.world().lamp(), [80.0, 30.0]);
     }
 }

@@ -68,6 +68,15 @@ impl World {
         self.pose
     }
 
+    /// Moves the lamp (a non-stationary goal).
+    pub fn set_lamp(&mut self, position: [f64; 2]) {
+        self.config.lamp_position = position;
+    }
+
+    pub fn lamp(&self) -> [f64; 2] {
+        self.config.lamp_position
+    }
+
     pub fn set_pose(&mut self, pose: Pose) {
         self.pose = pose;
     }

@@ -125,6 +125,9 @@ struct RobotArgs {
 enum ExperimentKind {
     /// The paper's Fig. 3 and 4: no fault, left sensor x 0.1 from the start, from episode 4.
     Paper(PaperArgs),
+    /// Beyond the paper: the lamp moves to another place after episode 5 and the robot must
+    /// re-adapt; compared with the lamp staying put.
+    MovingLamp(PaperArgs),
 }
 
 #[derive(Debug, Args)]
@@ -137,9 +140,10 @@ struct PaperArgs {
     /// Run i of every case uses seed S + i.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Folder for paper.csv, fig3.png, fig4.png, criteria.txt and the runs.
-    #[arg(long, value_name = "DIR", default_value = "phototaxis-runs/paper")]
-    out: PathBuf,
+    /// Folder for the CSV, the figures, criteria.txt and the runs
+    /// (default: phototaxis-runs/<experiment>).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
     /// Robot sets running at once.
     #[arg(long, default_value_t = 2)]
     jobs: usize,
@@ -162,6 +166,7 @@ struct PaperArgs {
 enum InitArg {
     Uniform,
     Zero,
+    Optimistic,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -547,8 +552,41 @@ fn swap_learner(args: RobotArgs, options: SwapOptions) -> i32 {
     exit::OK
 }
 
-fn paper_experiment(args: PaperArgs) -> i32 {
+/// What an experiment writes.
+struct ExperimentKindFiles {
+    name: &'static str,
+    cases: &'static [phototaxis_services::experiment::Case],
+    csv: &'static str,
+    steps_png: &'static str,
+    resets_png: &'static str,
+    /// Whether the paper's 12 criteria apply.
+    criteria: bool,
+}
+
+const PAPER: ExperimentKindFiles = ExperimentKindFiles {
+    name: "paper",
+    cases: &phototaxis_services::experiment::Case::ALL,
+    csv: "paper.csv",
+    steps_png: "fig3.png",
+    resets_png: "fig4.png",
+    criteria: true,
+};
+
+const MOVING_LAMP: ExperimentKindFiles = ExperimentKindFiles {
+    name: "moving-lamp",
+    cases: &phototaxis_services::experiment::Case::MOVING_LAMP,
+    csv: "moving-lamp.csv",
+    steps_png: "moving-lamp-steps.png",
+    resets_png: "moving-lamp-resets.png",
+    criteria: false,
+};
+
+fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
     use phototaxis_services::experiment::{self, Case, Episode, Results};
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(kind.name));
     use phototaxis_types::config::{Policy, WeightInit};
     let started = Instant::now();
     let mut base = match &args.config {
@@ -581,6 +619,7 @@ fn paper_experiment(args: PaperArgs) -> i32 {
         base.learner.init = match init {
             InitArg::Uniform => WeightInit::Uniform,
             InitArg::Zero => WeightInit::Zero,
+            InitArg::Optimistic => WeightInit::Optimistic,
         };
     }
     if let Err(e) = base.validate() {
@@ -591,8 +630,8 @@ fn paper_experiment(args: PaperArgs) -> i32 {
         eprintln!("phototaxis: error: --runs and --jobs must be at least 1");
         return exit::BAD_CONFIG;
     }
-    if let Err(e) = std::fs::create_dir_all(args.out.join("runs")) {
-        return error(format!("cannot create {}: {e}", args.out.display()));
+    if let Err(e) = std::fs::create_dir_all(out.join("runs")) {
+        return error(format!("cannot create {}: {e}", out.display()));
     }
     let me = match std::env::current_exe() {
         Ok(p) => p,
@@ -600,10 +639,10 @@ fn paper_experiment(args: PaperArgs) -> i32 {
     };
     // One config file per case; each run is `phototaxis run` with it, as a user would.
     let mut work = Vec::new();
-    for (c, case) in Case::ALL.iter().enumerate() {
+    for (c, case) in kind.cases.iter().enumerate() {
         let mut config = base.clone();
         case.apply(&mut config);
-        let file = args.out.join(format!("{}.toml", case.name()));
+        let file = out.join(format!("{}.toml", case.name()));
         if let Err(e) = std::fs::write(&file, config.to_toml()) {
             return error(format!("cannot write {}: {e}", file.display()));
         }
@@ -621,7 +660,7 @@ fn paper_experiment(args: PaperArgs) -> i32 {
         .progress_chars("=> "),
     );
     let mut per_case: Vec<Vec<Vec<Episode>>> =
-        vec![vec![Vec::new(); args.runs as usize]; Case::ALL.len()];
+        vec![vec![Vec::new(); args.runs as usize]; kind.cases.len()];
     let mut running: Vec<(std::process::Child, usize, u32, PathBuf)> = Vec::new();
     let mut next = 0;
     let mut steps_total: u64 = 0;
@@ -629,22 +668,13 @@ fn paper_experiment(args: PaperArgs) -> i32 {
         while running.len() < args.jobs && next < total {
             let (c, case, run, file) = &work[next];
             let robot = format!("paper{}-{c}-{run}", std::process::id());
-            let dir = args
-                .out
-                .join("runs")
-                .join(case.name())
-                .join(run.to_string());
+            let dir = out.join("runs").join(case.name()).join(run.to_string());
             let log = match std::fs::File::create(
-                args.out
-                    .join("runs")
-                    .join(format!("{}-{run}.log", case.name())),
+                out.join("runs").join(format!("{}-{run}.log", case.name())),
             ) {
                 Ok(f) => f,
                 Err(e) => {
-                    return error(format!(
-                        "cannot create a run log in {}: {e}",
-                        args.out.display()
-                    ))
+                    return error(format!("cannot create a run log in {}: {e}", out.display()))
                 }
             };
             let child = std::process::Command::new(&me)
@@ -680,7 +710,7 @@ fn paper_experiment(args: PaperArgs) -> i32 {
                 continue;
             };
             let (_, c, run, dir) = running.remove(i);
-            let case = Case::ALL[c];
+            let case: Case = kind.cases[c];
             if !status.success() {
                 for (mut other, ..) in running.drain(..) {
                     let _ = other.kill();
@@ -689,8 +719,7 @@ fn paper_experiment(args: PaperArgs) -> i32 {
                 return error(format!(
                     "run {run} of {} failed ({status}); its log: {}",
                     case.name(),
-                    args.out
-                        .join("runs")
+                    out.join("runs")
                         .join(format!("{}-{run}.log", case.name()))
                         .display()
                 ));
@@ -711,17 +740,22 @@ fn paper_experiment(args: PaperArgs) -> i32 {
     }
     bar.finish_and_clear();
     let results = Results {
-        cases: Case::ALL
+        cases: kind
+            .cases
             .iter()
             .zip(per_case.iter())
             .map(|(case, runs)| (*case, experiment::aggregate(runs)))
             .collect(),
     };
-    let criteria = experiment::criteria(&results);
-    let criteria_text = experiment::criteria_text(&criteria, args.runs);
     let elapsed = started.elapsed().as_secs_f64();
     println!("{}", results.table());
-    print!("{criteria_text}");
+    let mut outputs = vec![(kind.csv, results.csv())];
+    if kind.criteria {
+        let criteria = experiment::criteria(&results);
+        let text = experiment::criteria_text(&criteria, args.runs);
+        print!("{text}");
+        outputs.push(("criteria.txt", text));
+    }
     println!(
         "{} runs x {} episodes per case, {steps_total} steps in {elapsed:.1} s ({:.0} steps/s through the process set, {} sets at a time)",
         args.runs,
@@ -729,27 +763,25 @@ fn paper_experiment(args: PaperArgs) -> i32 {
         steps_total as f64 / elapsed,
         args.jobs
     );
-    let outputs = [
-        ("paper.csv", results.csv()),
-        ("criteria.txt", criteria_text),
-    ];
-    for (name, text) in outputs {
-        let path = args.out.join(name);
+    for (name, text) in &outputs {
+        let path = out.join(name);
         if let Err(e) = std::fs::write(&path, text) {
             return error(format!("cannot write {}: {e}", path.display()));
         }
     }
-    let fig3 = args.out.join("fig3.png");
-    let fig4 = args.out.join("fig4.png");
-    let plotted = phototaxis_services::plots::steps_figure(&results, args.runs, &fig3)
-        .and_then(|_| phototaxis_services::plots::resets_figure(&results, args.runs, &fig4));
+    let steps_png = out.join(kind.steps_png);
+    let resets_png = out.join(kind.resets_png);
+    let plotted = phototaxis_services::plots::steps_figure(&results, args.runs, &steps_png)
+        .and_then(|_| phototaxis_services::plots::resets_figure(&results, args.runs, &resets_png));
     if let Err(e) = plotted {
-        return error(format!("{e:#} (paper.csv and criteria.txt are written)"));
+        return error(format!("{e:#} (the CSV is written)"));
     }
-    println!(
-        "wrote {}: paper.csv, criteria.txt, fig3.png, fig4.png",
-        args.out.display()
-    );
+    let written: Vec<&str> = outputs
+        .iter()
+        .map(|(n, _)| *n)
+        .chain([kind.steps_png, kind.resets_png])
+        .collect();
+    println!("wrote {}: {}", out.display(), written.join(", "));
     exit::OK
 }
 
@@ -788,7 +820,10 @@ fn main() {
         Command::Run(args) => run(args, None),
         Command::Experiment {
             which: ExperimentKind::Paper(args),
-        } => paper_experiment(args),
+        } => run_experiment(args, &PAPER),
+        Command::Experiment {
+            which: ExperimentKind::MovingLamp(args),
+        } => run_experiment(args, &MOVING_LAMP),
         Command::Status(args) => status(args),
         Command::Kill { robot, service } => kill_service(robot, service),
         Command::Chaos {
