@@ -151,7 +151,10 @@ mod tests {
     #[test]
     fn the_lamp_moves_from_its_episode_on_and_a_resumed_bridge_knows() {
         let config = WorldConfig {
-            lamp_moves: Some(LampMove { from_episode: 3, position: [80.0, 30.0] }),
+            lamp_moves: Some(LampMove {
+                from_episode: 3,
+                position: [80.0, 30.0],
+            }),
             ..WorldConfig::default()
         };
         let mut s = SimStepper::new(config.clone(), 1);
