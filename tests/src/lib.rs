@@ -354,3 +354,62 @@ pub fn phototaxis_ok(args: &[&str]) -> String {
     );
     stdout
 }
+
+/// Collects every message of one stream of `robot` in a thread of its own that polls every
+/// half millisecond, so that messages of short-lived publishers are not missed.
+pub struct StreamRecorder<T: phototaxis_types::payloads::Message + Send> {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Vec<T>>>,
+}
+
+impl<T: phototaxis_types::payloads::Message + Send> StreamRecorder<T> {
+    pub fn start(robot: &str) -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (flag, robot) = (stop.clone(), robot.to_owned());
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let node = ipc::RobotIpc::open_tool(&robot, &names::default_prefix(&robot), "recorder")
+                .expect("recorder node");
+            let mut tap = node.tap::<T>().expect("recorder tap");
+            let _ = ready_tx.send(());
+            let mut seen = Vec::new();
+            loop {
+                let done = flag.load(Ordering::Relaxed);
+                tap.poll_each(|m| seen.push(*m));
+                if done {
+                    return seen;
+                }
+                std::thread::sleep(Duration::from_micros(500));
+            }
+        });
+        let _ = ready_rx.recv_timeout(Duration::from_secs(10));
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops recording and returns everything seen, in order.
+    pub fn finish(mut self) -> Vec<T> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .take()
+            .map(|t| t.join().expect("recorder thread"))
+            .unwrap_or_default()
+    }
+}
+
+impl<T: phototaxis_types::payloads::Message + Send> Drop for StreamRecorder<T> {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl<T: phototaxis_types::payloads::Message + Send> std::fmt::Debug for StreamRecorder<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("StreamRecorder")
+    }
+}

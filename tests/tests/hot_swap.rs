@@ -9,7 +9,7 @@ use phototaxis_services::actuator::ActionCounters;
 use phototaxis_services::{checkpoint, inprocess};
 use phototaxis_system_tests::*;
 use phototaxis_types::config::RobotConfig;
-use phototaxis_types::payloads::{HandoverKind, LearnerState};
+use phototaxis_types::payloads::{Handover, HandoverKind, LearnerState};
 use phototaxis_types::Role;
 use rand::{Rng, SeedableRng};
 
@@ -34,6 +34,7 @@ fn fifty_swaps_during_a_lockstep_run_lose_no_step_and_keep_the_weights() {
     let robot = unique_robot("swap50");
     let set = LauncherGuard::run(&robot, &["--episodes", "100000", "--seed", "5"]);
     set.wait_up(BOUND);
+    let recorder = StreamRecorder::<Handover>::start(&robot);
     let mut obs = Observer::new(&robot);
     for i in 0..50u64 {
         let out = phototaxis_ok(&["swap-learner", "--robot", &robot]);
@@ -47,7 +48,7 @@ fn fifty_swaps_during_a_lockstep_run_lose_no_step_and_keep_the_weights() {
         .state_log
         .last()
         .is_some_and(|s| s.generation == 51)));
-    let handovers = obs.handover_log.clone();
+    let handovers = recorder.finish();
     drop(obs);
     let set = stop(set);
 

@@ -37,6 +37,9 @@ struct Cli {
     takeover: bool,
 }
 
+/// How long a learner that handed over keeps its ports after its successor is active.
+const RETIRE_GRACE: Duration = Duration::from_millis(50);
+
 /// Samples a successor holds while it waits for the hand-over.
 const MAX_QUEUED: usize = 64;
 
@@ -275,7 +278,21 @@ fn main() {
             }
         },
     );
-    if !matches!(phase, Phase::Retired) {
+    if matches!(phase, Phase::Retired) {
+        // Stay until the successor says it is active (it has read the final state) and a
+        // little longer, so that whoever watches the hand-over can read it too: samples of a
+        // publisher that is gone cannot be received any more.
+        let deadline = std::time::Instant::now() + Duration::from_secs(2);
+        let mut confirmed = false;
+        while !confirmed && std::time::Instant::now() < deadline {
+            let _ = handovers.drain(|h| {
+                confirmed |=
+                    h.kind == HandoverKind::Active as u32 && h.from_generation > generation;
+            });
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        std::thread::sleep(RETIRE_GRACE);
+    } else {
         let state = learner.state(generation, monotonic_ns());
         let _ = states.send(state);
         if let Err(e) = checkpoint::save(&checkpoint_path, &robot, &state) {
