@@ -85,6 +85,15 @@ fn kill_and_recover(role: Role) {
         "{role} was not respawned: {:?}",
         obs.process(role)
     );
+    // `phototaxis status --json`, from another process, shows the restart.
+    let json = phototaxis_ok(&["status", "--robot", &robot, "--json"]);
+    let name = format!("\"name\":\"{}\"", role.as_str());
+    let entry = json.split("{\"last_exit\"").find(|e| e.contains(&name));
+    let entry = entry.unwrap_or_else(|| panic!("{role} missing from {json}"));
+    assert!(
+        entry.contains("\"restarts\":1") && entry.contains("\"state\":\"running\""),
+        "{json}"
+    );
     let flowing = obs.wait_for(BOUND, |o| {
         o.samples.latest().is_some_and(|s| s.stamp_ns > kill_ns)
     });
