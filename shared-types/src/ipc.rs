@@ -190,16 +190,18 @@ impl RobotIpc {
         })
     }
 
+    fn subscriber<T: Message>(&self) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+        self.pubsub::<T>()?
+            .subscriber_builder()
+            .buffer_size(stream_settings(T::STREAM).buffer_size)
+            .create()
+            .map_err(|e| ipc_error(format!("{} subscriber", T::STREAM.as_str()), e))
+    }
+
     /// The receiving end of the stream of `T`.
     pub fn inbox<T: Message>(&self) -> Result<Inbox<T>, IpcError> {
         let what = || format!("{} subscriber", T::STREAM.as_str());
-        let settings = stream_settings(T::STREAM);
-        let subscriber = self
-            .pubsub::<T>()?
-            .subscriber_builder()
-            .buffer_size(settings.buffer_size)
-            .create()
-            .map_err(|e| ipc_error(what(), e))?;
+        let subscriber = self.subscriber::<T>()?;
         let listener = self
             .event(T::STREAM)?
             .listener_builder()
@@ -384,13 +386,7 @@ impl<T: Message> Tap<T> {
 impl RobotIpc {
     /// A [`Tap`] on the stream of `T`.
     pub fn tap<T: Message>(&self) -> Result<Tap<T>, IpcError> {
-        let settings = stream_settings(T::STREAM);
-        let subscriber = self
-            .pubsub::<T>()?
-            .subscriber_builder()
-            .buffer_size(settings.buffer_size)
-            .create()
-            .map_err(|e| ipc_error(format!("{} tap", T::STREAM.as_str()), e))?;
+        let subscriber = self.subscriber::<T>()?;
         Ok(Tap {
             subscriber,
             latest: None,

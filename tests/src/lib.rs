@@ -121,6 +121,22 @@ impl LauncherGuard {
         }
     }
 
+    /// Starts a real-time set with a `period_ms` control period that runs until stopped.
+    pub fn realtime(robot: &str, period_ms: u64) -> Self {
+        let period = period_ms.to_string();
+        Self::run(
+            robot,
+            &[
+                "--clock",
+                "realtime",
+                "--period-ms",
+                &period,
+                "--episodes",
+                "1000",
+            ],
+        )
+    }
+
     /// Waits until the six processes of the set are alive over iceoryx2 (so an observer
     /// created afterwards is not mistaken for a crash's leftovers).
     pub fn wait_up(&self, timeout: Duration) {

@@ -41,18 +41,7 @@ fn kill_via_cli(robot: &str, role: Role) -> u32 {
 /// Kills `role` of a running real-time set and checks what must follow.
 fn kill_and_recover(role: Role) {
     let robot = unique_robot(&format!("kill-{}", role.as_str()));
-    let period = PERIOD_MS.to_string();
-    let set = LauncherGuard::run(
-        &robot,
-        &[
-            "--clock",
-            "realtime",
-            "--period-ms",
-            &period,
-            "--episodes",
-            "1000",
-        ],
-    );
+    let set = LauncherGuard::realtime(&robot, PERIOD_MS);
     set.wait_up(BOUND);
     let mut obs = Observer::new(&robot);
     let learning = obs.wait_for(BOUND, |o| {
@@ -258,18 +247,7 @@ fn killing_the_bridge_resumes_the_robot_where_it_was() {
 #[test]
 fn killing_the_launcher_stops_every_child_and_a_new_run_cleans_up() {
     let robot = unique_robot("kill-launcher");
-    let period = PERIOD_MS.to_string();
-    let mut set = LauncherGuard::run(
-        &robot,
-        &[
-            "--clock",
-            "realtime",
-            "--period-ms",
-            &period,
-            "--episodes",
-            "1000",
-        ],
-    );
+    let mut set = LauncherGuard::realtime(&robot, PERIOD_MS);
     set.wait_up(BOUND);
     let mut obs = Observer::new(&robot);
     let up = obs.wait_for(BOUND, |o| o.all_running() && o.samples.latest().is_some());

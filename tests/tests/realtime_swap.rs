@@ -14,17 +14,7 @@ const BOUND: Duration = Duration::from_secs(60);
 #[test]
 fn real_time_swaps_hand_over_every_sample_exactly_once() {
     let robot = unique_robot("rtswap");
-    let set = LauncherGuard::run(
-        &robot,
-        &[
-            "--clock",
-            "realtime",
-            "--period-ms",
-            "20",
-            "--episodes",
-            "1000",
-        ],
-    );
+    let set = LauncherGuard::realtime(&robot, 20);
     set.wait_up(BOUND);
     let obs = Observer::new(&robot);
     let before = read_episodes(&set.episodes_csv()).len();

@@ -78,17 +78,7 @@ fn steps_to_goal_fall_across_seeds_through_the_processes() {
 #[test]
 fn a_running_set_is_six_distinct_processes_and_ctrl_c_stops_it_cleanly() {
     let robot = unique_robot("procs");
-    let mut set = LauncherGuard::run(
-        &robot,
-        &[
-            "--clock",
-            "realtime",
-            "--period-ms",
-            "20",
-            "--episodes",
-            "1000",
-        ],
-    );
+    let mut set = LauncherGuard::realtime(&robot, 20);
     let launcher = set.pid();
     let prefix = names::default_prefix(&robot);
     let running = wait_until(Duration::from_secs(60), || {
@@ -221,17 +211,7 @@ fn bad_config_names_file_field_and_value_and_keeps_earlier_results() {
 #[test]
 fn a_second_launcher_for_a_running_robot_is_refused() {
     let robot = unique_robot("twice");
-    let first = LauncherGuard::run(
-        &robot,
-        &[
-            "--clock",
-            "realtime",
-            "--period-ms",
-            "50",
-            "--episodes",
-            "1000",
-        ],
-    );
+    let first = LauncherGuard::realtime(&robot, 50);
     let prefix = names::default_prefix(&robot);
     assert!(
         wait_until(Duration::from_secs(60), || alive_nodes(&robot, &prefix)
