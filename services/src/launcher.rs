@@ -24,7 +24,7 @@ use phototaxis_types::payloads::{
     ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus, StartMode,
 };
 use phototaxis_types::process::{wait_loop, LoopEnd, Next};
-use phototaxis_types::{exit, names, resume, Role};
+use phototaxis_types::{exit, resume, Role};
 
 use crate::chaos::Chaos;
 
@@ -234,6 +234,56 @@ impl EpisodeLog {
     }
 }
 
+/// One row of `episodes.csv` (the integer columns).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EpisodeRow {
+    pub episode: u32,
+    pub steps: u32,
+    pub resets: u32,
+    pub capped: u32,
+    pub safe_stops: u32,
+    pub idle_steps: u32,
+}
+
+/// Reads an `episodes.csv` written by [`run`]; the error names the file, line and column.
+pub fn read_episodes(path: &Path) -> std::result::Result<Vec<EpisodeRow>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut lines = text.lines();
+    match lines.next() {
+        Some(header) if header == EpisodeLog::HEADER => {}
+        other => {
+            return Err(format!(
+                "{}: header {other:?}, expected {:?}",
+                path.display(),
+                EpisodeLog::HEADER
+            ))
+        }
+    }
+    lines
+        .enumerate()
+        .map(|(n, line)| {
+            let f: Vec<&str> = line.split(',').collect();
+            let field = |i: usize| -> std::result::Result<u32, String> {
+                f.get(i).and_then(|v| v.parse().ok()).ok_or_else(|| {
+                    format!(
+                        "{} line {}: bad column {i}: {line:?}",
+                        path.display(),
+                        n + 2
+                    )
+                })
+            };
+            Ok(EpisodeRow {
+                episode: field(0)?,
+                steps: field(1)?,
+                resets: field(2)?,
+                capped: field(3)?,
+                safe_stops: field(4)?,
+                idle_steps: field(5)?,
+            })
+        })
+        .collect()
+}
+
 /// What the launcher waits on: the processes' reports and the episode summaries.
 struct Reports {
     lifecycle: Inbox<Lifecycle>,
@@ -376,6 +426,8 @@ struct PendingSwap {
     received_ns: u64,
     new_pid: u32,
     generation: u64,
+    /// What the new learner started from, from its ready report.
+    mode: StartMode,
 }
 
 impl ServiceSet {
@@ -405,7 +457,7 @@ impl ServiceSet {
                 if let Some(role) = Role::from_u32(report.role) {
                     ready.push((role, report.pid, report.stamp_ns));
                     if let Some(swap) = self.swap.as_mut().filter(|s| s.new_pid == report.pid) {
-                        swap.request.reserved = report.mode;
+                        swap.mode = StartMode::from_u32(report.mode);
                     }
                 }
             }
@@ -650,6 +702,7 @@ impl ServiceSet {
             received_ns: monotonic_ns(),
             new_pid,
             generation,
+            mode: StartMode::Fresh,
         });
         tracing::info!(generation, pid = new_pid, "learner hand-over started");
         Ok(())
@@ -695,7 +748,7 @@ impl ServiceSet {
                 handover_ns = b.saturating_sub(a);
             }
         }
-        let mode = StartMode::from_u32(swap.request.reserved);
+        let mode = swap.mode;
         let total_ms = ready_ns.saturating_sub(swap.received_ns) as f64 / 1e6;
         let message = format!(
             "{}; active {total_ms:.1} ms after the request",
@@ -990,9 +1043,4 @@ pub fn run(
         pids,
         chaos,
     })
-}
-
-/// Checks that `name` can be used as a robot name (for the command line).
-pub fn check_robot_name(name: &str) -> Result<()> {
-    names::validate_robot_name(name).map_err(|e| anyhow!(e))
 }

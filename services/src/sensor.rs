@@ -4,7 +4,7 @@
 
 use phototaxis_types::config::SensorConfig;
 use phototaxis_types::payloads::sensor_to_services::{
-    SAMPLE_FAULT_ACTIVE, SAMPLE_INVALID_LEFT, SAMPLE_STALE,
+    SAMPLE_FAULT_ACTIVE, SAMPLE_INVALID_ANY, SAMPLE_INVALID_LEFT, SAMPLE_STALE,
 };
 use phototaxis_types::payloads::{RawFrame, SensorSample};
 
@@ -57,7 +57,7 @@ impl SensorPipeline {
                 flags |= SAMPLE_INVALID_LEFT << i;
             }
         }
-        if flags & (SAMPLE_INVALID_LEFT * 0b111) != 0 {
+        if flags & SAMPLE_INVALID_ANY != 0 {
             self.invalid_frames += 1;
         }
         if self.stale_ns > 0 && now_ns.saturating_sub(frame.stamp_ns) > self.stale_ns {

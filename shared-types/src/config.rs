@@ -44,7 +44,7 @@ impl Default for RobotConfig {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Clock {
     /// Frame n+1 is produced only once frame n is answered: as fast as the processes go,
@@ -281,7 +281,7 @@ impl Default for SensorConfig {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum WeightInit {
     /// U[0, 1) per weight, like the paper.
@@ -294,7 +294,7 @@ pub enum WeightInit {
 }
 
 /// How the learner picks its action from the predicted values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Policy {
     /// The paper's: a uniformly random action with probability `epsilon`, else the best.

@@ -363,10 +363,7 @@ pub struct Tap<T: Message> {
 impl<T: Message> Tap<T> {
     /// Takes in what arrived since the last poll; returns the newest sample seen so far.
     pub fn poll(&mut self) -> Option<&T> {
-        while let Ok(Some(sample)) = self.subscriber.receive() {
-            self.latest = Some(*sample);
-        }
-        self.latest.as_ref()
+        self.poll_each(|_| {})
     }
 
     pub fn latest(&self) -> Option<&T> {

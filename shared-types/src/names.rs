@@ -45,6 +45,16 @@ pub enum Role {
 }
 
 impl Role {
+    /// Every role, the launcher included.
+    pub const ALL: [Role; 6] = [
+        Role::Bridge,
+        Role::Sensor,
+        Role::Learner,
+        Role::Actuator,
+        Role::Watchdog,
+        Role::Launcher,
+    ];
+
     /// The five processes the launcher starts, in start order (consumers before producers).
     pub const SERVICE_SET: [Role; 5] = [
         Role::Watchdog,
@@ -66,16 +76,7 @@ impl Role {
     }
 
     pub fn from_u32(value: u32) -> Option<Role> {
-        [
-            Role::Bridge,
-            Role::Sensor,
-            Role::Learner,
-            Role::Actuator,
-            Role::Watchdog,
-            Role::Launcher,
-        ]
-        .into_iter()
-        .find(|r| *r as u32 == value)
+        Self::ALL.into_iter().find(|r| *r as u32 == value)
     }
 }
 
@@ -88,19 +89,14 @@ impl fmt::Display for Role {
 impl FromStr for Role {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        [
-            Role::Bridge,
-            Role::Sensor,
-            Role::Learner,
-            Role::Actuator,
-            Role::Watchdog,
-            Role::Launcher,
-        ]
-        .into_iter()
-        .find(|r| r.as_str() == s)
-        .ok_or_else(|| {
-            format!("unknown process {s:?}; expected bridge, sensor, learner, actuator or watchdog")
-        })
+        Role::ALL
+            .into_iter()
+            .find(|r| r.as_str() == s)
+            .ok_or_else(|| {
+                format!(
+                    "unknown process {s:?}; expected bridge, sensor, learner, actuator or watchdog"
+                )
+            })
     }
 }
 

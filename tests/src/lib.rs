@@ -223,44 +223,11 @@ impl Drop for LauncherGuard {
     }
 }
 
-/// One row of episodes.csv.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct EpisodeRow {
-    pub episode: u32,
-    pub steps: u32,
-    pub resets: u32,
-    pub capped: u32,
-    pub safe_stops: u32,
-    pub idle_steps: u32,
-}
+pub use phototaxis_services::launcher::EpisodeRow;
 
-/// Reads episodes.csv, checking its header.
+/// Reads episodes.csv, checking its header; panics with the reason when it cannot.
 pub fn read_episodes(path: &Path) -> Vec<EpisodeRow> {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
-    let mut lines = text.lines();
-    let header = lines.next().expect("header");
-    assert!(
-        header.starts_with("episode,steps,resets,capped,safe_stops,idle_steps"),
-        "header: {header}"
-    );
-    lines
-        .map(|line| {
-            let f: Vec<u32> = line
-                .split(',')
-                .take(6)
-                .map(|v| v.parse().expect("integer column"))
-                .collect();
-            EpisodeRow {
-                episode: f[0],
-                steps: f[1],
-                resets: f[2],
-                capped: f[3],
-                safe_stops: f[4],
-                idle_steps: f[5],
-            }
-        })
-        .collect()
+    phototaxis_services::launcher::read_episodes(path).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Watches a running robot from the test process, as `phototaxis status` does: taps on the

@@ -9,7 +9,7 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_services::chaos::{self, Chaos};
 use phototaxis_services::launcher::{self, alive_nodes};
-use phototaxis_types::config::{Clock, ConfigError, RobotConfig};
+use phototaxis_types::config::{Clock, ConfigError, Policy, RobotConfig, WeightInit};
 use phototaxis_types::ipc::{robot_nodes, RobotIpc};
 use phototaxis_types::payloads::{ProcessState, SetStatus};
 use phototaxis_types::process::init_logging;
@@ -48,7 +48,7 @@ enum Command {
         #[arg(long, value_name = "PATH")]
         exe: Option<PathBuf>,
         #[arg(long, value_enum)]
-        policy: Option<PolicyArg>,
+        policy: Option<Policy>,
         #[arg(long)]
         epsilon: Option<f64>,
         #[arg(long)]
@@ -96,7 +96,7 @@ struct RunArgs {
     #[arg(long)]
     seed: Option<u64>,
     #[arg(long, value_enum)]
-    clock: Option<ClockArg>,
+    clock: Option<Clock>,
     /// Control period in real-time mode.
     #[arg(long, value_name = "MS")]
     period_ms: Option<u64>,
@@ -151,7 +151,7 @@ struct PaperArgs {
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     #[arg(long, value_enum)]
-    policy: Option<PolicyArg>,
+    policy: Option<Policy>,
     #[arg(long)]
     tau: Option<f64>,
     #[arg(long)]
@@ -159,26 +159,7 @@ struct PaperArgs {
     #[arg(long)]
     alpha: Option<f64>,
     #[arg(long, value_enum)]
-    init: Option<InitArg>,
-}
-
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum InitArg {
-    Uniform,
-    Zero,
-    Optimistic,
-}
-
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum PolicyArg {
-    EpsilonGreedy,
-    Softmax,
-}
-
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum ClockArg {
-    Lockstep,
-    Realtime,
+    init: Option<WeightInit>,
 }
 
 fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
@@ -202,10 +183,7 @@ fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
         config.run.seed = seed;
     }
     if let Some(clock) = args.clock {
-        config.run.clock = match clock {
-            ClockArg::Lockstep => Clock::Lockstep,
-            ClockArg::Realtime => Clock::Realtime,
-        };
+        config.run.clock = clock;
     }
     if let Some(period) = args.period_ms {
         config.run.period_ms = period;
@@ -587,7 +565,6 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(kind.name));
-    use phototaxis_types::config::{Policy, WeightInit};
     let started = Instant::now();
     let mut base = match &args.config {
         Some(path) => match RobotConfig::load(path) {
@@ -600,11 +577,8 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
         None => RobotConfig::default(),
     };
     base.run.episodes = args.episodes;
-    if let Some(p) = args.policy {
-        base.learner.policy = match p {
-            PolicyArg::EpsilonGreedy => Policy::EpsilonGreedy,
-            PolicyArg::Softmax => Policy::Softmax,
-        };
+    if let Some(policy) = args.policy {
+        base.learner.policy = policy;
     }
     if let Some(v) = args.tau {
         base.learner.tau = v;
@@ -616,11 +590,7 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
         base.learner.alpha = v;
     }
     if let Some(init) = args.init {
-        base.learner.init = match init {
-            InitArg::Uniform => WeightInit::Uniform,
-            InitArg::Zero => WeightInit::Zero,
-            InitArg::Optimistic => WeightInit::Optimistic,
-        };
+        base.learner.init = init;
     }
     if let Err(e) = base.validate() {
         eprintln!("phototaxis: error: config with command-line overrides: {e}");
@@ -724,8 +694,15 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
                         .display()
                 ));
             }
-            let episodes = match read_episodes(&dir.join("episodes.csv")) {
-                Ok(e) => e,
+            let episodes: Vec<Episode> = match launcher::read_episodes(&dir.join("episodes.csv")) {
+                Ok(rows) => rows
+                    .iter()
+                    .map(|r| Episode {
+                        steps: r.steps,
+                        resets: r.resets,
+                        capped: r.capped != 0,
+                    })
+                    .collect(),
                 Err(e) => return error(e),
             };
             steps_total += episodes.iter().map(|e| e.steps as u64).sum::<u64>();
@@ -785,34 +762,6 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
     exit::OK
 }
 
-/// Steps, resets and caps of every episode in a run's episodes.csv.
-fn read_episodes(
-    path: &std::path::Path,
-) -> Result<Vec<phototaxis_services::experiment::Episode>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    text.lines()
-        .skip(1)
-        .enumerate()
-        .map(|(n, line)| {
-            let f: Vec<&str> = line.split(',').collect();
-            let field = |i: usize| -> Result<u32, String> {
-                f.get(i).and_then(|v| v.parse().ok()).ok_or_else(|| {
-                    format!(
-                        "{} line {}: bad column {i}: {line:?}",
-                        path.display(),
-                        n + 2
-                    )
-                })
-            };
-            Ok(phototaxis_services::experiment::Episode {
-                steps: field(1)?,
-                resets: field(2)?,
-                capped: field(3)? != 0,
-            })
-        })
-        .collect()
-}
-
 fn main() {
     init_logging("warn");
     let cli = Cli::parse();
@@ -841,22 +790,23 @@ fn main() {
             handover_timeout_ms,
             repeat,
         } => {
-            let mut toml = String::new();
+            // The changed `[learner]` fields, in the config file's own spelling.
+            let mut changes = toml::Table::new();
             if let Some(policy) = policy {
-                let name = match policy {
-                    PolicyArg::EpsilonGreedy => "epsilon-greedy",
-                    PolicyArg::Softmax => "softmax",
-                };
-                toml.push_str(&format!("policy = \"{name}\"\n"));
+                changes.insert(
+                    "policy".into(),
+                    toml::Value::try_from(policy).expect("a policy serialises"),
+                );
             }
             for (key, value) in [("epsilon", epsilon), ("tau", tau), ("alpha", alpha)] {
                 if let Some(v) = value {
-                    toml.push_str(&format!("{key} = {v:?}\n"));
+                    changes.insert(key.into(), v.into());
                 }
             }
             if let Some(ms) = handover_timeout_ms {
-                toml.push_str(&format!("handover_timeout_ms = {ms}\n"));
+                changes.insert("handover_timeout_ms".into(), (ms as i64).into());
             }
+            let toml = changes.to_string();
             swap_learner(
                 robot,
                 SwapOptions {
