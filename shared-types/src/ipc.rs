@@ -269,12 +269,10 @@ impl<T: Message> Inbox<T> {
 /// the last step of a shutdown, after every process of the robot has ended. Returns the
 /// paths removed.
 pub fn remove_leftover_files(prefix: &str) -> Vec<std::path::PathBuf> {
-    let mut removed = Vec::new();
-    let root = Config::default().global.root_path().to_string();
-    for dir in ["/dev/shm".to_string(), root] {
-        remove_matching(StdPath::new(&dir), prefix, &mut removed);
-    }
-    removed
+    leftover_files(prefix)
+        .into_iter()
+        .filter(|path| std::fs::remove_file(path).is_ok())
+        .collect()
 }
 
 /// Files of `prefix` that are still present (for tests and for `status`).
@@ -298,16 +296,6 @@ fn collect_matching(dir: &StdPath, prefix: &str, found: &mut Vec<std::path::Path
             collect_matching(&path, prefix, found);
         } else if entry.file_name().to_string_lossy().starts_with(prefix) {
             found.push(path);
-        }
-    }
-}
-
-fn remove_matching(dir: &StdPath, prefix: &str, removed: &mut Vec<std::path::PathBuf>) {
-    let mut found = Vec::new();
-    collect_matching(dir, prefix, &mut found);
-    for path in found {
-        if std::fs::remove_file(&path).is_ok() {
-            removed.push(path);
         }
     }
 }
