@@ -15,8 +15,8 @@ use anyhow::{anyhow, bail, Context, Result};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::config::{RestartPolicy, RobotConfig};
-use phototaxis_types::ipc::{self as px_ipc, Inbox, Outbox, RobotIpc, Tap};
+use phototaxis_types::config::{RestartPolicy, RobotConfig, WaitSettings};
+use phototaxis_types::ipc::{self as px_ipc, Inbox, Outbox, RobotIpc, Tap, Wakeable};
 use phototaxis_types::payloads::tool_to_launcher::{get_str, put_str, MAX_MESSAGE};
 use phototaxis_types::payloads::{
     Action, AdminKind, AdminReply, AdminRequest, ControlCommand, ControlKind, EpisodeEvent,
@@ -206,7 +206,7 @@ struct EpisodeLog {
 
 impl EpisodeLog {
     const HEADER: &'static str =
-        "episode,steps,resets,capped,safe_stops,idle_steps,duration_ms,first_seq,last_seq";
+        "run,episode,steps,resets,capped,safe_stops,idle_steps,duration_ms,first_seq,last_seq";
 
     fn create(path: &Path) -> Result<Self> {
         let mut file = std::fs::File::create(path)
@@ -218,7 +218,8 @@ impl EpisodeLog {
     fn append(&mut self, s: &EpisodeSummary) -> Result<()> {
         writeln!(
             self.file,
-            "{},{},{},{},{},{},{:.3},{},{}",
+            "{},{},{},{},{},{},{},{:.3},{},{}",
+            s.run,
             s.episode,
             s.steps,
             s.resets,
@@ -237,6 +238,8 @@ impl EpisodeLog {
 /// One row of `episodes.csv` (the integer columns).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct EpisodeRow {
+    /// The set's run (0-based; see `run.runs`).
+    pub run: u32,
     pub episode: u32,
     pub steps: u32,
     pub resets: u32,
@@ -273,12 +276,13 @@ pub fn read_episodes(path: &Path) -> std::result::Result<Vec<EpisodeRow>, String
                 })
             };
             Ok(EpisodeRow {
-                episode: field(0)?,
-                steps: field(1)?,
-                resets: field(2)?,
-                capped: field(3)?,
-                safe_stops: field(4)?,
-                idle_steps: field(5)?,
+                run: field(0)?,
+                episode: field(1)?,
+                steps: field(2)?,
+                resets: field(3)?,
+                capped: field(4)?,
+                safe_stops: field(5)?,
+                idle_steps: field(6)?,
             })
         })
         .collect()
@@ -936,14 +940,11 @@ pub fn run(
 
     let ready_deadline = Instant::now() + Duration::from_secs(30);
     let mut summaries: Vec<EpisodeSummary> = Vec::new();
-    let episodes = config.run.episodes;
+    let (episodes, runs) = (config.run.episodes, config.run.runs);
     let mut failure: Option<anyhow::Error> = None;
-    let listeners = [
-        reports.lifecycle.listener(),
-        reports.summaries.listener(),
-        reports.admin.listener(),
-    ];
-    let end = wait_loop(&listeners, Some(SUPERVISOR_TICK), |_| {
+    // The launcher is off the per-step path: it blocks, whatever the services do.
+    let inboxes: [&dyn Wakeable; 3] = [&reports.lifecycle, &reports.summaries, &reports.admin];
+    let end = wait_loop(&inboxes, Some(SUPERVISOR_TICK), WaitSettings::BLOCK, |_| {
         let mut step = || -> Result<bool> {
             let ready = set.handle_lifecycle(&reports.lifecycle)?;
             if !set.started {
@@ -983,15 +984,20 @@ pub fn run(
                     } else {
                         String::new()
                     };
+                    let run = if runs > 1 {
+                        format!("run {:>3}/{runs} ", s.run + 1)
+                    } else {
+                        String::new()
+                    };
                     println!(
-                        "episode {:>3}/{episodes}: {:>4} steps, {:>2} resets{capped}{disturbed}",
+                        "{run}episode {:>3}/{episodes}: {:>4} steps, {:>2} resets{capped}{disturbed}",
                         s.episode, s.steps, s.resets,
                     );
                 }
                 if let Err(e) = log.append(s) {
                     write_error = Some(e);
                 }
-                complete |= s.run_complete != 0;
+                complete |= s.run_complete != 0 && s.run + 1 >= runs;
                 summaries.push(*s);
             })?;
             if let Some(e) = write_error {

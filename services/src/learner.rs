@@ -45,6 +45,8 @@ pub struct Learner {
     updates: u64,
     decisions: u64,
     explorations: u64,
+    /// The set's run these weights belong to.
+    run: u32,
 }
 
 impl Learner {
@@ -67,7 +69,20 @@ impl Learner {
             updates: 0,
             decisions: 0,
             explorations: 0,
+            run: 0,
         }
+    }
+
+    /// A fresh learner for run `run` of the set, seeded for that run.
+    pub fn for_run(config: &LearnerConfig, seed: u64, run: u32) -> Self {
+        Self {
+            run,
+            ..Self::new(config, seed)
+        }
+    }
+
+    pub fn run(&self) -> u32 {
+        self.run
     }
 
     pub fn weights(&self) -> &Weights {
@@ -164,6 +179,7 @@ impl Learner {
         self.updates = state.updates;
         self.decisions = state.decisions;
         self.explorations = state.explorations;
+        self.run = state.run;
         self.pending = (state.pending_action != u32::MAX).then(|| Pending {
             inputs: Vector3::from(state.pending_inputs),
             action: state.pending_action as usize,
@@ -248,6 +264,8 @@ impl Learner {
             pending_inputs,
             pending_action,
             flags: 0,
+            run: self.run,
+            reserved: 0,
         }
     }
 }
@@ -273,6 +291,8 @@ mod tests {
             inputs,
             episode: 1,
             flags,
+            run: 0,
+            reserved: 0,
         }
     }
 

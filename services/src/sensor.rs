@@ -15,6 +15,8 @@ pub struct SensorPipeline {
     stale_ns: u64,
     last_raw: [f64; 3],
     repeats: [u32; 3],
+    /// The run of the last frame: a new run starts the stuck detection afresh.
+    run: u32,
     /// Counts of frames with an invalid channel and of stale frames.
     pub invalid_frames: u64,
     pub stale_frames: u64,
@@ -27,6 +29,7 @@ impl SensorPipeline {
             stale_ns: stale_ms * 1_000_000,
             last_raw: [f64::NAN; 3],
             repeats: [0; 3],
+            run: 0,
             invalid_frames: 0,
             stale_frames: 0,
         }
@@ -34,6 +37,10 @@ impl SensorPipeline {
 
     /// Turns one raw frame into a sample; `now_ns` is the arrival time.
     pub fn process(&mut self, frame: &RawFrame, now_ns: u64) -> SensorSample {
+        if frame.run != self.run {
+            self.run = frame.run;
+            (self.last_raw, self.repeats) = ([f64::NAN; 3], [0; 3]);
+        }
         let c = &self.config;
         let mut flags = frame.flags & 0xFFFF;
         let mut readings = [f64::NAN; 3];
@@ -79,6 +86,8 @@ impl SensorPipeline {
             inputs,
             episode: frame.episode,
             flags,
+            run: frame.run,
+            reserved: 0,
         }
     }
 }
@@ -99,6 +108,8 @@ mod tests {
             pose: [0.0; 3],
             episode,
             flags: 0,
+            run: 0,
+            reserved: 0,
         }
     }
 

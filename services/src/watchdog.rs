@@ -22,6 +22,8 @@ pub struct EpisodeJudge {
     first_seq: Option<u64>,
     first_stamp_ns: u64,
     complete: bool,
+    /// The set's run being judged.
+    run: u32,
     /// The last verdict, re-sent when its sample arrives again (after a respawn somewhere).
     last_event: Option<EpisodeEvent>,
 }
@@ -40,6 +42,7 @@ impl EpisodeJudge {
             first_seq: None,
             first_stamp_ns: 0,
             complete: false,
+            run: 0,
             last_event: None,
         }
     }
@@ -59,6 +62,7 @@ impl EpisodeJudge {
             self.safe_stops = last.safe_stops;
         }
         self.first_seq = None;
+        self.run = last.run;
         self.last_event = Some(*last);
     }
 
@@ -76,12 +80,23 @@ impl EpisodeJudge {
     }
 
     /// The verdict on one sample and a summary when the sample ended an episode. A sample
-    /// judged before gets the same verdict again (and no summary); an older one gets `None`.
+    /// judged before gets the same verdict again (and no summary); an older one, or one of
+    /// an earlier run, gets `None`. The first sample of a later run starts that run's
+    /// episodes afresh.
     pub fn judge(
         &mut self,
         sample: &SensorSample,
         now_ns: u64,
     ) -> Option<(EpisodeEvent, Option<EpisodeSummary>)> {
+        if sample.run < self.run {
+            return None;
+        }
+        if sample.run > self.run {
+            *self = Self {
+                run: sample.run,
+                ..Self::new(self.goal_reading, self.max_steps, self.episodes)
+            };
+        }
         if let Some(last) = self.last_event {
             if sample.seq == last.seq {
                 return Some((last, None));
@@ -140,6 +155,8 @@ impl EpisodeJudge {
             },
             idle_steps: self.idle_steps,
             safe_stops: self.safe_stops,
+            run: self.run,
+            reserved: 0,
         };
         if !verdict.ends_episode() {
             return (event, None);
@@ -157,7 +174,7 @@ impl EpisodeJudge {
             safe_stops: self.safe_stops,
             run_complete: run_complete as u32,
             idle_steps: self.idle_steps,
-            reserved: 0,
+            run: self.run,
         };
         self.steps = 0;
         self.resets = 0;
@@ -190,7 +207,36 @@ mod tests {
             inputs: r,
             episode: 1,
             flags,
+            run: 0,
+            reserved: 0,
         }
+    }
+
+    #[test]
+    fn the_next_run_starts_its_episodes_afresh_and_earlier_runs_are_ignored() {
+        let mut j = EpisodeJudge::new(80.0, 1000, 1);
+        j.judge(&sample(0, 60.0, FRAME_PLACED), 0).unwrap();
+        j.judge(&sample(1, 70.0, FRAME_TOUCH_FRONT), 0).unwrap();
+        let (e, s) = j.judge(&sample(2, 85.0, 0), 0).unwrap();
+        assert_ne!(e.flags & EPISODE_RUN_COMPLETE, 0);
+        assert_eq!((s.unwrap().run, e.run), (0, 0));
+        let next = |seq, forward, flags| SensorSample {
+            run: 1,
+            ..sample(seq, forward, flags)
+        };
+        let (e, _) = j.judge(&next(3, 60.0, FRAME_PLACED), 0).unwrap();
+        assert_eq!(
+            (e.run, e.episode, e.steps, e.resets, e.flags),
+            (1, 1, 0, 0, 0)
+        );
+        let (e, s) = j.judge(&next(4, 90.0, 0), 0).unwrap();
+        let s = s.unwrap();
+        assert_eq!((s.run, s.episode, s.steps, s.resets), (1, 1, 1, 0));
+        assert_ne!(e.flags & EPISODE_RUN_COMPLETE, 0);
+        assert!(
+            j.judge(&sample(5, 60.0, 0), 0).is_none(),
+            "an earlier run's sample"
+        );
     }
 
     #[test]

@@ -67,6 +67,9 @@ impl fmt::Display for Clock {
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
     pub episodes: u32,
+    /// Independent runs the set does back to back, each from a fresh world and a fresh
+    /// learner: run `i` is seeded `seed + i`, so it equals a set started with that seed.
+    pub runs: u32,
     /// Seeds every random choice of the run (world noise, learner init and exploration).
     pub seed: u64,
     pub clock: Clock,
@@ -84,6 +87,7 @@ impl Default for RunConfig {
     fn default() -> Self {
         Self {
             episodes: 10,
+            runs: 1,
             seed: 1,
             clock: Clock::Lockstep,
             period_ms: 450,
@@ -456,11 +460,81 @@ impl SupervisorConfig {
     }
 }
 
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+/// How a process of the set waits for its next sample. On two cores the way processes wait,
+/// not copying, is what a step costs (see the README's performance section).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum WaitMode {
+    /// Block in an iceoryx2 WaitSet until notified: no CPU while idle, one kernel wake-up per
+    /// sample.
+    Block,
+    /// Poll the inboxes, `sched_yield` between polls: the fastest hand-over, but the process
+    /// keeps a core busy while it waits.
+    Yield,
+    /// Poll and yield for `ipc.spin_us` after the last sample, then block: fast while samples
+    /// keep coming, idle when they stop.
+    Adaptive,
+}
+
+impl fmt::Display for WaitMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            WaitMode::Block => "block",
+            WaitMode::Yield => "yield",
+            WaitMode::Adaptive => "adaptive",
+        })
+    }
+}
+
+/// How one process waits: its mode and, for [`WaitMode::Adaptive`], how long it polls.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WaitSettings {
+    pub mode: WaitMode,
+    pub spin: std::time::Duration,
+}
+
+impl WaitSettings {
+    pub const BLOCK: WaitSettings = WaitSettings {
+        mode: WaitMode::Block,
+        spin: std::time::Duration::ZERO,
+    };
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct IpcConfig {
     /// iceoryx2 file prefix; default `px_<robot>_`.
     pub prefix: Option<String>,
+    /// How the set's processes wait for samples.
+    pub wait: WaitMode,
+    /// Per-process wait modes, by process name (bridge, sensor, learner, actuator, watchdog).
+    pub wait_overrides: std::collections::BTreeMap<String, WaitMode>,
+    /// Adaptive mode: how long a process polls after its last sample before it blocks.
+    pub spin_us: u64,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            prefix: None,
+            wait: WaitMode::Adaptive,
+            wait_overrides: Default::default(),
+            spin_us: 200,
+        }
+    }
+}
+
+impl IpcConfig {
+    pub fn wait_for(&self, role: crate::Role) -> WaitSettings {
+        WaitSettings {
+            mode: self
+                .wait_overrides
+                .get(role.as_str())
+                .copied()
+                .unwrap_or(self.wait),
+            spin: std::time::Duration::from_micros(self.spin_us),
+        }
+    }
 }
 
 /// A field whose value is not acceptable.
@@ -509,6 +583,25 @@ fn check(ok: bool, field: &str, value: impl fmt::Display, reason: &str) -> Resul
     } else {
         Err(field_error(field, value, reason))
     }
+}
+
+/// Keys of a per-process table (`table.<name>`) must name a process of the set.
+fn check_process_names<'a>(
+    table: &str,
+    names: impl Iterator<Item = &'a String>,
+) -> Result<(), FieldError> {
+    for name in names {
+        let ok = name
+            .parse::<crate::Role>()
+            .is_ok_and(|r| r != crate::Role::Launcher);
+        check(
+            ok,
+            &format!("{table}.{name}"),
+            format!("{name:?}"),
+            "not a process of the set (bridge, sensor, learner, actuator, watchdog)",
+        )?;
+    }
+    Ok(())
 }
 
 fn finite_positive(field: &str, value: f64) -> Result<(), FieldError> {
@@ -606,6 +699,7 @@ impl RobotConfig {
             run.episodes,
             "must be at least 1",
         )?;
+        check(run.runs >= 1, "run.runs", run.runs, "must be at least 1")?;
         check(
             run.period_ms >= 1,
             "run.period_ms",
@@ -773,17 +867,7 @@ impl RobotConfig {
             "must be at least 1",
         )?;
         let sup = &self.supervisor;
-        for name in sup.overrides.keys() {
-            let ok = name
-                .parse::<crate::Role>()
-                .is_ok_and(|r| r != crate::Role::Launcher);
-            check(
-                ok,
-                &format!("supervisor.overrides.{name}"),
-                format!("{name:?}"),
-                "not a process of the set (bridge, sensor, learner, actuator, watchdog)",
-            )?;
-        }
+        check_process_names("supervisor.overrides", sup.overrides.keys())?;
         check(
             sup.backoff_max_ms >= sup.backoff_initial_ms,
             "supervisor.backoff_max_ms",
@@ -795,6 +879,13 @@ impl RobotConfig {
             "supervisor.window_s",
             sup.window_s,
             "must be at least 1",
+        )?;
+        check_process_names("ipc.wait_overrides", self.ipc.wait_overrides.keys())?;
+        check(
+            (1..=1_000_000).contains(&self.ipc.spin_us),
+            "ipc.spin_us",
+            self.ipc.spin_us,
+            "must be 1 to 1000000 (1 us to 1 s)",
         )?;
         if let Some(prefix) = &self.ipc.prefix {
             check(
@@ -887,9 +978,16 @@ pub enum SeedStream {
 }
 
 impl RunConfig {
-    /// The seed of one random source (SplitMix64 of the run seed and the source).
+    /// The seed of one random source of the set's first run.
     pub fn seed_for(&self, stream: SeedStream) -> u64 {
-        let mut z = self.seed ^ (stream as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        self.seed_for_run(stream, 0)
+    }
+
+    /// The seed of one random source of run `run` (SplitMix64 of the run's seed and the
+    /// source).
+    pub fn seed_for_run(&self, stream: SeedStream, run: u32) -> u64 {
+        let seed = self.seed.wrapping_add(run as u64);
+        let mut z = seed ^ (stream as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)

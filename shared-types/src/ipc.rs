@@ -2,7 +2,8 @@
 //!
 //! Every stream is a publish-subscribe service (the data) plus an event service of the same
 //! name (the wake-up): a sender publishes, then notifies; a receiver's process blocks in a
-//! WaitSet on the listener and drains its subscriber when woken. Sizes of every stream are set
+//! WaitSet on the listener, or polls the subscriber (see [`crate::config::WaitMode`]), and
+//! drains the subscriber when there is something. Sizes of every stream are set
 //! here, once, so that all processes open each service with the same settings.
 //!
 //! Hot path (per step): [`Outbox::send`] and [`Inbox::drain`] allocate nothing.
@@ -240,18 +241,41 @@ pub struct Inbox<T: Message> {
     listener: Listener<ipc::Service>,
 }
 
-impl<T: Message> Inbox<T> {
-    /// The listener to attach to a WaitSet.
-    pub fn listener(&self) -> &Listener<ipc::Service> {
+/// What a wait loop watches: a listener to block on and a cheap check for waiting samples
+/// to poll.
+///
+/// A listener's wake-ups are consumed only by a loop about to block or just woken
+/// ([`Wakeable::consume_wakeups`]). While a receiver polls, its listener stays notified, and
+/// iceoryx2 then skips the notifier's system call: senders wake only a receiver that may be
+/// blocked.
+pub trait Wakeable {
+    fn listener(&self) -> &Listener<ipc::Service>;
+    /// True when a sample waits (or the check failed: the next drain reports why).
+    fn has_pending(&self) -> bool;
+    /// Consumes the listener's wake-ups (a system call when it holds any).
+    fn consume_wakeups(&self) -> Result<(), IpcError>;
+}
+
+impl<T: Message> Wakeable for Inbox<T> {
+    fn listener(&self) -> &Listener<ipc::Service> {
         &self.listener
     }
 
-    /// Consumes pending wake-ups and hands every received sample, oldest first, to `on_sample`.
-    /// Returns how many samples there were.
-    pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> Result<usize, IpcError> {
+    fn has_pending(&self) -> bool {
+        self.subscriber.has_samples().unwrap_or(true)
+    }
+
+    fn consume_wakeups(&self) -> Result<(), IpcError> {
         self.listener
             .try_wait(|_| {})
-            .map_err(|e| ipc_error(format!("wake-up on {}", T::STREAM.as_str()), e))?;
+            .map(|_| ())
+            .map_err(|e| ipc_error(format!("wake-up on {}", T::STREAM.as_str()), e))
+    }
+}
+
+impl<T: Message> Inbox<T> {
+    /// Hands every received sample, oldest first, to `on_sample`; returns how many there were.
+    pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> Result<usize, IpcError> {
         let mut count = 0;
         while let Some(sample) = self
             .subscriber

@@ -2,11 +2,14 @@
 //! resolved config, reporting readiness to the launcher, and exiting with a meaningful status.
 
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::{ipc, CallbackProgression, WaitSetBuilder};
 
 use crate::clock::monotonic_ns;
-use crate::config::RobotConfig;
+use crate::config::{RobotConfig, WaitMode, WaitSettings};
 use crate::exit;
-use crate::ipc::{IpcError, Outbox, RobotIpc};
+use crate::ipc::{IpcError, Outbox, RobotIpc, Wakeable};
 use crate::names::Role;
 use crate::payloads::{Lifecycle, LifecycleState, StartMode};
 
@@ -132,6 +135,11 @@ impl ServiceProcess {
         }
     }
 
+    /// How this process waits, from `ipc.wait` and its override.
+    pub fn wait_settings(&self) -> WaitSettings {
+        self.config.ipc.wait_for(self.role)
+    }
+
     /// Unwraps an iceoryx2 result, or exits with [`exit::IPC_FAILURE`].
     pub fn ipc<T>(&self, result: Result<T, IpcError>) -> T {
         ipc_or_exit(self.role, result)
@@ -158,49 +166,118 @@ pub enum Next {
     End(LoopEnd),
 }
 
-/// Blocks in an iceoryx2 WaitSet until one of `listeners` is notified or `interval` passes,
-/// then calls `on_wake(ticked)`; `ticked` says the interval fired. The body drains its inboxes
-/// itself (draining also consumes the wake-ups, so the loop never spins). Ends on SIGTERM,
-/// SIGINT or when the body says so.
+/// Waits on `inboxes` the way `wait` says until a sample arrives or `interval` passes, then
+/// calls `on_wake(ticked)`; `ticked` says the interval fired. The body drains its inboxes
+/// itself; the loop consumes their wake-ups. Ends on SIGTERM, SIGINT or when the body says
+/// so.
 pub fn wait_loop(
-    listeners: &[&iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>],
-    interval: Option<std::time::Duration>,
+    inboxes: &[&dyn Wakeable],
+    interval: Option<Duration>,
+    wait: WaitSettings,
     mut on_wake: impl FnMut(bool) -> Next,
 ) -> LoopEnd {
-    use iceoryx2::prelude::*;
-    use iceoryx2::waitset::WaitSetRunResult;
     let waitset = match WaitSetBuilder::new().create::<ipc::Service>() {
         Ok(w) => w,
         Err(e) => return LoopEnd::Failed(format!("cannot create WaitSet: {e:?}")),
     };
-    let mut guards = Vec::with_capacity(listeners.len());
-    for listener in listeners {
-        match waitset.attach_notification(*listener) {
+    let mut guards = Vec::with_capacity(inboxes.len());
+    for inbox in inboxes {
+        match waitset.attach_notification(inbox.listener()) {
             Ok(g) => guards.push(g),
             Err(e) => return LoopEnd::Failed(format!("cannot attach listener: {e:?}")),
         }
     }
-    let tick = match interval.map(|d| waitset.attach_interval(d)).transpose() {
-        Ok(t) => t,
-        Err(e) => return LoopEnd::Failed(format!("cannot attach interval: {e:?}")),
-    };
-    loop {
-        let mut ticked = false;
-        let result = waitset.wait_and_process_once(|id| {
-            if tick.as_ref().is_some_and(|t| id.has_event_from(t)) {
-                ticked = true;
+    if wait.mode == WaitMode::Block {
+        let tick = match interval.map(|d| waitset.attach_interval(d)).transpose() {
+            Ok(t) => t,
+            Err(e) => return LoopEnd::Failed(format!("cannot attach interval: {e:?}")),
+        };
+        loop {
+            let mut ticked = false;
+            let mut consumed = Ok(());
+            let result = waitset.wait_and_process_once(|id| {
+                ticked |= tick.as_ref().is_some_and(|t| id.has_event_from(t));
+                for (inbox, guard) in inboxes.iter().zip(&guards) {
+                    if id.has_event_from(guard) && consumed.is_ok() {
+                        consumed = inbox.consume_wakeups();
+                    }
+                }
+                CallbackProgression::Continue
+            });
+            if let Some(end) = end_of(result) {
+                return end;
             }
-            CallbackProgression::Continue
-        });
-        match result {
-            Ok(WaitSetRunResult::TerminationRequest) => return LoopEnd::Terminated,
-            Ok(WaitSetRunResult::Interrupt) => return LoopEnd::Interrupted,
-            Ok(_) => {}
-            Err(e) => return LoopEnd::Failed(format!("WaitSet failed: {e:?}")),
+            if let Err(e) = consumed {
+                return LoopEnd::Failed(e.to_string());
+            }
+            if let Next::End(end) = on_wake(ticked) {
+                return end;
+            }
         }
-        if let Next::End(end) = on_wake(ticked) {
+    }
+    // Polling: ticks are kept here, on the monotonic clock.
+    let mut next_tick = interval.map(|d| Instant::now() + d);
+    let mut last_wake = Instant::now();
+    loop {
+        let now = Instant::now();
+        let ticked = next_tick.is_some_and(|t| now >= t);
+        if ticked || inboxes.iter().any(|inbox| inbox.has_pending()) {
+            if let (true, Some(d), Some(t)) = (ticked, interval, next_tick.as_mut()) {
+                // A late tick is not made up for with a burst.
+                *t = (*t + d).max(now);
+            }
+            last_wake = now;
+            if let Next::End(end) = on_wake(ticked) {
+                return end;
+            }
+            continue;
+        }
+        if let Some(end) = requested_end() {
             return end;
         }
+        if wait.mode == WaitMode::Adaptive && now - last_wake >= wait.spin {
+            // Wake-ups are consumed before the last look, so a sample sent after that look
+            // finds the listener idle and notifies it.
+            if let Err(e) = inboxes.iter().try_for_each(|inbox| inbox.consume_wakeups()) {
+                return LoopEnd::Failed(e.to_string());
+            }
+            if inboxes.iter().any(|inbox| inbox.has_pending()) {
+                continue;
+            }
+            let timeout = next_tick.map_or(Duration::MAX, |t| t.saturating_duration_since(now));
+            let result = waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
+            if let Some(end) = end_of(result) {
+                return end;
+            }
+            // What woke the loop is consumed at its next block.
+            last_wake = Instant::now();
+        } else {
+            std::thread::yield_now();
+        }
+    }
+}
+
+/// How a WaitSet wait ends the loop, if it does.
+fn end_of(
+    result: Result<iceoryx2::waitset::WaitSetRunResult, iceoryx2::waitset::WaitSetRunError>,
+) -> Option<LoopEnd> {
+    use iceoryx2::waitset::WaitSetRunResult;
+    match result {
+        Ok(WaitSetRunResult::TerminationRequest) => Some(LoopEnd::Terminated),
+        Ok(WaitSetRunResult::Interrupt) => Some(LoopEnd::Interrupted),
+        Ok(_) => None,
+        Err(e) => Some(LoopEnd::Failed(format!("WaitSet failed: {e:?}"))),
+    }
+}
+
+/// SIGTERM or SIGINT, as iceoryx2's own waits see them.
+fn requested_end() -> Option<LoopEnd> {
+    use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
+    match SignalHandler::last_signal() {
+        Some(NonFatalFetchableSignal::Terminate) => Some(LoopEnd::Terminated),
+        Some(NonFatalFetchableSignal::Interrupt) => Some(LoopEnd::Interrupted),
+        _ => None,
     }
 }
 

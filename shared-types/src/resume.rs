@@ -54,13 +54,15 @@ mod tests {
             pose: [1.5, -2.0, 30.0],
             episode: 3,
             flags: 1,
+            run: 2,
+            reserved: 0,
         };
         let path = path(&dir, Role::Bridge);
         write(&path, &frame).unwrap();
         let back: RawFrame = read(&path).unwrap();
         assert_eq!(
-            (back.seq, back.pose, back.episode),
-            (42, [1.5, -2.0, 30.0], 3)
+            (back.seq, back.pose, back.episode, back.run),
+            (42, [1.5, -2.0, 30.0], 3, 2)
         );
         assert!(back.light[2].is_nan());
         std::fs::remove_dir_all(dir).unwrap();

@@ -2,7 +2,8 @@
 //! motor commands, under the same service names as a hardware bridge.
 //!
 //! Lockstep: frame n+1 is produced once the motor command and the watchdog's verdict for
-//! frame n are both here; frame n is published again when it goes unanswered for
+//! frame n are both here; when the verdict completes a run and the set has more
+//! (`run.runs`), frame n+1 starts the next run in a fresh world; frame n is published again when it goes unanswered for
 //! `run.lockstep_resend_ms` (a sample lost while a process was respawned). Real time: one
 //! frame per period. In both, a command past its own deadline, for another frame, or under a
 //! safe stop is never driven (the bridge's dead-man), and every drive and stop goes to the
@@ -14,10 +15,12 @@ use std::time::Duration;
 use clap::Parser;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{Clock, SeedStream};
+use phototaxis_types::ipc::Wakeable;
 use phototaxis_types::motor_log::{MotorEvent, MotorLog};
 use phototaxis_types::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
 use phototaxis_types::payloads::{
-    ControlCommand, ControlKind, EpisodeEvent, MotorCommand, RawFrame, SafetyState, Verdict,
+    ControlCommand, ControlKind, EpisodeEvent, MotorCommand, RawFrame, SafetyReason, SafetyState,
+    Verdict,
 };
 use phototaxis_types::process::{
     exit_after, fail, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
@@ -59,8 +62,9 @@ fn main() {
     });
     let resumed = process.resume_state::<RawFrame>(&cli.service);
     // A respawned bridge draws other noise than the one it replaces.
-    let seed =
-        config.run.seed_for(SeedStream::World) ^ resumed.map_or(0, |f| f.seq.rotate_left(17));
+    let seed = resumed.map_or(config.run.seed_for(SeedStream::World), |f| {
+        config.run.seed_for_run(SeedStream::World, f.run) ^ f.seq.rotate_left(17)
+    });
     let mut stepper = SimStepper::new(config.world.clone(), seed);
     let mut phase = Phase::WaitingForStart;
     let mut current: Option<RawFrame> = None;
@@ -68,6 +72,7 @@ fn main() {
     let mut motor: Option<MotorCommand> = None;
     let mut verdict: Option<EpisodeEvent> = None;
     let mut safe_stop = false;
+    let mut stop_reason = SafetyReason::Clear;
     let mut idle_periods: u64 = 0;
     let mut resends: u64 = 0;
     process.report_ready();
@@ -91,13 +96,8 @@ fn main() {
         Clock::Lockstep => config.run.lockstep_resend_ms,
     });
     let resend_ns = config.run.lockstep_resend_ms * 1_000_000;
-    let listeners = [
-        motors.listener(),
-        verdicts.listener(),
-        safety.listener(),
-        control.listener(),
-    ];
-    let end = wait_loop(&listeners, Some(tick), |ticked| {
+    let inboxes: [&dyn Wakeable; 4] = [&motors, &verdicts, &safety, &control];
+    let end = wait_loop(&inboxes, Some(tick), process.wait_settings(), |ticked| {
         let mut start = false;
         let mut stop = false;
         let drained = control.drain(|c| match ControlKind::from_u32(c.kind) {
@@ -108,7 +108,12 @@ fn main() {
         let was_safe_stop = safe_stop;
         let current_seq = current.map(|f| f.seq);
         let drained = drained
-            .and_then(|_| safety.drain(|s| safe_stop = s.stopped != 0))
+            .and_then(|_| {
+                safety.drain(|s| {
+                    safe_stop = s.stopped != 0;
+                    stop_reason = SafetyReason::from_u32(s.reason);
+                })
+            })
             .and_then(|_| {
                 motors.drain(|m| {
                     if Some(m.seq) == current_seq {
@@ -130,7 +135,11 @@ fn main() {
         if safe_stop && !was_safe_stop && phase == Phase::Running {
             let seq = current_seq.unwrap_or(0);
             log.record(MotorEvent::Stop, now, seq, motor.as_ref());
-            tracing::warn!(seq, "safe stop: motors stopped");
+            if stop_reason == SafetyReason::NotRunning {
+                tracing::info!(seq, "the watchdog ended: motors stopped");
+            } else {
+                tracing::warn!(seq, reason = ?stop_reason, "safe stop: motors stopped");
+            }
         }
         if stop && phase != Phase::Stopped {
             phase = Phase::Stopped;
@@ -166,6 +175,17 @@ fn main() {
                         _ => {}
                     }
                     None
+                } else if let Some(v) = verdict
+                    .filter(|v| v.flags & EPISODE_RUN_COMPLETE != 0 && v.run + 1 < config.run.runs)
+                {
+                    let run = v.run + 1;
+                    (motor, verdict) = (None, None);
+                    tracing::debug!(run, "next run");
+                    Some(stepper.start_run(
+                        run,
+                        config.run.seed_for_run(SeedStream::World, run),
+                        now,
+                    ))
                 } else if verdict.is_some_and(|v| v.flags & EPISODE_RUN_COMPLETE != 0) {
                     phase = Phase::Stopped;
                     log.record(MotorEvent::Stop, now, stepper.seq(), None);

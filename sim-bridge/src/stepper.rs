@@ -16,6 +16,7 @@ pub struct SimStepper {
     world: World,
     seq: u64,
     episode: u32,
+    run: u32,
 }
 
 impl SimStepper {
@@ -24,6 +25,7 @@ impl SimStepper {
             world: World::new(config, seed),
             seq: 0,
             episode: 1,
+            run: 0,
         }
     }
 
@@ -46,6 +48,7 @@ impl SimStepper {
         }
         self.seq = last.seq;
         self.episode = last.episode;
+        self.run = last.run;
         self.move_lamp_for_episode();
         *last
     }
@@ -54,6 +57,17 @@ impl SimStepper {
     pub fn first_frame(&mut self, now_ns: u64) -> RawFrame {
         self.seq = 0;
         self.episode = 1;
+        self.world.place_at_start();
+        self.frame(FRAME_PLACED, now_ns)
+    }
+
+    /// The first frame of run `run` of the set: a fresh world seeded `seed`, the robot
+    /// placed at the start of episode 1; the step number counts on.
+    pub fn start_run(&mut self, run: u32, seed: u64, now_ns: u64) -> RawFrame {
+        self.world = World::new(self.world.config().clone(), seed);
+        self.run = run;
+        self.episode = 1;
+        self.seq += 1;
         self.world.place_at_start();
         self.frame(FRAME_PLACED, now_ns)
     }
@@ -124,6 +138,8 @@ impl SimStepper {
             pose: [pose.x, pose.y, pose.heading_deg],
             episode: self.episode,
             flags,
+            run: self.run,
+            reserved: 0,
         }
     }
 }
@@ -145,6 +161,8 @@ mod tests {
             flags: 0,
             idle_steps: 0,
             safe_stops: 0,
+            run: 0,
+            reserved: 0,
         }
     }
 

@@ -76,6 +76,44 @@ fn steps_to_goal_fall_across_seeds_through_the_processes() {
 }
 
 #[test]
+fn runs_back_to_back_in_one_set_equal_fresh_sets_in_every_wait_mode() {
+    let (seed, runs, episodes) = (11u64, 3u32, 5u32);
+    for wait in ["block", "yield", "adaptive"] {
+        let robot = unique_robot(&format!("runs-{wait}"));
+        let mut set = LauncherGuard::run(
+            &robot,
+            &[
+                "--seed",
+                &seed.to_string(),
+                "--runs",
+                &runs.to_string(),
+                "--episodes",
+                &episodes.to_string(),
+                "--wait",
+                wait,
+            ],
+        );
+        let (status, stdout, stderr) = set.wait(RUN_TIMEOUT);
+        assert!(
+            status.success(),
+            "{wait}: {status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
+        );
+        assert_no_leftovers(&robot);
+        let all = read_episodes(&set.episodes_csv());
+        assert_eq!(all.len(), (runs * episodes) as usize, "{wait}: {all:?}");
+        for run in 0..runs {
+            let of_run: Vec<EpisodeRow> = all.iter().filter(|r| r.run == run).copied().collect();
+            // Run i of the set is exactly a fresh set (here: the library path) seeded seed + i.
+            assert_eq!(
+                rows(&of_run),
+                expected_episodes(seed + run as u64, episodes),
+                "{wait}: run {run}"
+            );
+        }
+    }
+}
+
+#[test]
 fn a_running_set_is_six_distinct_processes_and_ctrl_c_stops_it_cleanly() {
     let robot = unique_robot("procs");
     let mut set = LauncherGuard::realtime(&robot, 20);

@@ -46,8 +46,9 @@ fn main() {
     process.report_ready();
 
     let end = wait_loop(
-        &[actions.listener(), safety.listener(), control.listener()],
+        &[&actions, &safety, &control],
         Some(check_every),
+        process.wait_settings(),
         |_| {
             let mut stop = false;
             if let Err(e) =

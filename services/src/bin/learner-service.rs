@@ -1,6 +1,7 @@
 //! learner-service: samples in, actions out; publishes its state (weights, counters) before
 //! every action, writes checkpoints, and hands over to a successor without losing a step.
-//! Blocks on wake-ups; allocates nothing per sample.
+//! Waits as `ipc.wait` says; allocates nothing per sample. The first sample of the set's
+//! next run (`run.runs`) starts it afresh, with that run's seed.
 //!
 //! Start: from `--resume` (its predecessor's last published state, after a crash), from the
 //! running learner's hand-over (`--takeover`), else from the run's checkpoint if there is
@@ -63,9 +64,11 @@ fn main() {
     let config = process.config.clone();
     let robot = config.robot.clone();
     // Generation 1 draws exactly what the in-process path draws; successors draw anew.
-    let seed =
-        config.run.seed_for(SeedStream::Learner) ^ (generation - 1).wrapping_mul(0x9E37_79B9);
-    let mut learner = Learner::new(&config.learner, seed);
+    let seed_for_run = |run: u32| {
+        config.run.seed_for_run(SeedStream::Learner, run)
+            ^ (generation - 1).wrapping_mul(0x9E37_79B9)
+    };
+    let mut learner = Learner::new(&config.learner, seed_for_run(0));
     let checkpoint_path = checkpoint::path(&cli.service.run_dir());
 
     let from_checkpoint = |learner: &mut Learner| -> bool {
@@ -132,6 +135,14 @@ fn main() {
     let tick = cli.takeover.then_some(timeout_tick);
 
     let mut answer = |learner: &mut Learner, sample: &SensorSample| -> Result<(), String> {
+        if sample.run < learner.run() {
+            return Ok(()); // left over from an earlier run of the set
+        }
+        if sample.run > learner.run() {
+            *learner = Learner::for_run(&config.learner, seed_for_run(sample.run), sample.run);
+            answered = 0;
+            tracing::debug!(run = sample.run, "new run: fresh weights");
+        }
         let Some(decision) = learner.on_sample(sample) else {
             return Ok(());
         };
@@ -169,8 +180,9 @@ fn main() {
     };
 
     let end = wait_loop(
-        &[samples.listener(), control.listener(), handovers.listener()],
+        &[&samples, &control, &handovers],
         tick,
+        process.wait_settings(),
         |_| {
             let mut stop = false;
             if let Err(e) =

@@ -9,7 +9,7 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_services::chaos::{self, Chaos};
 use phototaxis_services::launcher::{self, alive_nodes};
-use phototaxis_types::config::{Clock, ConfigError, Policy, RobotConfig, WeightInit};
+use phototaxis_types::config::{Clock, ConfigError, Policy, RobotConfig, WaitMode, WeightInit};
 use phototaxis_types::ipc::{robot_nodes, RobotIpc};
 use phototaxis_types::payloads::{ProcessState, SetStatus};
 use phototaxis_types::process::init_logging;
@@ -93,6 +93,10 @@ struct RunArgs {
     robot: Option<String>,
     #[arg(long)]
     episodes: Option<u32>,
+    /// Independent runs back to back in this set, each from a fresh world and learner; run
+    /// i is seeded seed + i.
+    #[arg(long)]
+    runs: Option<u32>,
     #[arg(long)]
     seed: Option<u64>,
     #[arg(long, value_enum)]
@@ -100,6 +104,9 @@ struct RunArgs {
     /// Control period in real-time mode.
     #[arg(long, value_name = "MS")]
     period_ms: Option<u64>,
+    /// How the set's processes wait for samples (default: the config's `ipc.wait`).
+    #[arg(long, value_enum)]
+    wait: Option<WaitMode>,
     /// Folder for episodes.csv, the motor log and the resolved config
     /// (default: phototaxis-runs/<robot>).
     #[arg(long, value_name = "DIR")]
@@ -160,6 +167,9 @@ struct PaperArgs {
     alpha: Option<f64>,
     #[arg(long, value_enum)]
     init: Option<WeightInit>,
+    /// How the sets' processes wait for samples (default: the config's `ipc.wait`).
+    #[arg(long, value_enum)]
+    wait: Option<WaitMode>,
 }
 
 fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
@@ -179,6 +189,9 @@ fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
     if let Some(episodes) = args.episodes {
         config.run.episodes = episodes;
     }
+    if let Some(runs) = args.runs {
+        config.run.runs = runs;
+    }
     if let Some(seed) = args.seed {
         config.run.seed = seed;
     }
@@ -187,6 +200,9 @@ fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
     }
     if let Some(period) = args.period_ms {
         config.run.period_ms = period;
+    }
+    if let Some(wait) = args.wait {
+        config.ipc.wait = wait;
     }
     config
         .validate()
@@ -592,6 +608,9 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
     if let Some(init) = args.init {
         base.learner.init = init;
     }
+    if let Some(wait) = args.wait {
+        base.ipc.wait = wait;
+    }
     if let Err(e) = base.validate() {
         eprintln!("phototaxis: error: config with command-line overrides: {e}");
         return exit::BAD_CONFIG;
@@ -607,8 +626,20 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
         Ok(p) => p,
         Err(e) => return error(format!("cannot find the phototaxis executable: {e}")),
     };
-    // One config file per case; each run is `phototaxis run` with it, as a user would.
+    // One config file per case. Each case's runs are split into at most `--jobs` chunks and
+    // a chunk is one `phototaxis run --runs K`, as a user would start it: one set does the
+    // chunk's runs back to back, each from a fresh world and learner, so the start of a set
+    // is paid per chunk, not per run.
+    struct Chunk {
+        case: usize,
+        first_run: u32,
+        runs: u32,
+        file: PathBuf,
+        dir: PathBuf,
+        log: PathBuf,
+    }
     let mut work = Vec::new();
+    let per_chunk = args.runs.div_ceil(args.jobs.min(args.runs as usize) as u32);
     for (c, case) in kind.cases.iter().enumerate() {
         let mut config = base.clone();
         case.apply(&mut config);
@@ -616,12 +647,20 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
         if let Err(e) = std::fs::write(&file, config.to_toml()) {
             return error(format!("cannot write {}: {e}", file.display()));
         }
-        for run in 0..args.runs {
-            work.push((c, *case, run, file.clone()));
+        for first_run in (0..args.runs).step_by(per_chunk as usize) {
+            let name = format!("{}-{first_run}", case.name());
+            work.push(Chunk {
+                case: c,
+                first_run,
+                runs: per_chunk.min(args.runs - first_run),
+                file: file.clone(),
+                dir: out.join("runs").join(&name),
+                log: out.join("runs").join(format!("{name}.log")),
+            });
         }
     }
-    let total = work.len();
-    let bar = indicatif::ProgressBar::new(total as u64);
+    let total_runs = args.runs as u64 * kind.cases.len() as u64;
+    let bar = indicatif::ProgressBar::new(total_runs);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
             "{elapsed_precise} [{bar:40}] {pos}/{len} runs {msg}",
@@ -631,43 +670,47 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
     );
     let mut per_case: Vec<Vec<Vec<Episode>>> =
         vec![vec![Vec::new(); args.runs as usize]; kind.cases.len()];
-    let mut running: Vec<(std::process::Child, usize, u32, PathBuf)> = Vec::new();
-    let mut next = 0;
-    let mut steps_total: u64 = 0;
-    while next < total || !running.is_empty() {
-        while running.len() < args.jobs && next < total {
-            let (c, case, run, file) = &work[next];
-            let robot = format!("paper{}-{c}-{run}", std::process::id());
-            let dir = out.join("runs").join(case.name()).join(run.to_string());
-            let log = match std::fs::File::create(
-                out.join("runs").join(format!("{}-{run}.log", case.name())),
-            ) {
+    let mut running: Vec<(std::process::Child, &Chunk)> = Vec::new();
+    let mut chunks = work.iter();
+    let (mut runs_done, mut steps_done): (u64, u64) = (0, 0);
+    loop {
+        while running.len() < args.jobs {
+            let Some(chunk) = chunks.next() else { break };
+            let robot = format!(
+                "paper{}-{}-{}",
+                std::process::id(),
+                chunk.case,
+                chunk.first_run
+            );
+            let log = match std::fs::File::create(&chunk.log) {
                 Ok(f) => f,
-                Err(e) => {
-                    return error(format!("cannot create a run log in {}: {e}", out.display()))
-                }
+                Err(e) => return error(format!("cannot create {}: {e}", chunk.log.display())),
             };
             let child = std::process::Command::new(&me)
                 .arg("run")
                 .arg("--config")
-                .arg(file)
+                .arg(&chunk.file)
                 .args([
                     "--robot",
                     &robot,
+                    "--runs",
+                    &chunk.runs.to_string(),
                     "--seed",
-                    &(args.seed + *run as u64).to_string(),
+                    &(args.seed + chunk.first_run as u64).to_string(),
                     "--quiet",
                     "--out",
                 ])
-                .arg(&dir)
+                .arg(&chunk.dir)
                 .stdout(std::process::Stdio::null())
                 .stderr(log)
                 .spawn();
             match child {
-                Ok(child) => running.push((child, *c, *run, dir)),
+                Ok(child) => running.push((child, chunk)),
                 Err(e) => return error(format!("cannot start a run: {e}")),
             }
-            next += 1;
+        }
+        if running.is_empty() {
+            break;
         }
         let mut i = 0;
         while i < running.len() {
@@ -679,42 +722,57 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
                 i += 1;
                 continue;
             };
-            let (_, c, run, dir) = running.remove(i);
-            let case: Case = kind.cases[c];
+            let (_, chunk) = running.remove(i);
+            let case: Case = kind.cases[chunk.case];
             if !status.success() {
-                for (mut other, ..) in running.drain(..) {
+                for (mut other, _) in running.drain(..) {
                     let _ = other.kill();
                     let _ = other.wait();
                 }
                 return error(format!(
-                    "run {run} of {} failed ({status}); its log: {}",
+                    "runs {}..{} of {} failed ({status}); log: {}",
+                    chunk.first_run,
+                    chunk.first_run + chunk.runs,
                     case.name(),
-                    out.join("runs")
-                        .join(format!("{}-{run}.log", case.name()))
-                        .display()
+                    chunk.log.display()
                 ));
             }
-            let episodes: Vec<Episode> = match launcher::read_episodes(&dir.join("episodes.csv")) {
-                Ok(rows) => rows
-                    .iter()
-                    .map(|r| Episode {
-                        steps: r.steps,
-                        resets: r.resets,
-                        capped: r.capped != 0,
-                    })
-                    .collect(),
+            let csv = chunk.dir.join("episodes.csv");
+            let rows = match launcher::read_episodes(&csv) {
+                Ok(rows) => rows,
                 Err(e) => return error(e),
             };
-            steps_total += episodes.iter().map(|e| e.steps as u64).sum::<u64>();
-            per_case[c][run as usize] = episodes;
-            bar.inc(1);
-            bar.set_message(format!(
-                "{:.0} steps/s",
-                steps_total as f64 / started.elapsed().as_secs_f64()
-            ));
+            for row in rows {
+                let run = (chunk.first_run + row.run) as usize;
+                match per_case[chunk.case].get_mut(run) {
+                    Some(episodes) if row.run < chunk.runs => episodes.push(Episode {
+                        steps: row.steps,
+                        resets: row.resets,
+                        capped: row.capped != 0,
+                    }),
+                    _ => {
+                        return error(format!(
+                            "{}: run {} is not one of this set's",
+                            csv.display(),
+                            row.run
+                        ))
+                    }
+                }
+                steps_done += row.steps as u64;
+            }
+            runs_done += chunk.runs as u64;
         }
-        std::thread::sleep(Duration::from_millis(2));
+        // Progress within the running sets, from the episode rows they have written so far.
+        let rows_running: u64 = running
+            .iter()
+            .map(|(_, chunk)| written_rows(&chunk.dir.join("episodes.csv")))
+            .sum();
+        bar.set_position(runs_done + rows_running / args.episodes as u64);
+        let elapsed = started.elapsed().as_secs_f64();
+        bar.set_message(format!("{:.0} steps/s", steps_done as f64 / elapsed));
+        std::thread::sleep(Duration::from_millis(20));
     }
+    let steps_total = steps_done;
     bar.finish_and_clear();
     let results = Results {
         cases: kind
@@ -760,6 +818,11 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
         .collect();
     println!("wrote {}: {}", out.display(), written.join(", "));
     exit::OK
+}
+
+/// Data rows in a CSV being written (0 when it cannot be read yet).
+fn written_rows(path: &std::path::Path) -> u64 {
+    std::fs::read_to_string(path).map_or(0, |text| text.lines().count().saturating_sub(1) as u64)
 }
 
 fn main() {

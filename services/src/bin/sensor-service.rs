@@ -31,7 +31,7 @@ fn main() {
     let mut pipeline = SensorPipeline::new(process.config.sensor.clone(), stale_ms);
     process.report_ready();
 
-    let end = wait_loop(&[frames.listener(), control.listener()], None, |_| {
+    let end = wait_loop(&[&frames, &control], None, process.wait_settings(), |_| {
         let mut stop = false;
         let drained =
             control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop));

@@ -1,7 +1,8 @@
 //! watchdog-service: episode control (goal, reset, cap) on every sample, and the safe stop
 //! when a process of the set is dead or missing (iceoryx2 node states) or the sample stream
 //! goes stale. The stop is lifted only when every process is alive again and a fresh sample
-//! arrived after the stop. Blocks on wake-ups and a check timer; allocates nothing per sample.
+//! arrived after the stop. Waits as `ipc.wait` says, with a check timer; allocates nothing per sample. The first
+//! sample of the set's next run starts its episodes afresh.
 
 use std::time::Duration;
 
@@ -106,8 +107,9 @@ fn main() {
 
     let check_ms = config.watchdog.liveness_check_ms.min((stale_ms / 4).max(1));
     let end = wait_loop(
-        &[samples.listener(), control.listener()],
+        &[&samples, &control],
         Some(Duration::from_millis(check_ms)),
+        process.wait_settings(),
         |ticked| {
             let mut stop = false;
             if let Err(e) =

@@ -4,10 +4,11 @@ use iceoryx2::prelude::*;
 
 /// Three raw light readings and the contact state, as the robot (or the simulation) saw them.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("phototaxis::RawFrame::v1")]
+#[type_name("phototaxis::RawFrame::v2")]
 #[repr(C)]
 pub struct RawFrame {
-    /// Step number of the run, from 0; every answer downstream carries it.
+    /// Step number, from 0, counting on across the set's runs; every answer downstream
+    /// carries it.
     pub seq: u64,
     pub stamp_ns: u64,
     /// Light readings (left, forward, right), 0..100 for a healthy sensor.
@@ -18,6 +19,9 @@ pub struct RawFrame {
     pub episode: u32,
     /// `FRAME_*` bits.
     pub flags: u32,
+    /// The run of the set this frame belongs to (0-based, see `run.runs`).
+    pub run: u32,
+    pub reserved: u32,
 }
 
 /// The robot was (re)placed at the start pose before this frame: it does not follow an action.

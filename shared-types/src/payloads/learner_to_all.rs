@@ -4,7 +4,7 @@ use iceoryx2::prelude::*;
 
 /// Weights and counters of one learner generation.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("phototaxis::LearnerState::v2")]
+#[type_name("phototaxis::LearnerState::v3")]
 #[repr(C)]
 pub struct LearnerState {
     pub generation: u64,
@@ -24,6 +24,9 @@ pub struct LearnerState {
     pub pending_action: u32,
     /// `LEARNER_*` bits.
     pub flags: u32,
+    /// The run of the set these weights were learned in (a new run starts fresh).
+    pub run: u32,
+    pub reserved: u32,
 }
 
 /// This is the learner's last state: it handed over to its successor and ended.

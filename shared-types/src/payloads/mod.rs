@@ -83,19 +83,19 @@ mod layout_tests {
     #[test]
     fn payload_layouts_are_stable() {
         assert_layout! {
-            RawFrame => 72,
-            SensorSample => 80,
+            RawFrame => 80,
+            SensorSample => 88,
             Action => 40,
             MotorCommand => 56,
             SafetyState => 48,
-            EpisodeEvent => 48,
+            EpisodeEvent => 56,
             EpisodeSummary => 64,
-            LearnerState => 200,
+            LearnerState => 208,
             ControlCommand => 32,
             Lifecycle => 32,
             ProcessStatus => 32,
             SetStatus => 184,
-            Handover => 232,
+            Handover => 240,
             AdminRequest => 800,
             AdminReply => 304,
         }

@@ -5,7 +5,7 @@ use iceoryx2::prelude::*;
 /// A validated sample. `readings` are calibrated and healthy (NaN where a channel is invalid);
 /// `inputs` are what the learner sees, after the configured fault injection.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::SensorSample::v1")]
+#[type_name("phototaxis::SensorSample::v2")]
 #[repr(C)]
 pub struct SensorSample {
     /// The sequence number of the frame this sample was made from.
@@ -19,6 +19,9 @@ pub struct SensorSample {
     pub episode: u32,
     /// The frame's `FRAME_*` bits, plus `SAMPLE_*` bits from bit 16 on.
     pub flags: u32,
+    /// The frame's run.
+    pub run: u32,
+    pub reserved: u32,
 }
 
 /// Channel `i` failed validation: `SAMPLE_INVALID_LEFT << i`.

@@ -84,7 +84,7 @@ impl Verdict {
 
 /// The watchdog's answer to every sample: what the bridge does before the next frame.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("phototaxis::EpisodeEvent::v2")]
+#[type_name("phototaxis::EpisodeEvent::v3")]
 #[repr(C)]
 pub struct EpisodeEvent {
     /// The sequence number of the sample judged.
@@ -107,14 +107,18 @@ pub struct EpisodeEvent {
     pub idle_steps: u32,
     /// Safe stops of the episode so far.
     pub safe_stops: u32,
+    /// The run the sample belonged to.
+    pub run: u32,
+    pub reserved: u32,
 }
 
-/// The episode that just ended was the run's last: the bridge stops and waits.
+/// The episode that just ended was its run's last: the bridge starts the set's next run, or
+/// stops after the last one.
 pub const EPISODE_RUN_COMPLETE: u32 = 1 << 0;
 
 /// One finished episode, for the launcher's progress and `episodes.csv`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::EpisodeSummary::v2")]
+#[type_name("phototaxis::EpisodeSummary::v3")]
 #[repr(C)]
 pub struct EpisodeSummary {
     pub stamp_ns: u64,
@@ -130,9 +134,10 @@ pub struct EpisodeSummary {
     pub capped: u32,
     /// Safe stops during the episode (a non-zero value means the result was disturbed).
     pub safe_stops: u32,
-    /// 1 when this was the run's last episode.
+    /// 1 when this was its run's last episode.
     pub run_complete: u32,
     /// Frames on which nothing was driven (a non-zero value means the result was disturbed).
     pub idle_steps: u32,
-    pub reserved: u32,
+    /// The run of the set the episode belonged to.
+    pub run: u32,
 }
