@@ -23,7 +23,7 @@ use phototaxis_types::payloads::{
     EpisodeSummary, Handover, HandoverKind, LearnerState, Lifecycle, LifecycleState, MotorCommand,
     ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus, StartMode,
 };
-use phototaxis_types::process::{wait_loop, LoopEnd, Next};
+use phototaxis_types::process::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::{exit, resume, Role};
 
 use crate::chaos::Chaos;
@@ -944,39 +944,43 @@ pub fn run(
     let mut failure: Option<anyhow::Error> = None;
     // The launcher is off the per-step path: it blocks, whatever the services do.
     let inboxes: [&dyn Wakeable; 3] = [&reports.lifecycle, &reports.summaries, &reports.admin];
-    let end = wait_loop(&inboxes, Some(SUPERVISOR_TICK), WaitSettings::BLOCK, |_| {
-        let mut step = || -> Result<bool> {
-            let ready = set.handle_lifecycle(&reports.lifecycle)?;
-            if !set.started {
-                if set.all_running() {
-                    set.started = true;
-                    set.ports().send_control(ControlKind::Start);
-                    let pids: Vec<(Role, u32)> =
-                        set.processes.iter().map(|p| (p.role, p.pid)).collect();
-                    tracing::info!(robot = %set.config.robot, ?pids, "service set ready");
-                } else if let Some((role, status)) = set.processes.iter_mut().find_map(|p| {
-                    let status = p.child.as_mut().and_then(|c| c.try_wait().ok().flatten());
-                    status.map(|s| (p.role, s))
-                }) {
-                    bail!(
-                        "{role} ({}) {} before it was ready",
-                        executable_name(role),
-                        describe_status(status)
-                    );
-                } else if Instant::now() > ready_deadline {
-                    let missing: Vec<&str> = set
-                        .processes
-                        .iter()
-                        .filter(|p| p.state != ProcessState::Running)
-                        .map(|p| p.role.as_str())
-                        .collect();
-                    bail!("not ready after 30 s: {}", missing.join(", "));
+    let end = wait_loop(
+        &inboxes,
+        Ticks::Every(SUPERVISOR_TICK),
+        WaitSettings::BLOCK,
+        |_| {
+            let mut step = || -> Result<bool> {
+                let ready = set.handle_lifecycle(&reports.lifecycle)?;
+                if !set.started {
+                    if set.all_running() {
+                        set.started = true;
+                        set.ports().send_control(ControlKind::Start);
+                        let pids: Vec<(Role, u32)> =
+                            set.processes.iter().map(|p| (p.role, p.pid)).collect();
+                        tracing::info!(robot = %set.config.robot, ?pids, "service set ready");
+                    } else if let Some((role, status)) = set.processes.iter_mut().find_map(|p| {
+                        let status = p.child.as_mut().and_then(|c| c.try_wait().ok().flatten());
+                        status.map(|s| (p.role, s))
+                    }) {
+                        bail!(
+                            "{role} ({}) {} before it was ready",
+                            executable_name(role),
+                            describe_status(status)
+                        );
+                    } else if Instant::now() > ready_deadline {
+                        let missing: Vec<&str> = set
+                            .processes
+                            .iter()
+                            .filter(|p| p.state != ProcessState::Running)
+                            .map(|p| p.role.as_str())
+                            .collect();
+                        bail!("not ready after 30 s: {}", missing.join(", "));
+                    }
+                    return Ok(false);
                 }
-                return Ok(false);
-            }
-            let mut complete = false;
-            let mut write_error = None;
-            reports.summaries.drain(|s| {
+                let mut complete = false;
+                let mut write_error = None;
+                reports.summaries.drain(|s| {
                 if !quiet {
                     let capped = if s.capped != 0 { ", capped" } else { "" };
                     let disturbed = if s.safe_stops + s.idle_steps > 0 {
@@ -1000,33 +1004,34 @@ pub fn run(
                 complete |= s.run_complete != 0 && s.run + 1 >= runs;
                 summaries.push(*s);
             })?;
-            if let Some(e) = write_error {
-                return Err(e.context(format!("cannot write {}", episodes_csv.display())));
+                if let Some(e) = write_error {
+                    return Err(e.context(format!("cannot write {}", episodes_csv.display())));
+                }
+                let mut requests = Vec::new();
+                reports.admin.drain(|r| requests.push(*r))?;
+                for request in requests {
+                    set.handle_admin(&request);
+                }
+                set.finish_swap(&ready);
+                set.reap_retiring();
+                set.ports().poll_taps();
+                if let Some(chaos) = chaos.as_mut() {
+                    chaos.step(&mut set, &ready)?;
+                }
+                set.supervise()?;
+                set.publish_status(summaries.len() as u32);
+                Ok(complete)
+            };
+            match step() {
+                Ok(true) => Next::End(LoopEnd::Finished),
+                Ok(false) => Next::Wait,
+                Err(e) => {
+                    failure = Some(e);
+                    Next::End(LoopEnd::Failed(String::new()))
+                }
             }
-            let mut requests = Vec::new();
-            reports.admin.drain(|r| requests.push(*r))?;
-            for request in requests {
-                set.handle_admin(&request);
-            }
-            set.finish_swap(&ready);
-            set.reap_retiring();
-            set.ports().poll_taps();
-            if let Some(chaos) = chaos.as_mut() {
-                chaos.step(&mut set, &ready)?;
-            }
-            set.supervise()?;
-            set.publish_status(summaries.len() as u32);
-            Ok(complete)
-        };
-        match step() {
-            Ok(true) => Next::End(LoopEnd::Finished),
-            Ok(false) => Next::Wait,
-            Err(e) => {
-                failure = Some(e);
-                Next::End(LoopEnd::Failed(String::new()))
-            }
-        }
-    });
+        },
+    );
     drop(reports);
     let restarts = set.processes.iter().map(|p| (p.role, p.restarts)).collect();
     let pids = set

@@ -7,6 +7,7 @@
 //! lets [`inprocess`] run the same code without IPC.
 
 pub mod actuator;
+pub mod bench;
 pub mod chaos;
 pub mod checkpoint;
 pub mod experiment;

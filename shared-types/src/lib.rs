@@ -11,11 +11,13 @@
 //! - [`ipc`]: the one place that builds the iceoryx2 config (prefix per robot) and opens the
 //!   streams with their sizes.
 //! - [`exit`]: what each process's exit status means to the supervisor.
+//! - [`measure`]: what a run measures about itself (hop latencies, CPU, peak memory).
 
 pub mod clock;
 pub mod config;
 pub mod exit;
 pub mod ipc;
+pub mod measure;
 pub mod motor_log;
 pub mod names;
 pub mod payloads;

@@ -70,11 +70,14 @@ pub struct ServiceProcess {
     lifecycle: Outbox<Lifecycle>,
     generation: u64,
     mode: StartMode,
+    run_dir: PathBuf,
+    started: Instant,
 }
 
 impl ServiceProcess {
     /// Logging, config and node; exits with the matching status when one of them fails.
     pub fn start(role: Role, args: &ServiceArgs) -> Self {
+        let started = Instant::now();
         init_logging("warn");
         let config = load_config(role, &args.config);
         let ipc = ipc_or_exit(role, RobotIpc::open(&config.robot, &config.prefix(), role));
@@ -86,6 +89,8 @@ impl ServiceProcess {
             lifecycle,
             generation: 0,
             mode: StartMode::Fresh,
+            run_dir: args.run_dir(),
+            started,
         }
     }
 
@@ -117,8 +122,14 @@ impl ServiceProcess {
         tracing::info!(role = %self.role, robot = %self.config.robot, "ready");
     }
 
+    /// Tells the launcher this process is ending, and leaves what it used in the run folder
+    /// (see [`crate::measure::Usage`]).
     pub fn report_stopping(&self) {
         self.report(LifecycleState::Stopping);
+        let usage = crate::measure::Usage::of_this_process(self.role.as_str(), self.started);
+        if let Err(e) = usage.write(&self.run_dir) {
+            tracing::warn!("cannot write the usage file: {e}");
+        }
     }
 
     fn report(&self, state: LifecycleState) {
@@ -166,16 +177,40 @@ pub enum Next {
     End(LoopEnd),
 }
 
-/// Waits on `inboxes` the way `wait` says until a sample arrives or `interval` passes, then
-/// calls `on_wake(ticked)`; `ticked` says the interval fired. The body drains its inboxes
-/// itself; the loop consumes their wake-ups. Ends on SIGTERM, SIGINT or when the body says
-/// so.
+/// When a wait loop wakes without a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ticks {
+    Never,
+    /// Housekeeping (checks, timeouts): a tick may come a little late.
+    Every(Duration),
+    /// A control period: in the polling modes the loop polls up to each tick instead of
+    /// sleeping through it, so ticks come on time (the OS timer alone is off by up to a
+    /// millisecond).
+    OnTime(Duration),
+}
+
+impl Ticks {
+    fn interval(self) -> Option<Duration> {
+        match self {
+            Ticks::Never => None,
+            Ticks::Every(d) | Ticks::OnTime(d) => Some(d),
+        }
+    }
+}
+
+/// How far early a sleep may end, at worst.
+const TIMER_SLACK: Duration = Duration::from_millis(1);
+
+/// Waits on `inboxes` the way `wait` says until a sample arrives or a tick is due, then
+/// calls `on_wake(ticked)`. The body drains its inboxes itself; the loop consumes their
+/// wake-ups. Ends on SIGTERM, SIGINT or when the body says so.
 pub fn wait_loop(
     inboxes: &[&dyn Wakeable],
-    interval: Option<Duration>,
+    ticks: Ticks,
     wait: WaitSettings,
     mut on_wake: impl FnMut(bool) -> Next,
 ) -> LoopEnd {
+    let interval = ticks.interval();
     let waitset = match WaitSetBuilder::new().create::<ipc::Service>() {
         Ok(w) => w,
         Err(e) => return LoopEnd::Failed(format!("cannot create WaitSet: {e:?}")),
@@ -216,17 +251,22 @@ pub fn wait_loop(
         }
     }
     // Polling: ticks are kept here, on the monotonic clock.
+    let on_time = matches!(ticks, Ticks::OnTime(_));
     let mut next_tick = interval.map(|d| Instant::now() + d);
-    let mut last_wake = Instant::now();
+    let mut last_sample = Instant::now();
     loop {
         let now = Instant::now();
         let ticked = next_tick.is_some_and(|t| now >= t);
-        if ticked || inboxes.iter().any(|inbox| inbox.has_pending()) {
+        let pending = inboxes.iter().any(|inbox| inbox.has_pending());
+        if ticked || pending {
             if let (true, Some(d), Some(t)) = (ticked, interval, next_tick.as_mut()) {
                 // A late tick is not made up for with a burst.
                 *t = (*t + d).max(now);
             }
-            last_wake = now;
+            // Only samples make the next one likely soon; a tick does not.
+            if pending {
+                last_sample = now;
+            }
             if let Next::End(end) = on_wake(ticked) {
                 return end;
             }
@@ -235,7 +275,9 @@ pub fn wait_loop(
         if let Some(end) = requested_end() {
             return end;
         }
-        if wait.mode == WaitMode::Adaptive && now - last_wake >= wait.spin {
+        let until_tick = next_tick.map(|t| t.saturating_duration_since(now));
+        let tick_near = on_time && until_tick.is_some_and(|d| d <= wait.spin + TIMER_SLACK);
+        if wait.mode == WaitMode::Adaptive && now - last_sample >= wait.spin && !tick_near {
             // Wake-ups are consumed before the last look, so a sample sent after that look
             // finds the listener idle and notifies it.
             if let Err(e) = inboxes.iter().try_for_each(|inbox| inbox.consume_wakeups()) {
@@ -244,14 +286,17 @@ pub fn wait_loop(
             if inboxes.iter().any(|inbox| inbox.has_pending()) {
                 continue;
             }
-            let timeout = next_tick.map_or(Duration::MAX, |t| t.saturating_duration_since(now));
+            let timeout = match until_tick {
+                None => Duration::MAX,
+                // Wake early enough to poll up to the tick.
+                Some(d) if on_time => d.saturating_sub(wait.spin + TIMER_SLACK),
+                Some(d) => d,
+            };
             let result = waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
             if let Some(end) = end_of(result) {
                 return end;
             }
-            // What woke the loop is consumed at its next block.
-            last_wake = Instant::now();
         } else {
             std::thread::yield_now();
         }

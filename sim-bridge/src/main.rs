@@ -16,6 +16,7 @@ use clap::Parser;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{Clock, SeedStream};
 use phototaxis_types::ipc::Wakeable;
+use phototaxis_types::measure::LoopTimer;
 use phototaxis_types::motor_log::{MotorEvent, MotorLog};
 use phototaxis_types::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
 use phototaxis_types::payloads::{
@@ -23,7 +24,7 @@ use phototaxis_types::payloads::{
     Verdict,
 };
 use phototaxis_types::process::{
-    exit_after, fail, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+    exit_after, fail, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::{exit, Role};
 use sim_bridge::SimStepper;
@@ -91,13 +92,18 @@ fn main() {
         last_sent_ns = frame.stamp_ns;
     }
 
-    let tick = Duration::from_millis(match clock {
-        Clock::Realtime => config.run.period_ms,
-        Clock::Lockstep => config.run.lockstep_resend_ms,
-    });
+    let ticks = match clock {
+        Clock::Realtime => Ticks::OnTime(Duration::from_millis(config.run.period_ms)),
+        Clock::Lockstep => Ticks::Every(Duration::from_millis(config.run.lockstep_resend_ms)),
+    };
     let resend_ns = config.run.lockstep_resend_ms * 1_000_000;
+    let period_ns = match clock {
+        Clock::Realtime => config.run.period_ms * 1_000_000,
+        Clock::Lockstep => 0,
+    };
+    let mut timer = LoopTimer::default();
     let inboxes: [&dyn Wakeable; 4] = [&motors, &verdicts, &safety, &control];
-    let end = wait_loop(&inboxes, Some(tick), process.wait_settings(), |ticked| {
+    let end = wait_loop(&inboxes, ticks, process.wait_settings(), |ticked| {
         let mut start = false;
         let mut stop = false;
         let drained = control.drain(|c| match ControlKind::from_u32(c.kind) {
@@ -107,6 +113,7 @@ fn main() {
         });
         let was_safe_stop = safe_stop;
         let current_seq = current.map(|f| f.seq);
+        let current_stamp = current.map_or(0, |f| f.stamp_ns);
         let drained = drained
             .and_then(|_| {
                 safety.drain(|s| {
@@ -118,6 +125,7 @@ fn main() {
                 motors.drain(|m| {
                     if Some(m.seq) == current_seq {
                         motor = Some(*m);
+                        timer.command_taken(current_stamp, m, monotonic_ns());
                     }
                 })
             })
@@ -226,6 +234,7 @@ fn main() {
         if let Some(frame) = next {
             current = Some(frame);
             last_sent_ns = now;
+            timer.frame_published(frame.stamp_ns, period_ns);
             if let Err(e) = frames.send(frame) {
                 return Next::End(LoopEnd::Failed(e.to_string()));
             }
@@ -234,6 +243,9 @@ fn main() {
     });
     // Whatever ended the loop, the motors are stopped before the process goes.
     log.record(MotorEvent::Stop, monotonic_ns(), stepper.seq(), None);
+    if let Err(e) = timer.write(&cli.service.run_dir()) {
+        tracing::warn!("cannot write latency.csv: {e}");
+    }
     tracing::info!(
         seq = stepper.seq(),
         idle_periods,

@@ -13,7 +13,7 @@ use phototaxis_types::payloads::{
     Action, ControlCommand, ControlKind, MotorCommand, SafetyReason, SafetyState,
 };
 use phototaxis_types::process::{
-    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -47,7 +47,7 @@ fn main() {
 
     let end = wait_loop(
         &[&actions, &safety, &control],
-        Some(check_every),
+        Ticks::Every(check_every),
         process.wait_settings(),
         |_| {
             let mut stop = false;

@@ -21,7 +21,7 @@ use phototaxis_types::payloads::{
     StartMode,
 };
 use phototaxis_types::process::{
-    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -181,7 +181,7 @@ fn main() {
 
     let end = wait_loop(
         &[&samples, &control, &handovers],
-        tick,
+        tick.map_or(Ticks::Never, Ticks::Every),
         process.wait_settings(),
         |_| {
             let mut stop = false;

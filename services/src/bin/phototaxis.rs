@@ -63,7 +63,13 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         repeat: u32,
     },
-    /// Reproduce an experiment through the process set (one robot set per run).
+    /// Measure the loop against raw iceoryx2 and Unix-socket rings, in every wait mode, and
+    /// check the performance targets (prints median/p99/p99.9/max, writes CSV).
+    Bench(phototaxis_services::bench::BenchArgs),
+    /// One process of a `bench` ring (started by `bench`).
+    #[command(hide = true)]
+    RingNode(phototaxis_services::bench::RingNode),
+    /// Reproduce an experiment through the process set (one robot set per chunk of runs).
     Experiment {
         #[command(subcommand)]
         which: ExperimentKind,
@@ -837,6 +843,17 @@ fn main() {
             which: ExperimentKind::MovingLamp(args),
         } => run_experiment(args, &MOVING_LAMP),
         Command::Status(args) => status(args),
+        Command::Bench(args) => match std::env::current_exe()
+            .map_err(anyhow::Error::from)
+            .and_then(|me| phototaxis_services::bench::run(&args, &me))
+        {
+            Ok(()) => exit::OK,
+            Err(e) => error(format!("bench: {e:#}")),
+        },
+        Command::RingNode(node) => match node.run() {
+            Ok(()) => exit::OK,
+            Err(e) => error(format!("{e:#}")),
+        },
         Command::Kill { robot, service } => kill_service(robot, service),
         Command::Chaos {
             run: args,

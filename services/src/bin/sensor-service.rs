@@ -7,7 +7,7 @@ use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::Clock;
 use phototaxis_types::payloads::{ControlCommand, ControlKind, RawFrame, SensorSample};
 use phototaxis_types::process::{
-    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -31,25 +31,30 @@ fn main() {
     let mut pipeline = SensorPipeline::new(process.config.sensor.clone(), stale_ms);
     process.report_ready();
 
-    let end = wait_loop(&[&frames, &control], None, process.wait_settings(), |_| {
-        let mut stop = false;
-        let drained =
-            control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop));
-        if let Err(e) = drained {
-            return Next::End(LoopEnd::Failed(e.to_string()));
-        }
-        let mut result = Ok(());
-        let drained = frames.drain(|frame| {
-            if result.is_ok() {
-                result = samples.send(pipeline.process(frame, monotonic_ns()));
+    let end = wait_loop(
+        &[&frames, &control],
+        Ticks::Never,
+        process.wait_settings(),
+        |_| {
+            let mut stop = false;
+            let drained =
+                control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop));
+            if let Err(e) = drained {
+                return Next::End(LoopEnd::Failed(e.to_string()));
             }
-        });
-        match (drained, result, stop) {
-            (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
-            (_, _, true) => Next::End(LoopEnd::Finished),
-            _ => Next::Wait,
-        }
-    });
+            let mut result = Ok(());
+            let drained = frames.drain(|frame| {
+                if result.is_ok() {
+                    result = samples.send(pipeline.process(frame, monotonic_ns()));
+                }
+            });
+            match (drained, result, stop) {
+                (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
+                (_, _, true) => Next::End(LoopEnd::Finished),
+                _ => Next::Wait,
+            }
+        },
+    );
     if pipeline.invalid_frames > 0 || pipeline.stale_frames > 0 {
         tracing::warn!(
             invalid = pipeline.invalid_frames,

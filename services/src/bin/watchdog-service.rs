@@ -15,7 +15,7 @@ use phototaxis_types::payloads::{
     SensorSample,
 };
 use phototaxis_types::process::{
-    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess,
+    exit_after, is_alive, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -55,19 +55,49 @@ impl Safety {
     }
 }
 
-/// The first process of the set (other than the watchdog) that is not alive.
-fn first_dead(robot: &str, prefix: &str) -> Option<Role> {
-    let nodes = match robot_nodes(robot, prefix) {
-        Ok(nodes) => nodes,
-        Err(e) => {
-            tracing::warn!("cannot check liveness: {e}");
-            return None;
+/// Which processes of the set are alive. A full iceoryx2 node list costs about a
+/// millisecond of CPU, too much for every check on an idle robot; between lists the pids it
+/// found are checked (one /proc read each), and any that ended triggers a new list at once.
+struct Liveness {
+    robot: String,
+    prefix: String,
+    /// The set's processes (other than the watchdog) alive at the last list.
+    alive: Vec<(Role, u32)>,
+    listed: Option<std::time::Instant>,
+}
+
+/// A list is made at least this often, to see processes that replaced others.
+const FULL_LIST_EVERY: Duration = Duration::from_secs(1);
+
+impl Liveness {
+    /// The first process of the set (other than the watchdog) that is not alive.
+    fn first_dead(&mut self) -> Option<Role> {
+        let due = self.listed.is_none_or(|t| t.elapsed() >= FULL_LIST_EVERY);
+        let ended = self.alive.iter().any(|(_, pid)| !is_alive(*pid));
+        let missing = self.alive.len() < Role::SERVICE_SET.len() - 1;
+        if due || ended || missing {
+            self.list();
         }
-    };
-    Role::SERVICE_SET
-        .into_iter()
-        .filter(|role| *role != Role::Watchdog)
-        .find(|role| !nodes.iter().any(|n| n.role == Some(*role) && n.alive))
+        Role::SERVICE_SET
+            .into_iter()
+            .filter(|role| *role != Role::Watchdog)
+            .find(|role| !self.alive.iter().any(|(r, _)| r == role))
+    }
+
+    fn list(&mut self) {
+        match robot_nodes(&self.robot, &self.prefix) {
+            Ok(nodes) => {
+                self.alive = nodes
+                    .iter()
+                    .filter(|n| n.alive && n.role.is_some_and(|r| r != Role::Watchdog))
+                    .filter_map(|n| n.role.map(|r| (r, n.pid)))
+                    .collect();
+                self.listed = Some(std::time::Instant::now());
+            }
+            // Nothing is concluded from a failed look.
+            Err(e) => tracing::warn!("cannot check liveness: {e}"),
+        }
+    }
 }
 
 fn main() {
@@ -79,7 +109,14 @@ fn main() {
     let summaries = process.ipc(process.ipc.outbox::<EpisodeSummary>());
     let safety_out = process.ipc(process.ipc.outbox::<SafetyState>());
     let config = &process.config;
-    let (robot, prefix) = (config.robot.clone(), config.prefix());
+    let mut liveness = Liveness {
+        robot: config.robot.clone(),
+        prefix: config.prefix(),
+        alive: Vec::new(),
+        listed: None,
+    };
+    let liveness_every = Duration::from_millis(config.watchdog.liveness_check_ms);
+    let mut last_liveness_check = std::time::Instant::now() - liveness_every;
     let mut judge = EpisodeJudge::new(
         config.watchdog.goal_reading,
         config.run.max_steps_per_episode,
@@ -108,7 +145,7 @@ fn main() {
     let check_ms = config.watchdog.liveness_check_ms.min((stale_ms / 4).max(1));
     let end = wait_loop(
         &[&samples, &control],
-        Some(Duration::from_millis(check_ms)),
+        Ticks::Every(Duration::from_millis(check_ms)),
         process.wait_settings(),
         |ticked| {
             let mut stop = false;
@@ -133,8 +170,9 @@ fn main() {
                 }
             });
             let armed = last_sample.is_some() && !judge.is_complete();
-            if ticked && armed {
-                dead = first_dead(&robot, &prefix);
+            if ticked && armed && last_liveness_check.elapsed() >= liveness_every {
+                last_liveness_check = std::time::Instant::now();
+                dead = liveness.first_dead();
             }
             let now = monotonic_ns();
             if let (Ok(()), Some((seq, arrived)), true) = (&result, last_sample, armed) {

@@ -4,7 +4,7 @@ use iceoryx2::prelude::*;
 
 /// Wheel speeds to drive for `duration_ms`, valid until `deadline_ns`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::MotorCommand::v1")]
+#[type_name("phototaxis::MotorCommand::v2")]
 #[repr(C)]
 pub struct MotorCommand {
     /// The sequence number of the frame (and action) this command answers.
@@ -13,6 +13,10 @@ pub struct MotorCommand {
     /// After this monotonic instant the bridge must not drive on this command.
     pub deadline_ns: u64,
     pub generation: u64,
+    /// When the sensor-service published the sample and the learner the action this command
+    /// carries out (0 for a stop without an action): the bridge times every hop with them.
+    pub sample_stamp_ns: u64,
+    pub action_stamp_ns: u64,
     /// Wheel speeds (left, right) in cm/s; positive is forward.
     pub wheel_speed: [f64; 2],
     pub duration_ms: u32,

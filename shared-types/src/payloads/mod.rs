@@ -86,7 +86,7 @@ mod layout_tests {
             RawFrame => 80,
             SensorSample => 88,
             Action => 40,
-            MotorCommand => 56,
+            MotorCommand => 72,
             SafetyState => 48,
             EpisodeEvent => 56,
             EpisodeSummary => 64,

@@ -1,0 +1,812 @@
+//! `phototaxis bench`: how fast the loop is, against baselines measured in the same run.
+//!
+//! Baselines: a ring of four processes passing the project's frame payload over iceoryx2
+//! (the same streams and wait loop the set uses, with no service logic) and over Unix
+//! datagram sockets. Then the service set itself in lockstep in each wait mode (every hop
+//! timed by the bridge, see [`phototaxis_types::measure`]), the library path without IPC,
+//! the learner's decide + update, the real-time period at 1 ms and 10 ms, and the idle robot
+//! at the paper's 450 ms period. Sets run as `phototaxis run` child processes, as a user
+//! starts them; every figure is printed with the ratio it is judged by and written as CSV.
+
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::config::{RobotConfig, SeedStream, WaitMode, WaitSettings};
+use phototaxis_types::exit;
+use phototaxis_types::ipc::RobotIpc;
+use phototaxis_types::measure::{self, Distribution, LatencyRow, Usage};
+use phototaxis_types::payloads::RawFrame;
+use phototaxis_types::process::{wait_loop, LoopEnd, Next, Ticks};
+
+use crate::learner::Learner;
+
+/// How a ring passes its frame on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Transport {
+    Iceoryx2,
+    #[value(name = "unix-datagram")]
+    Unix,
+}
+
+impl Transport {
+    fn as_str(self) -> &'static str {
+        match self {
+            Transport::Iceoryx2 => "iceoryx2",
+            Transport::Unix => "unix-datagram",
+        }
+    }
+}
+
+/// One member of a benchmark ring (the hidden `phototaxis ring-node`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct RingNode {
+    #[arg(long, value_enum)]
+    pub transport: Transport,
+    #[arg(long, value_enum)]
+    pub wait: WaitMode,
+    /// This node's place in the ring; node 0 starts each loop and times it.
+    #[arg(long)]
+    pub index: usize,
+    #[arg(long, default_value_t = 4)]
+    pub nodes: usize,
+    /// Timed loops (after a tenth as many warm-up loops).
+    #[arg(long)]
+    pub loops: u64,
+    /// Names the ring's services and sockets (unique per ring).
+    #[arg(long)]
+    pub tag: String,
+    /// Folder for the ring's results.
+    #[arg(long, value_name = "DIR")]
+    pub dir: PathBuf,
+    #[arg(long, default_value_t = 200)]
+    pub spin_us: u64,
+}
+
+/// A frame whose `seq` is `u64::MAX` tells the ring to end.
+const END: u64 = u64::MAX;
+/// Node 0 sends the first frame again this often until it comes round: the other nodes
+/// may not have opened their ends yet.
+const KICK: Duration = Duration::from_millis(20);
+
+fn ring_frame(seq: u64) -> RawFrame {
+    RawFrame {
+        seq,
+        stamp_ns: monotonic_ns(),
+        light: [60.0; 3],
+        pose: [0.0; 3],
+        episode: 1,
+        flags: 0,
+        run: 0,
+        reserved: 0,
+    }
+}
+
+/// What every node does with a frame, whatever carries it.
+struct RingLogic {
+    index: usize,
+    loops: u64,
+    warmup: u64,
+    done: u64,
+    timer: Distribution,
+    last_kick: Instant,
+}
+
+impl RingLogic {
+    /// The frame to pass on (if any) and whether this node is finished.
+    fn on_frame(&mut self, frame: &RawFrame) -> (Option<RawFrame>, bool) {
+        if frame.seq == END {
+            return (Some(*frame), true);
+        }
+        if self.index != 0 {
+            return (Some(*frame), false);
+        }
+        if frame.seq != self.done {
+            return (None, false); // a warm-up kick coming round late
+        }
+        if self.done >= self.warmup {
+            self.timer
+                .record_ns(monotonic_ns().saturating_sub(frame.stamp_ns));
+        }
+        self.done += 1;
+        if self.done >= self.warmup + self.loops {
+            return (Some(ring_frame(END)), true);
+        }
+        (Some(ring_frame(self.done)), false)
+    }
+
+    fn kick(&mut self) -> Option<RawFrame> {
+        let due = self.index == 0 && self.done == 0 && self.last_kick.elapsed() >= KICK;
+        due.then(|| {
+            self.last_kick = Instant::now();
+            ring_frame(0)
+        })
+    }
+}
+
+impl RingNode {
+    fn prefix(&self) -> String {
+        format!("px_{}_", self.tag)
+    }
+
+    fn hop(&self, hop: usize) -> String {
+        format!("{}-h{}", self.tag, hop % self.nodes)
+    }
+
+    fn socket(&self, hop: usize) -> PathBuf {
+        std::env::temp_dir().join(format!("px-{}.sock", self.hop(hop)))
+    }
+
+    /// Runs this node; node 0 writes `<dir>/latency.csv`, every node its usage file.
+    pub fn run(&self) -> Result<()> {
+        let started = Instant::now();
+        let mut logic = RingLogic {
+            index: self.index,
+            loops: self.loops,
+            warmup: (self.loops / 10).max(100),
+            done: 0,
+            timer: Distribution::default(),
+            last_kick: Instant::now() - KICK,
+        };
+        match self.transport {
+            Transport::Iceoryx2 => self.run_iceoryx(&mut logic)?,
+            Transport::Unix => self.run_unix(&mut logic)?,
+        }
+        if self.index == 0 {
+            let row = logic.timer.summary("loop");
+            measure::write_latency_csv(&measure::latency_path(&self.dir), &[row])?;
+        }
+        Usage::of_this_process(&format!("ring{}", self.index), started).write(&self.dir)?;
+        Ok(())
+    }
+
+    fn run_iceoryx(&self, logic: &mut RingLogic) -> Result<()> {
+        let prefix = self.prefix();
+        let inside = RobotIpc::open_tool(&self.hop(self.index), &prefix, "ring")?;
+        let outside = RobotIpc::open_tool(&self.hop(self.index + 1), &prefix, "ring")?;
+        let inbox = inside.inbox::<RawFrame>()?;
+        let outbox = outside.outbox::<RawFrame>()?;
+        let wait = WaitSettings {
+            mode: self.wait,
+            spin: Duration::from_micros(self.spin_us),
+        };
+        let mut failure = None;
+        let end = wait_loop(&[&inbox], Ticks::Every(KICK), wait, |_| {
+            let mut finished = false;
+            let mut to_send = logic.kick().into_iter().collect::<Vec<_>>();
+            let drained = inbox.drain(|frame| {
+                let (next, end) = logic.on_frame(frame);
+                to_send.extend(next);
+                finished |= end;
+            });
+            for frame in to_send {
+                if let Err(e) = outbox.send(frame) {
+                    failure = Some(e.to_string());
+                }
+            }
+            if let Err(e) = drained {
+                failure = Some(e.to_string());
+            }
+            if finished || failure.is_some() {
+                Next::End(LoopEnd::Finished)
+            } else {
+                Next::Wait
+            }
+        });
+        if let Some(e) = failure {
+            bail!("ring node {}: {e}", self.index);
+        }
+        if let LoopEnd::Failed(e) = end {
+            bail!("ring node {}: {e}", self.index);
+        }
+        Ok(())
+    }
+
+    fn run_unix(&self, logic: &mut RingLogic) -> Result<()> {
+        const SIZE: usize = std::mem::size_of::<RawFrame>();
+        let own = self.socket(self.index);
+        let _ = std::fs::remove_file(&own);
+        let socket = UnixDatagram::bind(&own).with_context(|| format!("bind {}", own.display()))?;
+        let next = self.socket(self.index + 1);
+        match self.wait {
+            WaitMode::Yield => socket.set_nonblocking(true)?,
+            _ => socket.set_read_timeout(Some(KICK))?,
+        }
+        // The frame's payload size on the wire: seq and stamp, the rest as padding.
+        let send = |frame: &RawFrame| {
+            let mut bytes = [0u8; SIZE];
+            bytes[..8].copy_from_slice(&frame.seq.to_le_bytes());
+            bytes[8..16].copy_from_slice(&frame.stamp_ns.to_le_bytes());
+            // The next node may not be bound yet (node 0 kicks again) or gone at the end.
+            let _ = socket.send_to(&bytes, &next);
+        };
+        let mut buffer = [0u8; SIZE];
+        let result = loop {
+            if let Some(frame) = logic.kick() {
+                send(&frame);
+            }
+            match socket.recv(&mut buffer) {
+                Ok(n) if n >= 16 => {
+                    let word = |at: usize| {
+                        u64::from_le_bytes(buffer[at..at + 8].try_into().expect("8 bytes"))
+                    };
+                    let frame = RawFrame {
+                        stamp_ns: word(8),
+                        ..ring_frame(word(0))
+                    };
+                    let (next_frame, end) = logic.on_frame(&frame);
+                    if let Some(f) = next_frame {
+                        send(&f);
+                    }
+                    if end {
+                        break Ok(());
+                    }
+                }
+                Ok(_) => {}
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    if self.wait == WaitMode::Yield {
+                        std::thread::yield_now();
+                    }
+                }
+                Err(e) => break Err(anyhow::Error::from(e).context("recv")),
+            }
+        };
+        let _ = std::fs::remove_file(&own);
+        result
+    }
+}
+
+/// `phototaxis bench`'s options.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchArgs {
+    /// Folder for the CSV files, targets.txt and the runs (default: phototaxis-runs/bench).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Timed loops of each ring.
+    #[arg(long, default_value_t = 20_000)]
+    pub loops: u64,
+    /// Lockstep runs (of 10 episodes, about 700 steps each) per wait mode.
+    #[arg(long, default_value_t = 40)]
+    pub runs: u32,
+    /// Seconds each real-time run is measured.
+    #[arg(long, default_value_t = 3.0)]
+    pub realtime_s: f64,
+}
+
+const RING_NODES: usize = 4;
+const PROCESS_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// One measured configuration: its name, its latency rows and CPU % per process.
+#[derive(Debug, Clone)]
+struct Measured {
+    name: String,
+    rows: Vec<LatencyRow>,
+    cpu: Vec<(String, f64)>,
+    rss_kib: Vec<(String, u64)>,
+    steps_per_s: Option<f64>,
+}
+
+impl Measured {
+    fn p(&self, metric: &str) -> Option<&LatencyRow> {
+        self.rows.iter().find(|r| r.metric == metric)
+    }
+}
+
+/// Waits for `child`; an interrupted run (exit status 130, after our SIGINT) counts as done
+/// when `interrupted_ok`.
+fn wait_child(child: &mut std::process::Child, what: &str, interrupted_ok: bool) -> Result<()> {
+    let deadline = Instant::now() + PROCESS_TIMEOUT;
+    loop {
+        if let Some(status) = child.try_wait()? {
+            let interrupted = interrupted_ok && status.code() == Some(exit::INTERRUPTED);
+            if !status.success() && !interrupted {
+                bail!("{what} failed: {status}");
+            }
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            bail!(
+                "{what} did not finish within {} s",
+                PROCESS_TIMEOUT.as_secs()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn ring(
+    me: &Path,
+    out: &Path,
+    transport: Transport,
+    wait: WaitMode,
+    loops: u64,
+) -> Result<Measured> {
+    let name = format!("{}-{}", transport.as_str(), wait);
+    let dir = out.join("ring").join(&name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let tag = format!("bench{}{}", std::process::id(), &name[..1]) + &wait.to_string()[..1];
+    // Node 0 last: it starts the loops once the others are up.
+    let mut children = Vec::new();
+    for index in (0..RING_NODES).rev() {
+        let child = Command::new(me)
+            .arg("ring-node")
+            .args([
+                "--transport",
+                transport.as_str(),
+                "--wait",
+                &wait.to_string(),
+            ])
+            .args([
+                "--index",
+                &index.to_string(),
+                "--nodes",
+                &RING_NODES.to_string(),
+            ])
+            .args(["--loops", &loops.to_string(), "--tag", &tag])
+            .arg("--dir")
+            .arg(&dir)
+            .stdout(Stdio::null())
+            .spawn()
+            .context("cannot start a ring node")?;
+        children.push(child);
+    }
+    let mut result = Ok(());
+    for child in &mut children {
+        if let Err(e) = wait_child(child, &format!("ring {name}"), false) {
+            result = Err(e);
+        }
+    }
+    phototaxis_types::ipc::remove_leftover_files(&format!("px_{tag}_"));
+    result?;
+    let rows =
+        measure::read_latency_csv(&measure::latency_path(&dir)).map_err(anyhow::Error::msg)?;
+    let usage = measure::read_usage(&dir);
+    Ok(Measured {
+        name,
+        rows,
+        cpu: usage
+            .iter()
+            .map(|u| (u.role.clone(), u.cpu_percent()))
+            .collect(),
+        rss_kib: Vec::new(),
+        steps_per_s: None,
+    })
+}
+
+/// CPU ticks (user + system) of a process so far.
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
+    // After the command: state is field 3, utime 14 and stime 15 (1-based, as in proc(5)).
+    Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
+}
+
+fn children_of(pid: u32) -> Vec<u32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+fn process_name(pid: u32) -> String {
+    std::fs::read_to_string(format!("/proc/{pid}/comm"))
+        .map(|s| s.trim().to_string())
+        .unwrap_or_default()
+}
+
+/// A set run by `phototaxis run` with `args`; real-time runs are measured for `window` (CPU
+/// sampled from /proc over the window's second half) and then interrupted.
+fn set_run(
+    me: &Path,
+    out: &Path,
+    name: &str,
+    args: &[&str],
+    window: Option<Duration>,
+) -> Result<Measured> {
+    let dir = out.join("set").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    let robot = format!("bench{}-{name}", std::process::id());
+    let log_path = out.join("set").join(format!("{name}.log"));
+    std::fs::create_dir_all(out.join("set"))?;
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("cannot create {}", log_path.display()))?;
+    let mut child = Command::new(me)
+        .args(["run", "--robot", &robot, "--quiet", "--out"])
+        .arg(&dir)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .context("cannot start phototaxis run")?;
+    let mut cpu = Vec::new();
+    if let Some(window) = window {
+        std::thread::sleep(window / 2);
+        let pids = children_of(child.id());
+        let before: Vec<Option<u64>> = pids.iter().map(|p| cpu_ticks(*p)).collect();
+        let from = Instant::now();
+        std::thread::sleep(window / 2);
+        let seconds = from.elapsed().as_secs_f64();
+        let hz = nix::unistd::sysconf(nix::unistd::SysconfVar::CLK_TCK)
+            .ok()
+            .flatten()
+            .unwrap_or(100) as f64;
+        for (pid, before) in pids.iter().zip(before) {
+            if let (Some(a), Some(b)) = (before, cpu_ticks(*pid)) {
+                cpu.push((process_name(*pid), 100.0 * (b - a) as f64 / hz / seconds));
+            }
+        }
+        nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(child.id() as i32),
+            nix::sys::signal::Signal::SIGINT,
+        )?;
+    }
+    wait_child(
+        &mut child,
+        &format!("set {name} (log: {})", log_path.display()),
+        window.is_some(),
+    )?;
+    let rows =
+        measure::read_latency_csv(&measure::latency_path(&dir)).map_err(anyhow::Error::msg)?;
+    let usage = measure::read_usage(&dir);
+    if window.is_none() {
+        cpu = usage
+            .iter()
+            .map(|u| (u.role.clone(), u.cpu_percent()))
+            .collect();
+    }
+    let episodes =
+        crate::launcher::read_episodes(&dir.join("episodes.csv")).map_err(anyhow::Error::msg)?;
+    let steps: u64 = episodes.iter().map(|e| e.steps as u64).sum();
+    let step_p50 = rows.iter().find(|r| r.metric == "step").map(|r| r.p50_us);
+    Ok(Measured {
+        name: name.to_string(),
+        rss_kib: usage
+            .iter()
+            .map(|u| (u.role.clone(), u.peak_rss_kib))
+            .collect(),
+        rows,
+        cpu,
+        steps_per_s: (window.is_none() && steps > 0)
+            .then(|| 1e6 / step_p50.unwrap_or(f64::INFINITY)),
+    })
+}
+
+/// Steps per second of the library path (one process, no IPC) over `runs` runs.
+fn library_steps_per_s(runs: u32) -> (u64, f64) {
+    let started = Instant::now();
+    let mut steps = 0u64;
+    for run in 0..runs {
+        let mut config = RobotConfig::default();
+        config.run.seed = 1 + run as u64;
+        let (summaries, _) = crate::inprocess::run(&config);
+        steps += summaries.iter().map(|s| s.steps as u64).sum::<u64>();
+    }
+    (steps, steps as f64 / started.elapsed().as_secs_f64())
+}
+
+/// Nanoseconds per learner step (NLMS update + decision), median and p99 over batches.
+fn learner_ns() -> (f64, f64) {
+    use phototaxis_types::payloads::SensorSample;
+    use rand::{Rng, SeedableRng};
+    let config = RobotConfig::default();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let samples: Vec<SensorSample> = (0..1024u64)
+        .map(|seq| {
+            let r: [f64; 3] = std::array::from_fn(|_| rng.random_range(50.0..70.0));
+            SensorSample {
+                seq,
+                stamp_ns: 0,
+                frame_stamp_ns: 0,
+                readings: r,
+                inputs: r,
+                episode: 1,
+                flags: 0,
+                run: 0,
+                reserved: 0,
+            }
+        })
+        .collect();
+    let mut learner = Learner::new(&config.learner, config.run.seed_for(SeedStream::Learner));
+    let mut per_step = Distribution::default();
+    let mut seq = 0u64;
+    const BATCH: u64 = 1000;
+    for _ in 0..2000 {
+        let started = Instant::now();
+        for _ in 0..BATCH {
+            let sample = SensorSample {
+                seq,
+                ..samples[(seq % 1024) as usize]
+            };
+            std::hint::black_box(learner.on_sample(std::hint::black_box(&sample)));
+            seq += 1;
+        }
+        per_step.record_ns(started.elapsed().as_nanos() as u64 / BATCH);
+    }
+    let row = per_step.summary("learner");
+    (row.p50_us * 1000.0, row.p99_us * 1000.0)
+}
+
+fn fmt_row(name: &str, r: &LatencyRow) -> String {
+    format!(
+        "{name:<34} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9}",
+        r.p50_us, r.p99_us, r.p999_us, r.max_us, r.count
+    )
+}
+
+fn fmt_cpu(cpu: &[(String, f64)]) -> String {
+    cpu.iter()
+        .map(|(n, c)| format!("{n} {c:.0}%"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Runs every measurement, prints the tables and targets, writes the CSV files.
+pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("phototaxis-runs/bench"));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let header = format!(
+        "{:<34} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "us", "p50", "p99", "p99.9", "max", "count"
+    );
+    let mut csv = String::from("section,name,metric,count,p50_us,p99_us,p999_us,max_us\n");
+    let mut push_csv = |section: &str, m: &Measured| {
+        for r in &m.rows {
+            csv += &format!(
+                "{section},{},{},{},{:.2},{:.2},{:.2},{:.2}\n",
+                m.name, r.metric, r.count, r.p50_us, r.p99_us, r.p999_us, r.max_us
+            );
+        }
+    };
+
+    println!(
+        "ring of {RING_NODES} processes, {}-byte frame, {} loops",
+        std::mem::size_of::<RawFrame>(),
+        args.loops
+    );
+    println!("{header}");
+    let mut rings = Vec::new();
+    for (transport, wait) in [
+        (Transport::Iceoryx2, WaitMode::Block),
+        (Transport::Iceoryx2, WaitMode::Yield),
+        (Transport::Iceoryx2, WaitMode::Adaptive),
+        (Transport::Unix, WaitMode::Block),
+        (Transport::Unix, WaitMode::Yield),
+    ] {
+        let m = ring(me, &out, transport, wait, args.loops)?;
+        if let Some(r) = m.p("loop") {
+            println!("{}   cpu: {}", fmt_row(&m.name, r), fmt_cpu(&m.cpu));
+        }
+        push_csv("ring", &m);
+        rings.push((transport, wait, m));
+    }
+
+    println!(
+        "\nservice set, lockstep, {} runs x 10 episodes, per wait mode",
+        args.runs
+    );
+    println!("{header}");
+    let mut sets = Vec::new();
+    for wait in [WaitMode::Block, WaitMode::Yield, WaitMode::Adaptive] {
+        let name = format!("lockstep-{wait}");
+        let runs = args.runs.to_string();
+        let m = set_run(
+            me,
+            &out,
+            &name,
+            &["--runs", &runs, "--wait", &wait.to_string()],
+            None,
+        )?;
+        for r in &m.rows {
+            println!("{}", fmt_row(&format!("{wait} {}", r.metric), r));
+        }
+        println!(
+            "{:<34} {:.0} steps/s; cpu: {}",
+            format!("{wait} throughput"),
+            m.steps_per_s.unwrap_or(0.0),
+            fmt_cpu(&m.cpu)
+        );
+        push_csv("lockstep", &m);
+        sets.push((wait, m));
+    }
+    let (library_steps, library_rate) = library_steps_per_s(args.runs.max(50));
+    println!(
+        "library path (one process, no IPC): {library_steps} steps, {library_rate:.0} steps/s"
+    );
+    let (learner_p50, learner_p99) = learner_ns();
+    println!("learner decide + update: median {learner_p50:.0} ns, p99 {learner_p99:.0} ns");
+
+    println!("\nreal time: deviation of the control period from its target");
+    println!("{header}");
+    let window = Duration::from_secs_f64(args.realtime_s);
+    let mut realtime = Vec::new();
+    for (period, wait) in [
+        (1u64, WaitMode::Adaptive),
+        (1, WaitMode::Yield),
+        (10, WaitMode::Adaptive),
+    ] {
+        let name = format!("realtime-{period}ms-{wait}");
+        let p = period.to_string();
+        let m = set_run(
+            me,
+            &out,
+            &name,
+            &[
+                "--clock",
+                "realtime",
+                "--period-ms",
+                &p,
+                "--episodes",
+                "100000",
+                "--wait",
+                &wait.to_string(),
+            ],
+            Some(window),
+        )?;
+        if let Some(r) = m.p("period-deviation") {
+            println!("{}   cpu: {}", fmt_row(&name, r), fmt_cpu(&m.cpu));
+        }
+        push_csv("realtime", &m);
+        realtime.push((period, wait, m));
+    }
+    let idle = set_run(
+        me,
+        &out,
+        "idle-450ms",
+        &[
+            "--clock",
+            "realtime",
+            "--period-ms",
+            "450",
+            "--episodes",
+            "100000",
+        ],
+        // CPU is counted in clock ticks (10 ms): a long window resolves a fraction of 1 %.
+        Some(window.max(Duration::from_secs(8))),
+    )?;
+    println!(
+        "idle robot, 450 ms period, default wait: cpu: {}",
+        fmt_cpu(&idle.cpu)
+    );
+    push_csv("idle", &idle);
+
+    // Judged by ratios and limits from this run only.
+    let ring_p50 = |wait: WaitMode| {
+        rings
+            .iter()
+            .find(|(t, w, _)| *t == Transport::Iceoryx2 && *w == wait)
+            .and_then(|(_, _, m)| m.p("loop"))
+            .map_or(f64::NAN, |r| r.p50_us)
+    };
+    let set = |wait: WaitMode| sets.iter().find(|(w, _)| *w == wait).map(|(_, m)| m);
+    let mut targets = Vec::new();
+    let mut target = |met: bool, text: String| {
+        targets.push(format!("[{}] {text}", if met { "met" } else { "missed" }));
+    };
+    for wait in [WaitMode::Block, WaitMode::Yield, WaitMode::Adaptive] {
+        let loop_p50 = set(wait)
+            .and_then(|m| m.p("sense->act"))
+            .map_or(f64::NAN, |r| r.p50_us);
+        let ratio = loop_p50 / ring_p50(wait);
+        target(
+            ratio <= 1.3,
+            format!("{wait}: set loop p50 {loop_p50:.1} us = {ratio:.2} x the iceoryx2 ring's {:.1} us (target <= 1.3 x)", ring_p50(wait)),
+        );
+    }
+    let best = sets
+        .iter()
+        .filter_map(|(w, m)| m.steps_per_s.map(|s| (*w, s)))
+        .fold((WaitMode::Block, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+    target(
+        best.1 >= 100_000.0,
+        format!(
+            "lockstep through the set: {:.0} steps/s ({}) (target >= 100000)",
+            best.1, best.0
+        ),
+    );
+    target(
+        library_rate >= 1_000_000.0,
+        format!("library path: {library_rate:.0} steps/s (target >= 1000000)"),
+    );
+    if let Some(m) = set(WaitMode::Block) {
+        let rate = m.steps_per_s.unwrap_or(0.0);
+        let worst = m.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
+        target(
+            rate >= 7000.0 && worst < 25.0,
+            format!("block: {rate:.0} steps/s, busiest service {worst:.0}% of a core (target >= 7000 and < 25%)"),
+        );
+    }
+    let idle_worst = idle.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
+    target(
+        idle_worst < 1.0,
+        format!("idle robot at 450 ms: busiest process {idle_worst:.2}% of a core (target < 1%)"),
+    );
+    for (period, wait, m) in &realtime {
+        if *period == 1 {
+            let p99 = m.p("period-deviation").map_or(f64::NAN, |r| r.p99_us);
+            target(
+                p99 <= 100.0,
+                format!(
+                    "real time 1 ms ({wait}): period deviation p99 {p99:.1} us (target <= 100 us)"
+                ),
+            );
+        }
+    }
+    target(
+        learner_p50 <= 200.0,
+        format!("learner decide + update: median {learner_p50:.0} ns (target <= 200 ns)"),
+    );
+    let peak =
+        sets.iter()
+            .flat_map(|(_, m)| m.rss_kib.iter())
+            .fold((String::new(), 0u64), |a, (n, k)| {
+                if *k > a.1 {
+                    (n.clone(), *k)
+                } else {
+                    a
+                }
+            });
+    target(
+        peak.1 <= 16 * 1024,
+        format!(
+            "peak RSS of a service: {:.1} MiB ({}) (target <= 16 MiB)",
+            peak.1 as f64 / 1024.0,
+            peak.0
+        ),
+    );
+
+    let mut usage_csv = String::from("run,process,cpu_percent,peak_rss_kib\n");
+    for (_, m) in &sets {
+        for (role, cpu) in &m.cpu {
+            let rss = m
+                .rss_kib
+                .iter()
+                .find(|(r, _)| r == role)
+                .map_or(0, |(_, k)| *k);
+            usage_csv += &format!("{},{role},{cpu:.2},{rss}\n", m.name);
+        }
+    }
+    for (role, cpu) in &idle.cpu {
+        usage_csv += &format!("{},{role},{cpu:.2},0\n", idle.name);
+    }
+    let mut throughput_csv = String::from("path,wait,steps_per_s\n");
+    for (wait, m) in &sets {
+        throughput_csv += &format!("process-set,{wait},{:.0}\n", m.steps_per_s.unwrap_or(0.0));
+    }
+    throughput_csv += &format!("library,none,{library_rate:.0}\n");
+    let learner_csv = format!(
+        "metric,median_ns,p99_ns\nlearner_decide_update,{learner_p50:.1},{learner_p99:.1}\n"
+    );
+    let text = targets.join("\n") + "\n";
+    println!("\n{text}");
+    for (file, contents) in [
+        ("latency.csv", &csv),
+        ("usage.csv", &usage_csv),
+        ("throughput.csv", &throughput_csv),
+        ("learner.csv", &learner_csv),
+        ("targets.txt", &text),
+    ] {
+        let path = out.join(file);
+        std::fs::write(&path, contents)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    println!(
+        "wrote {}: latency.csv, usage.csv, throughput.csv, learner.csv, targets.txt",
+        out.display()
+    );
+    Ok(())
+}
