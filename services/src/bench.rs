@@ -279,6 +279,10 @@ pub struct BenchArgs {
     /// Seconds each real-time run is measured.
     #[arg(long, default_value_t = 3.0)]
     pub realtime_s: f64,
+    /// Seconds the idle robot (450 ms period) is measured; CPU is counted in clock ticks
+    /// (10 ms), so a long window resolves a fraction of 1 %.
+    #[arg(long, default_value_t = 8.0)]
+    pub idle_s: f64,
 }
 
 const RING_NODES: usize = 4;
@@ -675,8 +679,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
             "--episodes",
             "100000",
         ],
-        // CPU is counted in clock ticks (10 ms): a long window resolves a fraction of 1 %.
-        Some(window.max(Duration::from_secs(8))),
+        Some(Duration::from_secs_f64(args.idle_s)),
     )?;
     println!(
         "idle robot, 450 ms period, default wait: cpu: {}",

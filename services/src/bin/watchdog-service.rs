@@ -67,7 +67,7 @@ struct Liveness {
 }
 
 /// A list is made at least this often, to see processes that replaced others.
-const FULL_LIST_EVERY: Duration = Duration::from_secs(1);
+const FULL_LIST_EVERY: Duration = Duration::from_secs(5);
 
 impl Liveness {
     /// The first process of the set (other than the watchdog) that is not alive.

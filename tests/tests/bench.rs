@@ -1,0 +1,98 @@
+//! `phototaxis bench` end to end, small: every measurement runs and is written, consistent
+//! with what was asked (the figures themselves are judged by the bench, not by tests).
+
+use phototaxis_system_tests::*;
+use phototaxis_types::ipc;
+use phototaxis_types::measure::read_latency_csv;
+
+#[test]
+fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_string_lossy().into_owned();
+    let loops = 300;
+    let stdout = phototaxis_ok(&[
+        "bench",
+        "--loops",
+        &loops.to_string(),
+        "--runs",
+        "1",
+        "--realtime-s",
+        "1",
+        "--idle-s",
+        "1",
+        "--out",
+        &dir,
+    ]);
+    let rings = [
+        "iceoryx2-block",
+        "iceoryx2-yield",
+        "iceoryx2-adaptive",
+        "unix-datagram-block",
+        "unix-datagram-yield",
+    ];
+    for ring in rings {
+        let rows = read_latency_csv(&out.path().join("ring").join(ring).join("latency.csv"))
+            .unwrap_or_else(|e| panic!("{ring}: {e}"));
+        assert_eq!(rows.len(), 1, "{ring}: {rows:?}");
+        assert_eq!((rows[0].metric.as_str(), rows[0].count), ("loop", loops));
+        assert!(
+            rows[0].p50_us > 0.0 && rows[0].p50_us <= rows[0].max_us,
+            "{rows:?}"
+        );
+        assert!(stdout.contains(ring), "{ring} not printed:\n{stdout}");
+    }
+    for wait in ["block", "yield", "adaptive"] {
+        let set = out.path().join("set").join(format!("lockstep-{wait}"));
+        let rows = read_latency_csv(&set.join("latency.csv")).unwrap();
+        let metrics: Vec<&str> = rows.iter().map(|r| r.metric.as_str()).collect();
+        assert_eq!(
+            metrics,
+            [
+                "bridge->sensor",
+                "sensor->learner",
+                "learner->actuator",
+                "actuator->bridge",
+                "sense->act",
+                "step"
+            ],
+            "{wait}"
+        );
+        let steps: u64 = read_episodes(&set.join("episodes.csv"))
+            .iter()
+            .map(|e| e.steps as u64)
+            .sum();
+        // One sense->act loop per executed action, and the placements' frames besides.
+        assert!(rows[4].count >= steps, "{wait}: {rows:?} for {steps} steps");
+        let usage = phototaxis_types::measure::read_usage(&set);
+        assert_eq!(
+            usage.len(),
+            5,
+            "{wait}: one usage file per process: {usage:?}"
+        );
+        assert!(usage.iter().all(|u| u.peak_rss_kib > 0 && u.wall_s > 0.0));
+    }
+    for name in [
+        "realtime-1ms-adaptive",
+        "realtime-1ms-yield",
+        "realtime-10ms-adaptive",
+    ] {
+        let rows = read_latency_csv(&out.path().join("set").join(name).join("latency.csv"))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let period = rows.iter().find(|r| r.metric == "period-deviation");
+        assert!(period.is_some_and(|r| r.count > 0), "{name}: {rows:?}");
+        assert!(rows.iter().all(|r| r.metric != "step"), "{name}: {rows:?}");
+    }
+    let targets = std::fs::read_to_string(out.path().join("targets.txt")).unwrap();
+    assert_eq!(targets.lines().count(), 11, "{targets}");
+    assert!(targets
+        .lines()
+        .all(|l| l.starts_with("[met] ") || l.starts_with("[missed] ")));
+    let throughput = std::fs::read_to_string(out.path().join("throughput.csv")).unwrap();
+    assert_eq!(throughput.lines().count(), 5, "{throughput}");
+    // The rings' and sets' shared memory is gone (their names carry the bench's pid).
+    let left: Vec<_> = ipc::leftover_files("px_bench")
+        .into_iter()
+        .filter(|p| p.to_string_lossy().contains("px_bench"))
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
