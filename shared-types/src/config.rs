@@ -916,6 +916,41 @@ mod tests {
     }
 
     #[test]
+    fn wait_modes_come_from_the_run_and_each_process_override() {
+        let config = RobotConfig::parse(
+            "[ipc]\nwait = \"block\"\nspin_us = 50\n[ipc.wait_overrides]\nlearner = \"yield\"\n",
+            Path::new("w.toml"),
+        )
+        .unwrap();
+        let learner = config.ipc.wait_for(crate::Role::Learner);
+        assert_eq!(learner.mode, WaitMode::Yield);
+        assert_eq!(learner.spin, std::time::Duration::from_micros(50));
+        assert_eq!(
+            config.ipc.wait_for(crate::Role::Sensor).mode,
+            WaitMode::Block
+        );
+        assert_eq!(RobotConfig::default().ipc.wait, WaitMode::Adaptive);
+        let bad = RobotConfig::parse(
+            "[ipc.wait_overrides]\nplanner = \"yield\"\n",
+            Path::new("w.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(bad.contains("ipc.wait_overrides.planner"), "{bad}");
+        let bad = RobotConfig::parse("[ipc]\nspin_us = 0\n", Path::new("w.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            bad.contains("ipc.spin_us") && bad.contains("w.toml"),
+            "{bad}"
+        );
+        let bad = RobotConfig::parse("[run]\nruns = 0\n", Path::new("w.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(bad.contains("run.runs"), "{bad}");
+    }
+
+    #[test]
     fn partial_file_keeps_defaults() {
         let config = RobotConfig::parse(
             "robot = \"r2\"\n[run]\nepisodes = 3\n",
