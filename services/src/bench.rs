@@ -472,8 +472,10 @@ fn set_run(
     }
     let episodes =
         crate::launcher::read_episodes(&dir.join("episodes.csv")).map_err(anyhow::Error::msg)?;
+    // Steady-state throughput: steps over the episodes' own wall time (start and stop of
+    // the set excluded), every slow step included — not the inverse of the median step.
     let steps: u64 = episodes.iter().map(|e| e.steps as u64).sum();
-    let step_p50 = rows.iter().find(|r| r.metric == "step").map(|r| r.p50_us);
+    let seconds: f64 = episodes.iter().map(|e| e.duration_ms).sum::<f64>() / 1000.0;
     Ok(Measured {
         name: name.to_string(),
         rss_kib: usage
@@ -482,8 +484,7 @@ fn set_run(
             .collect(),
         rows,
         cpu,
-        steps_per_s: (window.is_none() && steps > 0)
-            .then(|| 1e6 / step_p50.unwrap_or(f64::INFINITY)),
+        steps_per_s: (window.is_none() && seconds > 0.0).then(|| steps as f64 / seconds),
     })
 }
 
@@ -508,18 +509,7 @@ fn learner_ns() -> (f64, f64) {
     let mut rng = rand::rngs::StdRng::seed_from_u64(7);
     let samples: Vec<SensorSample> = (0..1024u64)
         .map(|seq| {
-            let r: [f64; 3] = std::array::from_fn(|_| rng.random_range(50.0..70.0));
-            SensorSample {
-                seq,
-                stamp_ns: 0,
-                frame_stamp_ns: 0,
-                readings: r,
-                inputs: r,
-                episode: 1,
-                flags: 0,
-                run: 0,
-                reserved: 0,
-            }
+            SensorSample::healthy(seq, std::array::from_fn(|_| rng.random_range(50.0..70.0)))
         })
         .collect();
     let mut learner = Learner::new(&config.learner, config.run.seed_for(SeedStream::Learner));

@@ -235,8 +235,8 @@ impl EpisodeLog {
     }
 }
 
-/// One row of `episodes.csv` (the integer columns).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// One row of `episodes.csv` (without the sequence numbers).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeRow {
     /// The set's run (0-based; see `run.runs`).
     pub run: u32,
@@ -246,6 +246,8 @@ pub struct EpisodeRow {
     pub capped: u32,
     pub safe_stops: u32,
     pub idle_steps: u32,
+    /// Wall time from the episode's first to its last sample.
+    pub duration_ms: f64,
 }
 
 /// Reads an `episodes.csv` written by [`run`]; the error names the file, line and column.
@@ -266,14 +268,18 @@ pub fn read_episodes(path: &Path) -> std::result::Result<Vec<EpisodeRow>, String
         .enumerate()
         .map(|(n, line)| {
             let f: Vec<&str> = line.split(',').collect();
+            fn column<T: std::str::FromStr>(f: &[&str], i: usize) -> Option<T> {
+                f.get(i).and_then(|v| v.parse().ok())
+            }
+            let bad = |i: usize| {
+                format!(
+                    "{} line {}: bad column {i}: {line:?}",
+                    path.display(),
+                    n + 2
+                )
+            };
             let field = |i: usize| -> std::result::Result<u32, String> {
-                f.get(i).and_then(|v| v.parse().ok()).ok_or_else(|| {
-                    format!(
-                        "{} line {}: bad column {i}: {line:?}",
-                        path.display(),
-                        n + 2
-                    )
-                })
+                column(&f, i).ok_or_else(|| bad(i))
             };
             Ok(EpisodeRow {
                 run: field(0)?,
@@ -283,6 +289,7 @@ pub fn read_episodes(path: &Path) -> std::result::Result<Vec<EpisodeRow>, String
                 capped: field(4)?,
                 safe_stops: field(5)?,
                 idle_steps: field(6)?,
+                duration_ms: column(&f, 7).ok_or_else(|| bad(7))?,
             })
         })
         .collect()

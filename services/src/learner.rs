@@ -284,15 +284,8 @@ mod tests {
 
     fn sample(seq: u64, inputs: [f64; 3], flags: u32) -> SensorSample {
         SensorSample {
-            seq,
-            stamp_ns: 0,
-            frame_stamp_ns: 0,
-            readings: inputs,
-            inputs,
-            episode: 1,
             flags,
-            run: 0,
-            reserved: 0,
+            ..SensorSample::healthy(seq, inputs)
         }
     }
 

@@ -198,17 +198,9 @@ mod tests {
     use phototaxis_types::payloads::bridge_to_sensor::FRAME_PLACED;
 
     fn sample(seq: u64, forward: f64, flags: u32) -> SensorSample {
-        let r = [60.0, forward, 60.0];
         SensorSample {
-            seq,
-            stamp_ns: 0,
-            frame_stamp_ns: 0,
-            readings: r,
-            inputs: r,
-            episode: 1,
             flags,
-            run: 0,
-            reserved: 0,
+            ..SensorSample::healthy(seq, [60.0, forward, 60.0])
         }
     }
 

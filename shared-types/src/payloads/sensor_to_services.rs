@@ -36,6 +36,22 @@ pub const SAMPLE_STALE: u32 = 1 << 19;
 pub const SAMPLE_FAULT_ACTIVE: u32 = 1 << 20;
 
 impl SensorSample {
+    /// A valid sample of episode 1 whose learner inputs are its readings (for tests and
+    /// benchmarks that feed services directly).
+    pub fn healthy(seq: u64, readings: [f64; 3]) -> Self {
+        Self {
+            seq,
+            stamp_ns: 0,
+            frame_stamp_ns: 0,
+            readings,
+            inputs: readings,
+            episode: 1,
+            flags: 0,
+            run: 0,
+            reserved: 0,
+        }
+    }
+
     /// True when every channel passed validation and the frame was fresh.
     pub fn is_valid(&self) -> bool {
         self.flags & (SAMPLE_INVALID_ANY | SAMPLE_STALE) == 0
