@@ -1,0 +1,16 @@
+//! ev3-agent: runs on a LEGO EV3 brick under ev3dev and lets `hw-bridge` drive the robot
+//! over the robot link (a line protocol over TCP).
+//!
+//! - [`protocol`]: the link's messages.
+//! - [`ev3dev`]: sensors and motors through ev3dev's sysfs, found by port address.
+//! - [`robot`]: requests to device actions (scan manoeuvre, timed drives, stops) and the
+//!   link loop that stops the motors when the link ends.
+//! - [`fake`]: a fake ev3dev tree with a kernel thread, for tests on the host.
+//!
+//! Std only: the brick's ARMv5 CPU (`armv5te-unknown-linux-musleabi`) has no 64-bit
+//! atomics, so nothing of iceoryx2 may be linked here.
+
+pub mod ev3dev;
+pub mod fake;
+pub mod protocol;
+pub mod robot;

@@ -1,0 +1,273 @@
+//! The robot as the agent drives it: requests of the link in, ev3dev devices out.
+//!
+//! Any device failure stops both motors and is answered with an error naming the port; the
+//! devices are then looked up again by address before the next request (at most every
+//! [`REFIND_EVERY`]), so a replugged sensor is picked up under its new number.
+
+use std::io::{BufRead, BufReader, Write};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use crate::ev3dev::{DeviceError, Motor, Sensor};
+use crate::protocol::{ErrorKind, Reply, Request};
+
+/// Where the agent finds its devices and how it turns speeds into motor units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotConfig {
+    /// The sysfs class folder (`/sys/class` on the brick).
+    pub root: PathBuf,
+    /// One port (a scan manoeuvre gives left, forward, right) or three (left, forward, right).
+    pub light: Vec<String>,
+    pub touch_front: Option<String>,
+    pub touch_rear: Option<String>,
+    pub left_motor: String,
+    pub right_motor: String,
+    /// Tacho counts per cm of wheel travel (EV3 large motor, 5.6 cm wheel: about 20.5).
+    pub counts_per_cm: f64,
+    /// The scan manoeuvre: wheel speed and duration of the turn to each side.
+    pub scan_speed_cm_s: f64,
+    pub scan_turn_ms: u32,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            root: PathBuf::from("/sys/class"),
+            light: vec!["in1".into()],
+            touch_front: Some("in2".into()),
+            touch_rear: Some("in3".into()),
+            left_motor: "outA".into(),
+            right_motor: "outB".into(),
+            counts_per_cm: 20.5,
+            scan_speed_cm_s: 5.0,
+            scan_turn_ms: 300,
+        }
+    }
+}
+
+/// Devices are looked up again at most this often after a failure.
+pub const REFIND_EVERY: Duration = Duration::from_millis(100);
+
+#[derive(Debug)]
+struct Devices {
+    light: Vec<Sensor>,
+    touch_front: Option<Sensor>,
+    touch_rear: Option<Sensor>,
+    left: Motor,
+    right: Motor,
+}
+
+impl Devices {
+    fn open(c: &RobotConfig) -> Result<Self, DeviceError> {
+        let touch = |port: &Option<String>| {
+            port.as_deref()
+                .map(|p| Sensor::touch(&c.root, p))
+                .transpose()
+        };
+        Ok(Self {
+            light: c
+                .light
+                .iter()
+                .map(|p| Sensor::light(&c.root, p))
+                .collect::<Result<_, _>>()?,
+            touch_front: touch(&c.touch_front)?,
+            touch_rear: touch(&c.touch_rear)?,
+            left: Motor::open(&c.root, &c.left_motor)?,
+            right: Motor::open(&c.root, &c.right_motor)?,
+        })
+    }
+
+    fn stop(&self) {
+        let _ = self.left.stop();
+        let _ = self.right.stop();
+    }
+}
+
+#[derive(Debug)]
+pub struct Robot {
+    config: RobotConfig,
+    devices: Result<Devices, DeviceError>,
+    last_find: Instant,
+}
+
+impl Robot {
+    /// Finds every configured device; a missing or wrong one is reported by the first
+    /// request (and looked for again), so the agent can start before the robot is wired.
+    pub fn new(config: RobotConfig) -> Self {
+        let devices = Devices::open(&config);
+        Self {
+            config,
+            devices,
+            last_find: Instant::now(),
+        }
+    }
+
+    /// The first device problem, if the robot is not ready.
+    pub fn problem(&self) -> Option<&DeviceError> {
+        self.devices.as_ref().err()
+    }
+
+    /// The answer to one request.
+    pub fn handle(&mut self, request: &Request) -> Reply {
+        let seq = request.seq();
+        if let Request::Ping { seq } = *request {
+            return Reply::Pong { seq };
+        }
+        if self.devices.is_err() && self.last_find.elapsed() >= REFIND_EVERY {
+            self.devices = Devices::open(&self.config);
+            self.last_find = Instant::now();
+        }
+        let result = match &self.devices {
+            Err(e) => Err(e.clone()),
+            Ok(d) => match *request {
+                Request::Scan { seq } => {
+                    self.scan(d)
+                        .map(|(light, touch_front, touch_rear)| Reply::Frame {
+                            seq,
+                            light,
+                            touch_front,
+                            touch_rear,
+                        })
+                }
+                Request::Drive {
+                    seq,
+                    left_cm_s,
+                    right_cm_s,
+                    ms,
+                } => self
+                    .drive(d, left_cm_s, right_cm_s, ms)
+                    .map(|_| Reply::Done { seq }),
+                Request::Stop { seq } => d
+                    .left
+                    .stop()
+                    .and_then(|_| d.right.stop())
+                    .map(|_| Reply::Done { seq }),
+                Request::Ping { seq } => Ok(Reply::Pong { seq }),
+            },
+        };
+        match result {
+            Ok(reply) => reply,
+            Err(e) => {
+                self.stop();
+                // Look again next time: the device may be back, under another number.
+                self.devices = Err(e.clone());
+                self.last_find = Instant::now();
+                Reply::Error {
+                    seq,
+                    kind: e.kind,
+                    message: e.message,
+                }
+            }
+        }
+    }
+
+    /// Stops both motors (when the link ends or a request failed), also when the set of
+    /// devices could not be opened: whichever motor is found at its port is stopped.
+    pub fn stop(&self) {
+        match &self.devices {
+            Ok(d) => d.stop(),
+            Err(_) => {
+                for port in [&self.config.left_motor, &self.config.right_motor] {
+                    if let Ok(motor) = Motor::open(&self.config.root, port) {
+                        let _ = motor.stop();
+                    }
+                }
+            }
+        }
+    }
+
+    fn speed_sp(&self, cm_s: f64) -> i32 {
+        (cm_s * self.config.counts_per_cm).round() as i32
+    }
+
+    fn drive(
+        &self,
+        d: &Devices,
+        left_cm_s: f64,
+        right_cm_s: f64,
+        ms: u32,
+    ) -> Result<(), DeviceError> {
+        d.left.check_not_stalled()?;
+        d.right.check_not_stalled()?;
+        d.left.run_timed(self.speed_sp(left_cm_s), ms)?;
+        d.right.run_timed(self.speed_sp(right_cm_s), ms)
+    }
+
+    /// Turns on the spot for the scan and waits until the turn is done.
+    fn turn(&self, d: &Devices, direction: f64, ms: u32) -> Result<(), DeviceError> {
+        let speed = self.config.scan_speed_cm_s * direction;
+        self.drive(d, -speed, speed, ms)?;
+        let deadline = Instant::now() + Duration::from_millis(ms as u64 + 1000);
+        // The kernel reports `running` from the command on; wait until it ends.
+        std::thread::sleep(Duration::from_millis(ms as u64));
+        while d.left.is_running()? || d.right.is_running()? {
+            d.left.check_not_stalled()?;
+            d.right.check_not_stalled()?;
+            if Instant::now() > deadline {
+                return Err(DeviceError {
+                    kind: ErrorKind::Stalled,
+                    message: format!("{} / {}: scan turn did not end", d.left.port, d.right.port),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        Ok(())
+    }
+
+    /// Light readings (left, forward, right) and touch state.
+    fn scan(&self, d: &Devices) -> Result<([f64; 3], bool, bool), DeviceError> {
+        let light = if let [left, forward, right] = d.light.as_slice() {
+            [
+                left.read_light()?,
+                forward.read_light()?,
+                right.read_light()?,
+            ]
+        } else {
+            // One sensor: forward, then turn left and read, turn right past the middle and
+            // read, and back, like the paper's robot.
+            let sensor = &d.light[0];
+            let forward = sensor.read_light()?;
+            let ms = self.config.scan_turn_ms;
+            self.turn(d, 1.0, ms)?;
+            let left = sensor.read_light()?;
+            self.turn(d, -1.0, 2 * ms)?;
+            let right = sensor.read_light()?;
+            self.turn(d, 1.0, ms)?;
+            [left, forward, right]
+        };
+        let pressed =
+            |s: &Option<Sensor>| s.as_ref().map_or(Ok(false), |s| s.read().map(|v| v != 0.0));
+        Ok((light, pressed(&d.touch_front)?, pressed(&d.touch_rear)?))
+    }
+}
+
+/// Serves one link until it ends; the motors are stopped whatever ended it.
+pub fn serve(robot: &mut Robot, link: impl std::io::Read + Write) -> std::io::Result<()> {
+    let mut reader = BufReader::new(link);
+    let mut line = String::new();
+    let result = loop {
+        line.clear();
+        match reader.read_line(&mut line) {
+            Ok(0) => break Ok(()),
+            Ok(_) => {}
+            Err(e) => break Err(e),
+        }
+        let reply = match Request::parse(&line) {
+            Ok(request) => robot.handle(&request),
+            Err(e) => {
+                robot.stop();
+                Reply::Error {
+                    seq: 0,
+                    kind: ErrorKind::Protocol,
+                    message: e.0,
+                }
+            }
+        };
+        let link = reader.get_mut();
+        if let Err(e) = writeln!(link, "{reply}").and_then(|_| link.flush()) {
+            break Err(e);
+        }
+    };
+    robot.stop();
+    result
+}

@@ -1,0 +1,244 @@
+//! The agent over a real loopback TCP link against the fake ev3dev tree: scans, timed
+//! drives, and the faults users hit (unplugged sensor, stalled motor, wrong device, lost
+//! link), each with its error and the motors stopped.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::{TcpListener, TcpStream};
+use std::time::{Duration, Instant};
+
+use ev3_agent::fake::{FakeEv3, COUNTS_PER_CM};
+use ev3_agent::protocol::{ErrorKind, Reply, Request};
+use ev3_agent::robot::{serve, Robot, RobotConfig, REFIND_EVERY};
+
+struct Link {
+    reader: BufReader<TcpStream>,
+    writer: TcpStream,
+}
+
+impl Link {
+    fn ask(&mut self, request: Request) -> Reply {
+        writeln!(self.writer, "{request}").unwrap();
+        let mut line = String::new();
+        self.reader.read_line(&mut line).unwrap();
+        Reply::parse(&line).unwrap_or_else(|e| panic!("{e}"))
+    }
+}
+
+/// A fake brick and an agent serving one link to it on a loopback port.
+fn start(
+    light_driver: &str,
+) -> (
+    tempfile::TempDir,
+    FakeEv3,
+    Link,
+    std::thread::JoinHandle<()>,
+) {
+    let dir = tempfile::tempdir().unwrap();
+    let fake = FakeEv3::create(dir.path(), light_driver).unwrap();
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let address = listener.local_addr().unwrap();
+    let config = RobotConfig {
+        root: dir.path().to_path_buf(),
+        counts_per_cm: COUNTS_PER_CM,
+        scan_turn_ms: 30,
+        ..RobotConfig::default()
+    };
+    let agent = std::thread::spawn(move || {
+        let (stream, _) = listener.accept().unwrap();
+        let mut robot = Robot::new(config);
+        let _ = serve(&mut robot, stream);
+    });
+    let stream = TcpStream::connect(address).unwrap();
+    stream
+        .set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let link = Link {
+        reader: BufReader::new(stream.try_clone().unwrap()),
+        writer: stream,
+    };
+    (dir, fake, link, agent)
+}
+
+fn wait_until(what: &str, mut condition: impl FnMut() -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !condition() {
+        assert!(Instant::now() < deadline, "timed out waiting for: {what}");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+#[test]
+fn a_scan_turns_left_and_right_and_reads_three_lights_and_a_drive_runs_timed() {
+    for driver in ["lego-ev3-color", "lego-nxt-light"] {
+        let (_dir, fake, mut link, agent) = start(driver);
+        let reply = link.ask(Request::Scan { seq: 1 });
+        let Reply::Frame {
+            seq,
+            light,
+            touch_front,
+            ..
+        } = reply
+        else {
+            panic!("{driver}: no frame: {reply:?}");
+        };
+        assert_eq!(seq, 1);
+        assert!(
+            light.iter().all(|l| (0.0..=100.0).contains(l) && *l > 0.0),
+            "{driver}: {light:?}"
+        );
+        assert!(!touch_front);
+        // The scan turned left, then right, then back: three turns, each on both motors.
+        let turns = fake
+            .commands()
+            .iter()
+            .filter(|c| c.ends_with("run-timed"))
+            .count();
+        assert_eq!(turns, 6, "{driver}: {:?}", fake.commands());
+        let (_, _, heading) = fake.pose();
+        assert!(
+            heading.abs() < 3.0,
+            "{driver}: the scan ends facing forward: {heading}"
+        );
+        let before = fake.pose();
+        let reply = link.ask(Request::Drive {
+            seq: 2,
+            left_cm_s: 11.0,
+            right_cm_s: 11.0,
+            ms: 200,
+        });
+        assert_eq!(reply, Reply::Done { seq: 2 });
+        wait_until("the timed drive ends by itself", || {
+            !fake.any_motor_running()
+        });
+        let after = fake.pose();
+        let moved = after.0 - before.0;
+        assert!(
+            (1.5..3.0).contains(&moved),
+            "{driver}: 11 cm/s for 0.2 s moved {moved} cm"
+        );
+        drop(link);
+        agent.join().unwrap();
+    }
+}
+
+#[test]
+fn an_unplugged_sensor_is_an_error_with_the_motors_stopped_and_is_found_again_when_replugged() {
+    let (_dir, fake, mut link, agent) = start("lego-ev3-color");
+    let reply = link.ask(Request::Scan { seq: 0 });
+    assert!(matches!(reply, Reply::Frame { seq: 0, .. }), "{reply:?}");
+    let turns = fake.commands().len();
+    fake.unplug("in1");
+    let Reply::Error { kind, message, .. } = link.ask(Request::Scan { seq: 1 }) else {
+        panic!("no error");
+    };
+    assert_eq!(kind, ErrorKind::Unplugged, "{message}");
+    assert!(message.contains("in1"), "{message}");
+    wait_until("both motors told to stop", || {
+        fake.commands()[turns..]
+            .iter()
+            .filter(|c| c.ends_with(" stop"))
+            .count()
+            == 2
+    });
+    fake.replug("in1");
+    std::thread::sleep(REFIND_EVERY);
+    let reply = link.ask(Request::Scan { seq: 2 });
+    assert!(matches!(reply, Reply::Frame { seq: 2, .. }), "{reply:?}");
+    drop(link);
+    agent.join().unwrap();
+}
+
+#[test]
+fn a_stalled_motor_and_a_wrong_device_give_clear_errors_and_stop_the_motors() {
+    let (_dir, fake, mut link, agent) = start("lego-ev3-color");
+    let drive = |seq| Request::Drive {
+        seq,
+        left_cm_s: 10.0,
+        right_cm_s: 10.0,
+        ms: 2000,
+    };
+    assert_eq!(link.ask(drive(1)), Reply::Done { seq: 1 });
+    fake.set_stalled("outB", true);
+    wait_until("the kernel reports the stall", || {
+        std::fs::read_to_string(fake.root.join("tacho-motor/motor0/state"))
+            .unwrap_or_default()
+            .contains("stalled")
+    });
+    let Reply::Error { kind, message, .. } = link.ask(drive(2)) else {
+        panic!("no error")
+    };
+    assert_eq!(kind, ErrorKind::Stalled, "{message}");
+    assert!(message.contains("outB"), "{message}");
+    wait_until("both motors stopped", || !fake.any_motor_running());
+    fake.set_stalled("outB", false);
+    fake.set_driver("in1", "lego-ev3-touch");
+    std::thread::sleep(REFIND_EVERY);
+    let Reply::Error { kind, message, .. } = link.ask(Request::Scan { seq: 3 }) else {
+        panic!("no error")
+    };
+    assert_eq!(kind, ErrorKind::WrongDevice, "{message}");
+    assert!(
+        message.contains("in1")
+            && message.contains("lego-ev3-color")
+            && message.contains("found lego-ev3-touch"),
+        "{message}"
+    );
+    drop(link);
+    agent.join().unwrap();
+}
+
+#[test]
+fn a_lost_link_stops_the_motors_and_a_dead_agent_leaves_them_stopped() {
+    let (_dir, fake, mut link, agent) = start("lego-ev3-color");
+    let long_drive = Request::Drive {
+        seq: 1,
+        left_cm_s: 10.0,
+        right_cm_s: 10.0,
+        ms: 60_000,
+    };
+    assert_eq!(link.ask(long_drive), Reply::Done { seq: 1 });
+    wait_until("the motors run", || fake.any_motor_running());
+    drop(link); // the bridge goes away mid-drive
+    agent.join().unwrap();
+    wait_until("the agent stopped the motors", || !fake.any_motor_running());
+    let stops = fake
+        .commands()
+        .iter()
+        .filter(|c| c.ends_with(" stop"))
+        .count();
+    assert_eq!(stops, 2, "{:?}", fake.commands());
+
+    // An agent that dies cannot stop anything: the kernel ends the timed run itself.
+    let (_dir, fake, mut link, _agent) = start("lego-ev3-color");
+    let short = Request::Drive {
+        seq: 1,
+        left_cm_s: 10.0,
+        right_cm_s: 10.0,
+        ms: 100,
+    };
+    assert_eq!(link.ask(short), Reply::Done { seq: 1 });
+    wait_until("run-timed ends without the agent", || {
+        !fake.any_motor_running()
+    });
+    assert!(
+        fake.commands().iter().all(|c| c.ends_with("run-timed")),
+        "{:?}",
+        fake.commands()
+    );
+}
+
+#[test]
+fn a_garbled_line_is_a_protocol_error_and_the_link_goes_on() {
+    let (_dir, _fake, mut link, agent) = start("lego-ev3-color");
+    writeln!(link.writer, "DRIVE 1 fast 2 450").unwrap();
+    let mut line = String::new();
+    link.reader.read_line(&mut line).unwrap();
+    let Reply::Error { kind, message, .. } = Reply::parse(&line).unwrap() else {
+        panic!("{line}")
+    };
+    assert_eq!(kind, ErrorKind::Protocol);
+    assert!(message.contains("speed"), "{message}");
+    assert_eq!(link.ask(Request::Ping { seq: 9 }), Reply::Pong { seq: 9 });
+    drop(link);
+    agent.join().unwrap();
+}
