@@ -3,12 +3,13 @@
 //!
 //! Lockstep: frame n+1 is produced once the motor command and the watchdog's verdict for
 //! frame n are both here; when the verdict completes a run and the set has more
-//! (`run.runs`), frame n+1 starts the next run in a fresh world; frame n is published again when it goes unanswered for
-//! `run.lockstep_resend_ms` (a sample lost while a process was respawned). Real time: one
-//! frame per period. In both, a command past its own deadline, for another frame, or under a
-//! safe stop is never driven (the bridge's dead-man), and every drive and stop goes to the
-//! motor log. A respawned bridge resumes from the last frame its predecessor published.
-//! Per step nothing is allocated.
+//! (`run.runs`), frame n+1 starts the next run in a fresh world. Frame n is published again
+//! when it goes unanswered for `run.lockstep_resend_ms` (a sample lost while a process was
+//! respawned). Real time: one frame per period, on time (the loop polls up to each tick).
+//! In both, a command past its own deadline, for another frame, or under a safe stop is
+//! never driven (the bridge's dead-man), and every drive and stop goes to the motor log.
+//! The bridge times every hop of the loop (`latency.csv`). A respawned bridge resumes from
+//! the last frame its predecessor published. Per step nothing is allocated.
 
 use std::time::Duration;
 

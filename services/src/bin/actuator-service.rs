@@ -1,6 +1,7 @@
 //! actuator-service: actions in, motor commands out. Obeys only the highest learner
 //! generation, stops on the watchdog's safe stop and when no fresh action arrives in time.
-//! Blocks on wake-ups (and a timer for the no-action check); allocates nothing per action.
+//! Waits as `ipc.wait` says (with a timer for the no-action check); allocates nothing per
+//! action.
 
 use std::time::Duration;
 
