@@ -208,6 +208,15 @@ impl Motor {
             .collect())
     }
 
+    /// The tacho count.
+    pub fn position(&self) -> Result<i64, DeviceError> {
+        let value = read_attr(&self.dir, "position", &self.port)?;
+        value.parse().map_err(|_| DeviceError {
+            kind: ErrorKind::OutOfRange,
+            message: format!("{}: unreadable position {value:?}", self.port),
+        })
+    }
+
     pub fn is_running(&self) -> Result<bool, DeviceError> {
         Ok(self.state()?.iter().any(|s| s == "running"))
     }

@@ -196,11 +196,20 @@ impl Robot {
     /// Turns on the spot for the scan and waits until the turn is done.
     fn turn(&self, d: &Devices, direction: f64, ms: u32) -> Result<(), DeviceError> {
         let speed = self.config.scan_speed_cm_s * direction;
+        let positions =
+            || -> Result<(i64, i64), DeviceError> { Ok((d.left.position()?, d.right.position()?)) };
+        let before = positions()?;
         self.drive(d, -speed, speed, ms)?;
         let deadline = Instant::now() + Duration::from_millis(ms as u64 + 1000);
-        // The kernel reports `running` from the command on; wait until it ends.
         std::thread::sleep(Duration::from_millis(ms as u64));
-        while d.left.is_running()? || d.right.is_running()? {
+        // Done once the turn was seen (running, or the wheels moved) and is no longer running.
+        let mut started = false;
+        loop {
+            let running = d.left.is_running()? || d.right.is_running()?;
+            started |= running || positions()? != before;
+            if started && !running {
+                break;
+            }
             d.left.check_not_stalled()?;
             d.right.check_not_stalled()?;
             if Instant::now() > deadline {

@@ -107,6 +107,7 @@ fn a_scan_turns_left_and_right_and_reads_three_lights_and_a_drive_runs_timed() {
             ms: 200,
         });
         assert_eq!(reply, Reply::Done { seq: 2 });
+        wait_until("the drive started", || fake.commands().len() == turns + 2);
         wait_until("the timed drive ends by itself", || {
             !fake.any_motor_running()
         });
@@ -169,7 +170,14 @@ fn a_stalled_motor_and_a_wrong_device_give_clear_errors_and_stop_the_motors() {
     };
     assert_eq!(kind, ErrorKind::Stalled, "{message}");
     assert!(message.contains("outB"), "{message}");
-    wait_until("both motors stopped", || !fake.any_motor_running());
+    wait_until("both motors told to stop", || {
+        fake.commands()
+            .iter()
+            .filter(|c| c.ends_with(" stop"))
+            .count()
+            == 2
+    });
+    assert!(!fake.any_motor_running());
     fake.set_stalled("outB", false);
     fake.set_driver("in1", "lego-ev3-touch");
     std::thread::sleep(REFIND_EVERY);
@@ -217,6 +225,7 @@ fn a_lost_link_stops_the_motors_and_a_dead_agent_leaves_them_stopped() {
         ms: 100,
     };
     assert_eq!(link.ask(short), Reply::Done { seq: 1 });
+    wait_until("the drive started", || fake.commands().len() == 2);
     wait_until("run-timed ends without the agent", || {
         !fake.any_motor_running()
     });
