@@ -59,6 +59,11 @@ fn start(
     (dir, fake, link, agent)
 }
 
+/// How many of `commands` were stops.
+fn stop_commands(commands: &[String]) -> usize {
+    commands.iter().filter(|c| c.ends_with(" stop")).count()
+}
+
 fn wait_until(what: &str, mut condition: impl FnMut() -> bool) {
     let deadline = Instant::now() + Duration::from_secs(10);
     while !condition() {
@@ -135,11 +140,7 @@ fn an_unplugged_sensor_is_an_error_with_the_motors_stopped_and_is_found_again_wh
     assert_eq!(kind, ErrorKind::Unplugged, "{message}");
     assert!(message.contains("in1"), "{message}");
     wait_until("both motors told to stop", || {
-        fake.commands()[turns..]
-            .iter()
-            .filter(|c| c.ends_with(" stop"))
-            .count()
-            == 2
+        stop_commands(&fake.commands()[turns..]) == 2
     });
     fake.replug("in1");
     std::thread::sleep(REFIND_EVERY);
@@ -171,11 +172,7 @@ fn a_stalled_motor_and_a_wrong_device_give_clear_errors_and_stop_the_motors() {
     assert_eq!(kind, ErrorKind::Stalled, "{message}");
     assert!(message.contains("outB"), "{message}");
     wait_until("both motors told to stop", || {
-        fake.commands()
-            .iter()
-            .filter(|c| c.ends_with(" stop"))
-            .count()
-            == 2
+        stop_commands(&fake.commands()) == 2
     });
     assert!(!fake.any_motor_running());
     fake.set_stalled("outB", false);
@@ -209,11 +206,7 @@ fn a_lost_link_stops_the_motors_and_a_dead_agent_leaves_them_stopped() {
     drop(link); // the bridge goes away mid-drive
     agent.join().unwrap();
     wait_until("the agent stopped the motors", || !fake.any_motor_running());
-    let stops = fake
-        .commands()
-        .iter()
-        .filter(|c| c.ends_with(" stop"))
-        .count();
+    let stops = stop_commands(&fake.commands());
     assert_eq!(stops, 2, "{:?}", fake.commands());
 
     // An agent that dies cannot stop anything: the kernel ends the timed run itself.
