@@ -832,8 +832,13 @@ fn written_rows(path: &std::path::Path) -> u64 {
 }
 
 fn main() {
-    init_logging("warn");
     let cli = Cli::parse();
+    init_logging(match cli.command {
+        // Eight ring nodes start at once; iceoryx2 then warns that a node still being created
+        // looked dead to another's cleanup, which is harmless there.
+        Command::RingNode(_) => "warn,iceoryx2_bb_loggers=error",
+        _ => "warn",
+    });
     let code = match cli.command {
         Command::Run(args) => run(args, None),
         Command::Experiment {
