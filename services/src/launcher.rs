@@ -900,6 +900,9 @@ pub fn run(
             .with_context(|| format!("cannot replace {}", motor_log.display()))?;
     }
     let _ = std::fs::remove_dir_all(out_dir.join("resume"));
+    // What an earlier run in this folder measured is not this run's.
+    let _ = std::fs::remove_dir_all(phototaxis_types::measure::usage_dir(out_dir));
+    let _ = std::fs::remove_file(phototaxis_types::measure::latency_path(out_dir));
     // A checkpoint of an earlier run in this folder is kept, under another name.
     let checkpoint = crate::checkpoint::path(out_dir);
     if checkpoint.exists() {

@@ -66,6 +66,7 @@ pub fn stream_settings(stream: Stream) -> StreamSettings {
 
 const MAX_NODES: usize = 64;
 const MAX_EVENT_PORTS: usize = 32;
+const EVENT_ID_MAX: usize = 1;
 
 /// The iceoryx2 config of a robot: defaults (not the machine's global config file, so every
 /// run behaves alike) with the robot's file prefix.
@@ -157,6 +158,8 @@ impl RobotIpc {
         self.node
             .service_builder(&self.service_name(stream)?)
             .event()
+            // One event id is used (the default, 0); a listener drains a counter per id.
+            .event_id_max_value(EVENT_ID_MAX)
             .max_notifiers(MAX_EVENT_PORTS)
             .max_listeners(MAX_EVENT_PORTS)
             .max_nodes(MAX_NODES)
