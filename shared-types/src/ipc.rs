@@ -276,6 +276,16 @@ impl<T: Message> Wakeable for Inbox<T> {
     }
 }
 
+impl Inbox<crate::payloads::ControlCommand> {
+    /// Drains the launcher's commands; true when one of them was `Stop`.
+    pub fn stop_requested(&self) -> Result<bool, IpcError> {
+        use crate::payloads::ControlKind;
+        let mut stop = false;
+        self.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))?;
+        Ok(stop)
+    }
+}
+
 impl<T: Message> Inbox<T> {
     /// Hands every received sample, oldest first, to `on_sample`; returns how many there were.
     pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> Result<usize, IpcError> {

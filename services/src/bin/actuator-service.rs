@@ -10,9 +10,7 @@ use phototaxis_services::actuator::Actuator;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::Clock;
 use phototaxis_types::payloads::actuator_to_bridge::MOTOR_SAFE_STOP;
-use phototaxis_types::payloads::{
-    Action, ControlCommand, ControlKind, MotorCommand, SafetyReason, SafetyState,
-};
+use phototaxis_types::payloads::{Action, ControlCommand, MotorCommand, SafetyReason, SafetyState};
 use phototaxis_types::process::{
     exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
@@ -51,12 +49,10 @@ fn main() {
         Ticks::Every(check_every),
         process.wait_settings(),
         |_| {
-            let mut stop = false;
-            if let Err(e) =
-                control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
-            {
-                return Next::End(LoopEnd::Failed(e.to_string()));
-            }
+            let stop = match control.stop_requested() {
+                Ok(stop) => stop,
+                Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+            };
             let mut result = Ok(());
             let was_stopped = actuator.safe_stop();
             let mut reason = SafetyReason::Clear;

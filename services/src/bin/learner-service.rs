@@ -17,8 +17,7 @@ use phototaxis_types::config::SeedStream;
 use phototaxis_types::payloads::learner_to_actuator::ACTION_EXPLORED;
 use phototaxis_types::payloads::learner_to_all::LEARNER_HANDED_OVER;
 use phototaxis_types::payloads::{
-    Action, ControlCommand, ControlKind, Handover, HandoverKind, LearnerState, SensorSample,
-    StartMode,
+    Action, ControlCommand, Handover, HandoverKind, LearnerState, SensorSample, StartMode,
 };
 use phototaxis_types::process::{
     exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
@@ -184,12 +183,10 @@ fn main() {
         tick.map_or(Ticks::Never, Ticks::Every),
         process.wait_settings(),
         |_| {
-            let mut stop = false;
-            if let Err(e) =
-                control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
-            {
-                return Next::End(LoopEnd::Failed(e.to_string()));
-            }
+            let stop = match control.stop_requested() {
+                Ok(stop) => stop,
+                Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+            };
             let mut successor: Option<u64> = None;
             let mut handed: Option<Handover> = None;
             let drained = handovers.drain(|h| match HandoverKind::from_u32(h.kind) {

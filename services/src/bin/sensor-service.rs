@@ -5,7 +5,7 @@ use clap::Parser;
 use phototaxis_services::sensor::SensorPipeline;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::Clock;
-use phototaxis_types::payloads::{ControlCommand, ControlKind, RawFrame, SensorSample};
+use phototaxis_types::payloads::{ControlCommand, RawFrame, SensorSample};
 use phototaxis_types::process::{
     exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
@@ -36,12 +36,10 @@ fn main() {
         Ticks::Never,
         process.wait_settings(),
         |_| {
-            let mut stop = false;
-            let drained =
-                control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop));
-            if let Err(e) = drained {
-                return Next::End(LoopEnd::Failed(e.to_string()));
-            }
+            let stop = match control.stop_requested() {
+                Ok(stop) => stop,
+                Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+            };
             let mut result = Ok(());
             let drained = frames.drain(|frame| {
                 if result.is_ok() {

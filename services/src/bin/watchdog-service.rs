@@ -11,8 +11,7 @@ use phototaxis_services::watchdog::EpisodeJudge;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::ipc::robot_nodes;
 use phototaxis_types::payloads::{
-    ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState,
-    SensorSample,
+    ControlCommand, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, SensorSample,
 };
 use phototaxis_types::process::{
     exit_after, is_alive, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
@@ -148,12 +147,10 @@ fn main() {
         Ticks::Every(Duration::from_millis(check_ms)),
         process.wait_settings(),
         |ticked| {
-            let mut stop = false;
-            if let Err(e) =
-                control.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))
-            {
-                return Next::End(LoopEnd::Failed(e.to_string()));
-            }
+            let stop = match control.stop_requested() {
+                Ok(stop) => stop,
+                Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+            };
             let mut result = Ok(());
             let drained = samples.drain(|sample| {
                 if result.is_err() {
