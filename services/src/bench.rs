@@ -20,7 +20,9 @@ use phototaxis_types::exit;
 use phototaxis_types::ipc::RobotIpc;
 use phototaxis_types::measure::{self, Distribution, LatencyRow, Usage};
 use phototaxis_types::payloads::RawFrame;
-use phototaxis_types::process::{wait_loop, LoopEnd, Next, Ticks};
+use phototaxis_types::process::{
+    children_of, cpu_ticks, exe_name, wait_loop, LoopEnd, Next, Ticks,
+};
 
 use crate::learner::Learner;
 
@@ -85,6 +87,11 @@ fn ring_frame(seq: u64) -> RawFrame {
     }
 }
 
+/// The iceoryx2 file prefix of the ring tagged `tag`.
+fn ring_prefix(tag: &str) -> String {
+    format!("px_{tag}_")
+}
+
 /// What every node does with a frame, whatever carries it.
 struct RingLogic {
     index: usize,
@@ -129,7 +136,7 @@ impl RingLogic {
 
 impl RingNode {
     fn prefix(&self) -> String {
-        format!("px_{}_", self.tag)
+        ring_prefix(&self.tag)
     }
 
     fn hop(&self, hop: usize) -> String {
@@ -339,7 +346,7 @@ fn ring(
     let dir = out.join("ring").join(&name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
-    let tag = format!("bench{}{}", std::process::id(), &name[..1]) + &wait.to_string()[..1];
+    let tag = format!("bench{}-{name}", std::process::id());
     // Node 0 last: it starts the loops once the others are up.
     let mut children = Vec::new();
     for index in (0..RING_NODES).rev() {
@@ -371,7 +378,7 @@ fn ring(
             result = Err(e);
         }
     }
-    phototaxis_types::ipc::remove_leftover_files(&format!("px_{tag}_"));
+    phototaxis_types::ipc::remove_leftover_files(&ring_prefix(&tag));
     result?;
     let rows =
         measure::read_latency_csv(&measure::latency_path(&dir)).map_err(anyhow::Error::msg)?;
@@ -386,28 +393,6 @@ fn ring(
         rss_kib: Vec::new(),
         steps_per_s: None,
     })
-}
-
-/// CPU ticks (user + system) of a process so far.
-fn cpu_ticks(pid: u32) -> Option<u64> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let fields: Vec<&str> = stat.rsplit(')').next()?.split_whitespace().collect();
-    // After the command: state is field 3, utime 14 and stime 15 (1-based, as in proc(5)).
-    Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
-}
-
-fn children_of(pid: u32) -> Vec<u32> {
-    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
-        .unwrap_or_default()
-        .split_whitespace()
-        .filter_map(|p| p.parse().ok())
-        .collect()
-}
-
-fn process_name(pid: u32) -> String {
-    std::fs::read_to_string(format!("/proc/{pid}/comm"))
-        .map(|s| s.trim().to_string())
-        .unwrap_or_default()
 }
 
 /// A set run by `phototaxis run` with `args`; real-time runs are measured for `window` (CPU
@@ -448,7 +433,10 @@ fn set_run(
             .unwrap_or(100) as f64;
         for (pid, before) in pids.iter().zip(before) {
             if let (Some(a), Some(b)) = (before, cpu_ticks(*pid)) {
-                cpu.push((process_name(*pid), 100.0 * (b - a) as f64 / hz / seconds));
+                cpu.push((
+                    exe_name(*pid).unwrap_or_default(),
+                    100.0 * (b - a) as f64 / hz / seconds,
+                ));
             }
         }
         nix::sys::signal::kill(

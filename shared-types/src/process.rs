@@ -337,12 +337,46 @@ pub fn exit_after(role: Role, end: LoopEnd) -> ! {
     }
 }
 
+/// The fields of `/proc/<pid>/stat` after the command, the state (field 3 in proc(5)) first.
+fn stat_fields(pid: u32) -> Option<Vec<String>> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    Some(
+        stat.rsplit(')')
+            .next()?
+            .split_whitespace()
+            .map(String::from)
+            .collect(),
+    )
+}
+
 /// True while process `pid` exists and is not a zombie (it has not ended).
 pub fn is_alive(pid: u32) -> bool {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let state = stat
-        .rsplit(')')
-        .next()
-        .and_then(|rest| rest.split_whitespace().next());
-    !matches!(state, None | Some("Z") | Some("X"))
+    let fields = stat_fields(pid).unwrap_or_default();
+    !matches!(
+        fields.first().map(String::as_str),
+        None | Some("Z") | Some("X")
+    )
+}
+
+/// CPU time (user + system) process `pid` used so far, in clock ticks.
+pub fn cpu_ticks(pid: u32) -> Option<u64> {
+    let fields = stat_fields(pid)?;
+    // utime and stime are fields 14 and 15 in proc(5).
+    Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
+}
+
+/// Pids of the direct children of `pid`.
+pub fn children_of(pid: u32) -> Vec<u32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+        .unwrap_or_default()
+        .split_whitespace()
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+/// File name of the executable process `pid` runs.
+pub fn exe_name(pid: u32) -> Option<String> {
+    std::fs::read_link(format!("/proc/{pid}/exe"))
+        .ok()
+        .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
 }

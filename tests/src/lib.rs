@@ -72,23 +72,7 @@ pub fn assert_no_leftovers(robot: &str) {
     );
 }
 
-/// Pids of the direct children of `pid`.
-pub fn children_of(pid: u32) -> Vec<u32> {
-    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
-        .unwrap_or_default()
-        .split_whitespace()
-        .filter_map(|p| p.parse().ok())
-        .collect()
-}
-
-/// File name of the executable a process runs.
-pub fn exe_name(pid: u32) -> Option<String> {
-    std::fs::read_link(format!("/proc/{pid}/exe"))
-        .ok()
-        .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
-}
-
-pub use phototaxis_types::process::is_alive;
+pub use phototaxis_types::process::{children_of, exe_name, is_alive};
 
 /// A `phototaxis` launcher started by a test; dropping it interrupts it (then kills it) and
 /// removes the robot's files, so a failing test leaves nothing behind.

@@ -679,6 +679,7 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
     let mut running: Vec<(std::process::Child, &Chunk)> = Vec::new();
     let mut chunks = work.iter();
     let (mut runs_done, mut steps_done): (u64, u64) = (0, 0);
+    let mut last_progress = Instant::now();
     loop {
         while running.len() < args.jobs {
             let Some(chunk) = chunks.next() else { break };
@@ -768,14 +769,18 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
             }
             runs_done += chunk.runs as u64;
         }
-        // Progress within the running sets, from the episode rows they have written so far.
-        let rows_running: u64 = running
-            .iter()
-            .map(|(_, chunk)| written_rows(&chunk.dir.join("episodes.csv")))
-            .sum();
-        bar.set_position(runs_done + rows_running / args.episodes as u64);
-        let elapsed = started.elapsed().as_secs_f64();
-        bar.set_message(format!("{:.0} steps/s", steps_done as f64 / elapsed));
+        // Progress within the running sets, from the episode rows they have written so far;
+        // the files grow to thousands of rows, so they are read a few times a second only.
+        if last_progress.elapsed() >= PROGRESS_EVERY {
+            last_progress = Instant::now();
+            let rows_running: u64 = running
+                .iter()
+                .map(|(_, chunk)| written_rows(&chunk.dir.join("episodes.csv")))
+                .sum();
+            bar.set_position(runs_done + rows_running / args.episodes as u64);
+            let elapsed = started.elapsed().as_secs_f64();
+            bar.set_message(format!("{:.0} steps/s", steps_done as f64 / elapsed));
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
     let steps_total = steps_done;
@@ -825,6 +830,9 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
     println!("wrote {}: {}", out.display(), written.join(", "));
     exit::OK
 }
+
+/// How often the experiment's progress bar looks at the running sets.
+const PROGRESS_EVERY: Duration = Duration::from_millis(250);
 
 /// Data rows in a CSV being written (0 when it cannot be read yet).
 fn written_rows(path: &std::path::Path) -> u64 {

@@ -63,14 +63,39 @@ struct Liveness {
     /// The set's processes (other than the watchdog) alive at the last list.
     alive: Vec<(Role, u32)>,
     listed: Option<std::time::Instant>,
+    /// How often the pids are checked (`watchdog.liveness_check_ms`), and when they were.
+    check_every: Duration,
+    checked: Option<std::time::Instant>,
+    dead: Option<Role>,
 }
 
 /// A list is made at least this often, to see processes that replaced others.
 const FULL_LIST_EVERY: Duration = Duration::from_secs(5);
 
 impl Liveness {
-    /// The first process of the set (other than the watchdog) that is not alive.
+    fn new(robot: String, prefix: String, check_every: Duration) -> Self {
+        Self {
+            robot,
+            prefix,
+            alive: Vec::new(),
+            listed: None,
+            check_every,
+            checked: None,
+            dead: None,
+        }
+    }
+
+    /// The first process of the set (other than the watchdog) that was not alive at the
+    /// last check; checks again when `check_every` has passed.
     fn first_dead(&mut self) -> Option<Role> {
+        if self.checked.is_none_or(|t| t.elapsed() >= self.check_every) {
+            self.checked = Some(std::time::Instant::now());
+            self.dead = self.check();
+        }
+        self.dead
+    }
+
+    fn check(&mut self) -> Option<Role> {
         let due = self.listed.is_none_or(|t| t.elapsed() >= FULL_LIST_EVERY);
         let ended = self.alive.iter().any(|(_, pid)| !is_alive(*pid));
         let missing = self.alive.len() < Role::SERVICE_SET.len() - 1;
@@ -108,14 +133,11 @@ fn main() {
     let summaries = process.ipc(process.ipc.outbox::<EpisodeSummary>());
     let safety_out = process.ipc(process.ipc.outbox::<SafetyState>());
     let config = &process.config;
-    let mut liveness = Liveness {
-        robot: config.robot.clone(),
-        prefix: config.prefix(),
-        alive: Vec::new(),
-        listed: None,
-    };
-    let liveness_every = Duration::from_millis(config.watchdog.liveness_check_ms);
-    let mut last_liveness_check = std::time::Instant::now() - liveness_every;
+    let mut liveness = Liveness::new(
+        config.robot.clone(),
+        config.prefix(),
+        Duration::from_millis(config.watchdog.liveness_check_ms),
+    );
     let mut judge = EpisodeJudge::new(
         config.watchdog.goal_reading,
         config.run.max_steps_per_episode,
@@ -167,8 +189,7 @@ fn main() {
                 }
             });
             let armed = last_sample.is_some() && !judge.is_complete();
-            if ticked && armed && last_liveness_check.elapsed() >= liveness_every {
-                last_liveness_check = std::time::Instant::now();
+            if ticked && armed {
                 dead = liveness.first_dead();
             }
             let now = monotonic_ns();
