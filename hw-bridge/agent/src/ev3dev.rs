@@ -234,6 +234,38 @@ impl Motor {
     }
 }
 
+/// The brick's status LEDs (`<root>/leds/led0:red:brick-status` etc.), used to signal the
+/// operator. A brick without them (or a tree without the class) just gives no signal.
+#[derive(Debug, Clone, Default)]
+pub struct Leds {
+    brightness_files: Vec<PathBuf>,
+}
+
+impl Leds {
+    pub fn find(root: &Path) -> Self {
+        let entries = std::fs::read_dir(root.join("leds")).into_iter().flatten();
+        let brightness_files = entries
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(":brick-status"))
+            .map(|e| e.path().join("brightness"))
+            .collect();
+        Self { brightness_files }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.brightness_files.is_empty()
+    }
+
+    /// Amber (red and green on): "place me". Off: back to normal.
+    pub fn set_amber(&self, on: bool) {
+        for path in &self.brightness_files {
+            let max = std::fs::read_to_string(path.with_file_name("max_brightness"))
+                .map_or_else(|_| "255".to_string(), |m| m.trim().to_string());
+            let _ = std::fs::write(path, if on { max.as_str() } else { "0" });
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

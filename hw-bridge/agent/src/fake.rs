@@ -1,8 +1,10 @@
 //! A fake ev3dev for tests on the host: writes the sysfs layout into a folder and runs a
 //! "kernel" thread that executes the motor commands written there (`run-timed` stops by
 //! itself, like the real driver, so a dead agent leaves the motors stopped), moves a robot
-//! in a small world and writes the light readings it would see. Faults: unplug and replug a
-//! device, stall a motor, put another driver at a port.
+//! in a small walled arena with a lamp, and writes the light and touch readings it would see.
+//! An optional operator answers the agent's "place me" signal (the brick's LEDs amber) like
+//! the paper's experimenter: robot back to the start, touch sensor pressed and released.
+//! Faults: unplug and replug a device, stall a motor, put another driver at a port.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -14,15 +16,66 @@ use std::time::{Duration, Instant};
 pub const COUNTS_PER_CM: f64 = 20.0;
 /// Distance between the wheels (cm).
 const AXLE_CM: f64 = 12.0;
+/// The arena: the lamp stands in front of the back wall, the robot starts 120 cm from it.
 const LAMP: (f64, f64) = (120.0, 0.0);
+const WALLS_X: (f64, f64) = (-50.0, 135.0);
+const WALLS_Y: (f64, f64) = (-40.0, 80.0);
+/// From the axle to the bumpers, front and rear.
+const BODY_CM: f64 = 8.0;
+/// Where the light sensors look off the heading when three are fitted (left, forward, right).
+const SIDE_SENSOR_DEG: f64 = 15.0;
+/// How long the operator holds the touch sensor to confirm a placement.
+const PRESS: Duration = Duration::from_millis(30);
+
+/// What a device of the fake tree is for.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Part {
+    /// A light sensor looking this many degrees left of the heading.
+    Light(f64),
+    TouchFront,
+    TouchRear,
+    Motor,
+}
 
 /// One device of the fake tree.
 #[derive(Debug, Clone)]
 struct Device {
     class: &'static str,
+    part: Part,
     dir: PathBuf,
     address: String,
     driver: String,
+}
+
+/// The brick the fake tree shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FakeBrick {
+    /// `lego-ev3-color` or `lego-nxt-light`.
+    pub light_driver: String,
+    /// Three light sensors (left, forward, right at in1, in2, in3; front touch at in4, no
+    /// rear touch) instead of one at in1 with touch sensors at in2 (front) and in3 (rear).
+    pub three_lights: bool,
+    /// An operator who places the robot when the LEDs ask for it; the seed draws the
+    /// placement noise (heading off by up to 20 degrees, position by up to 2 cm).
+    pub operator_seed: Option<u64>,
+}
+
+impl FakeBrick {
+    pub fn new(light_driver: &str) -> Self {
+        Self {
+            light_driver: light_driver.into(),
+            three_lights: false,
+            operator_seed: None,
+        }
+    }
+}
+
+/// The operator: idle, holding the touch sensor, or waiting for the LEDs to go off.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Operator {
+    Idle,
+    Pressing { until: Instant },
+    Released,
 }
 
 #[derive(Debug, Default)]
@@ -41,6 +94,8 @@ struct KernelState {
     pose: (f64, f64, f64),
     /// Every motor command written, as `port command`.
     commands: Vec<String>,
+    operator: Option<(Operator, u64)>,
+    placements: u32,
 }
 
 /// The fake tree and its kernel thread; dropping it stops the thread.
@@ -69,19 +124,35 @@ fn read(path: &Path) -> String {
 
 impl FakeEv3 {
     /// A brick with a light sensor (`light_driver`) at in1, touch sensors at in2 and in3 and
-    /// large motors at outA (left) and outB (right). The sensors are numbered out of port
-    /// order, as ev3dev does after a replug.
+    /// large motors at outA (left) and outB (right), without an operator.
     pub fn create(root: &Path, light_driver: &str) -> std::io::Result<Self> {
-        let sensors = [
-            ("sensor3", "in1", light_driver),
-            ("sensor0", "in2", "lego-ev3-touch"),
-            ("sensor1", "in3", "lego-ev3-touch"),
-        ];
+        Self::with(root, &FakeBrick::new(light_driver))
+    }
+
+    /// The brick `brick` describes. The sensors are numbered out of port order, as ev3dev
+    /// does after a replug.
+    pub fn with(root: &Path, brick: &FakeBrick) -> std::io::Result<Self> {
+        let light = brick.light_driver.as_str();
+        let sensors: Vec<(&str, &str, &str, Part)> = if brick.three_lights {
+            vec![
+                ("sensor3", "in1", light, Part::Light(SIDE_SENSOR_DEG)),
+                ("sensor0", "in2", light, Part::Light(0.0)),
+                ("sensor2", "in3", light, Part::Light(-SIDE_SENSOR_DEG)),
+                ("sensor1", "in4", "lego-ev3-touch", Part::TouchFront),
+            ]
+        } else {
+            vec![
+                ("sensor3", "in1", light, Part::Light(0.0)),
+                ("sensor0", "in2", "lego-ev3-touch", Part::TouchFront),
+                ("sensor1", "in3", "lego-ev3-touch", Part::TouchRear),
+            ]
+        };
         let motors = [("motor1", "outA"), ("motor0", "outB")];
         let mut devices = Vec::new();
-        for (n, port, driver) in sensors {
+        for (n, port, driver, part) in sensors {
             devices.push(Device {
                 class: "lego-sensor",
+                part,
                 dir: root.join("lego-sensor").join(n),
                 address: format!("ev3-ports:{port}"),
                 driver: driver.to_string(),
@@ -90,6 +161,7 @@ impl FakeEv3 {
         for (n, port) in motors {
             devices.push(Device {
                 class: "tacho-motor",
+                part: Part::Motor,
                 dir: root.join("tacho-motor").join(n),
                 address: format!("ev3-ports:{port}"),
                 driver: "lego-ev3-l-motor".to_string(),
@@ -100,18 +172,26 @@ impl FakeEv3 {
         for device in &devices {
             Self::plug(device)?;
         }
+        for led in ["led0:red", "led0:green", "led1:red", "led1:green"] {
+            let dir = root.join("leds").join(format!("{led}:brick-status"));
+            std::fs::create_dir_all(&dir)?;
+            write(&dir.join("max_brightness"), "255");
+            write(&dir.join("brightness"), "0");
+        }
         let state = Arc::new(Mutex::new(KernelState {
             devices,
             motors: Default::default(),
             pose: (0.0, 0.0, 0.0),
             commands: Vec::new(),
+            operator: brick.operator_seed.map(|seed| (Operator::Idle, seed | 1)),
+            placements: 0,
         }));
         // The readings are there before anyone can look.
-        step(&state, 0.0);
+        step(&state, root, 0.0);
         let stop = Arc::new(AtomicBool::new(false));
         let thread = {
-            let (state, stop) = (state.clone(), stop.clone());
-            std::thread::spawn(move || kernel(&state, &stop))
+            let (state, stop, root) = (state.clone(), stop.clone(), root.to_path_buf());
+            std::thread::spawn(move || kernel(&state, &root, &stop))
         };
         Ok(Self {
             root: root.to_path_buf(),
@@ -220,6 +300,11 @@ impl FakeEv3 {
             .any(|m| m.until.is_some_and(|t| t > now))
     }
 
+    /// How often the operator has placed the robot.
+    pub fn placements(&self) -> u32 {
+        self.state.lock().expect("fake kernel state").placements
+    }
+
     /// The robot's pose: x, y (cm), heading (degrees).
     pub fn pose(&self) -> (f64, f64, f64) {
         let (x, y, h) = self.state.lock().expect("fake kernel state").pose;
@@ -236,30 +321,81 @@ impl Drop for FakeEv3 {
     }
 }
 
-/// What the light sensor sees from `pose`: brighter near the lamp and facing it.
-fn light_at(pose: (f64, f64, f64)) -> f64 {
+/// What a light sensor looking `off_deg` left of the heading sees from `pose`: brighter
+/// near the lamp and facing it (a cone of about 30 degrees).
+fn light_at(pose: (f64, f64, f64), off_deg: f64) -> f64 {
     let (dx, dy) = (LAMP.0 - pose.0, LAMP.1 - pose.1);
     let distance = (dx * dx + dy * dy).sqrt();
-    let off_axis = (dy.atan2(dx) - pose.2).cos().max(0.0);
-    (100.0 * 40.0 / (40.0 + distance) * (0.3 + 0.7 * off_axis)).clamp(0.0, 100.0)
+    let mut phi = (dy.atan2(dx) - pose.2 - off_deg.to_radians()).to_degrees() % 360.0;
+    if phi > 180.0 {
+        phi -= 360.0;
+    } else if phi < -180.0 {
+        phi += 360.0;
+    }
+    let cone = (-(phi * phi) / (2.0 * 30.0 * 30.0)).exp();
+    (100.0 * 60.0 / (60.0 + distance) * (0.25 + 0.75 * cone)).clamp(0.0, 100.0)
 }
 
-fn kernel(state: &Mutex<KernelState>, stop: &AtomicBool) {
+/// Whether the front and the rear bumper touch a wall (the lamp's post counts as a wall).
+fn bumpers(pose: (f64, f64, f64)) -> (bool, bool) {
+    let outside = |sign: f64| {
+        let (x, y) = (
+            pose.0 + sign * BODY_CM * pose.2.cos(),
+            pose.1 + sign * BODY_CM * pose.2.sin(),
+        );
+        let lamp = ((LAMP.0 - x).powi(2) + (LAMP.1 - y).powi(2)).sqrt() < 2.0;
+        lamp || x <= WALLS_X.0 || x >= WALLS_X.1 || y <= WALLS_Y.0 || y >= WALLS_Y.1
+    };
+    (outside(1.0), outside(-1.0))
+}
+
+/// A uniform number in [-1, 1) from an xorshift state (the fake has no dependencies).
+fn uniform(state: &mut u64) -> f64 {
+    *state ^= *state << 13;
+    *state ^= *state >> 7;
+    *state ^= *state << 17;
+    (*state >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+}
+
+fn kernel(state: &Mutex<KernelState>, root: &Path, stop: &AtomicBool) {
     let tick = Duration::from_millis(1);
     let mut last = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         std::thread::sleep(tick);
         let now = Instant::now();
-        step(state, (now - last).as_secs_f64());
+        step(state, root, (now - last).as_secs_f64());
         last = now;
     }
 }
 
+/// The operator's part of a tick: sees the LEDs go amber, puts the robot back at the start
+/// (with some noise), presses the touch sensor and lets it go. True while pressing.
+fn operate(s: &mut KernelState, root: &Path, now: Instant) -> bool {
+    let Some((operator, mut seed)) = s.operator else {
+        return false;
+    };
+    let asked = read(&root.join("leds/led0:red:brick-status/brightness")) != "0";
+    let next = match operator {
+        Operator::Idle if asked => {
+            let heading = 20f64.to_radians() * uniform(&mut seed);
+            s.pose = (2.0 * uniform(&mut seed), 2.0 * uniform(&mut seed), heading);
+            s.placements += 1;
+            Operator::Pressing { until: now + PRESS }
+        }
+        Operator::Pressing { until } if now >= until => Operator::Released,
+        Operator::Released if !asked => Operator::Idle,
+        other => other,
+    };
+    s.operator = Some((next, seed));
+    matches!(next, Operator::Pressing { .. })
+}
+
 /// One tick of the fake kernel, `dt` seconds after the last.
-fn step(state: &Mutex<KernelState>, dt: f64) {
+fn step(state: &Mutex<KernelState>, root: &Path, dt: f64) {
     let now = Instant::now();
     {
         let mut s = state.lock().expect("fake kernel state");
+        let pressing = operate(&mut s, root, now);
         let devices = s.devices.clone();
         let motor_devices: Vec<&Device> = devices
             .iter()
@@ -313,19 +449,29 @@ fn step(state: &Mutex<KernelState>, dt: f64) {
                 &format!("{}", motor.position.round() as i64),
             );
         }
-        // Differential drive: outA is the left wheel, outB the right.
+        // Differential drive: outA is the left wheel, outB the right. A bumper against a
+        // wall does not go through it (the wheels slip).
         let (x, y, h) = s.pose;
         let forward = (travel[0] + travel[1]) / 2.0;
         let turn = (travel[1] - travel[0]) / AXLE_CM;
-        s.pose = (x + forward * h.cos(), y + forward * h.sin(), h + turn);
-        let light = light_at(s.pose);
+        let moved = (x + forward * h.cos(), y + forward * h.sin(), h + turn);
+        let (front, rear) = bumpers(s.pose);
+        let blocked = (front && forward > 0.0) || (rear && forward < 0.0);
+        s.pose = if blocked { (x, y, h + turn) } else { moved };
+        let (front, rear) = bumpers(s.pose);
         for device in devices
             .iter()
             .filter(|d| d.class == "lego-sensor" && d.dir.exists())
         {
-            let value = match device.driver.as_str() {
-                "lego-nxt-light" => format!("{}", (light * 10.0).round() as i64),
-                "lego-ev3-color" => format!("{}", light.round() as i64),
+            let value = match (device.part, device.driver.as_str()) {
+                (Part::Light(off), "lego-nxt-light") => {
+                    format!("{}", (light_at(s.pose, off) * 10.0).round() as i64)
+                }
+                (Part::Light(off), "lego-ev3-color") => {
+                    format!("{}", light_at(s.pose, off).round() as i64)
+                }
+                (Part::TouchFront, _) => format!("{}", u8::from(front || pressing)),
+                (Part::TouchRear, _) => format!("{}", u8::from(rear)),
                 _ => "0".to_string(),
             };
             write(&device.dir.join("value0"), &value);

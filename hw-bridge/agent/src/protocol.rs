@@ -19,6 +19,9 @@ pub enum Request {
     },
     /// Stop both motors now.
     Stop { seq: u64 },
+    /// Have the robot placed at its start (the paper's manual reset): motors stopped, the
+    /// operator is signalled and the agent answers once the operator confirmed.
+    Place { seq: u64 },
     /// Heartbeat.
     Ping { seq: u64 },
 }
@@ -63,10 +66,12 @@ pub enum ErrorKind {
     Protocol,
     /// Any other I/O failure.
     Io,
+    /// The operator did not confirm a placement in time.
+    Timeout,
 }
 
 impl ErrorKind {
-    const ALL: [ErrorKind; 7] = [
+    const ALL: [ErrorKind; 8] = [
         ErrorKind::Unplugged,
         ErrorKind::WrongDevice,
         ErrorKind::Stalled,
@@ -74,6 +79,7 @@ impl ErrorKind {
         ErrorKind::OutOfRange,
         ErrorKind::Protocol,
         ErrorKind::Io,
+        ErrorKind::Timeout,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -85,6 +91,7 @@ impl ErrorKind {
             ErrorKind::OutOfRange => "out-of-range",
             ErrorKind::Protocol => "protocol",
             ErrorKind::Io => "io",
+            ErrorKind::Timeout => "timeout",
         }
     }
 }
@@ -139,6 +146,8 @@ impl Request {
             "PING" => {
                 expect_fields(&parts, 2, line).and_then(|_| Ok(Request::Ping { seq: seq(&parts)? }))
             }
+            "PLACE" => expect_fields(&parts, 2, line)
+                .and_then(|_| Ok(Request::Place { seq: seq(&parts)? })),
             "DRIVE" => {
                 expect_fields(&parts, 5, line)?;
                 let speed = |i| {
@@ -163,7 +172,10 @@ impl Request {
 
     pub fn seq(&self) -> u64 {
         match *self {
-            Request::Scan { seq } | Request::Stop { seq } | Request::Ping { seq } => seq,
+            Request::Scan { seq }
+            | Request::Stop { seq }
+            | Request::Ping { seq }
+            | Request::Place { seq } => seq,
             Request::Drive { seq, .. } => seq,
         }
     }
@@ -175,6 +187,7 @@ impl fmt::Display for Request {
             Request::Scan { seq } => write!(f, "SCAN {seq}"),
             Request::Stop { seq } => write!(f, "STOP {seq}"),
             Request::Ping { seq } => write!(f, "PING {seq}"),
+            Request::Place { seq } => write!(f, "PLACE {seq}"),
             Request::Drive {
                 seq,
                 left_cm_s,
@@ -266,6 +279,7 @@ mod tests {
             Request::Scan { seq: 3 },
             Request::Stop { seq: 4 },
             Request::Ping { seq: 5 },
+            Request::Place { seq: 11 },
             Request::Drive {
                 seq: 6,
                 left_cm_s: 11.1,

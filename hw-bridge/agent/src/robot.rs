@@ -8,7 +8,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use crate::ev3dev::{DeviceError, Motor, Sensor};
+use crate::ev3dev::{DeviceError, Leds, Motor, Sensor};
 use crate::protocol::{ErrorKind, Reply, Request};
 
 /// Where the agent finds its devices and how it turns speeds into motor units.
@@ -27,6 +27,8 @@ pub struct RobotConfig {
     /// The scan manoeuvre: wheel speed and duration of the turn to each side.
     pub scan_speed_cm_s: f64,
     pub scan_turn_ms: u32,
+    /// How long a placement may wait for the operator's confirmation.
+    pub place_timeout: Duration,
 }
 
 impl Default for RobotConfig {
@@ -41,6 +43,7 @@ impl Default for RobotConfig {
             counts_per_cm: 20.5,
             scan_speed_cm_s: 5.0,
             scan_turn_ms: 300,
+            place_timeout: Duration::from_secs(600),
         }
     }
 }
@@ -55,6 +58,7 @@ struct Devices {
     touch_rear: Option<Sensor>,
     left: Motor,
     right: Motor,
+    leds: Leds,
 }
 
 impl Devices {
@@ -74,6 +78,7 @@ impl Devices {
             touch_rear: touch(&c.touch_rear)?,
             left: Motor::open(&c.root, &c.left_motor)?,
             right: Motor::open(&c.root, &c.right_motor)?,
+            leds: Leds::find(&c.root),
         })
     }
 
@@ -143,6 +148,7 @@ impl Robot {
                     .and_then(|_| d.right.stop())
                     .map(|_| Reply::Done { seq }),
                 Request::Ping { seq } => Ok(Reply::Pong { seq }),
+                Request::Place { seq } => self.place(d).map(|_| Reply::Done { seq }),
             },
         };
         match result {
@@ -221,6 +227,47 @@ impl Robot {
             std::thread::sleep(Duration::from_millis(2));
         }
         Ok(())
+    }
+
+    /// The paper's manual reset: motors stopped, the LEDs amber and a line on stderr until
+    /// the operator has put the robot at its start and pressed and released a touch sensor
+    /// (the front one, else the rear one). A sensor pressed when asked (the robot is against
+    /// a wall) must be released first.
+    fn place(&self, d: &Devices) -> Result<(), DeviceError> {
+        d.stop();
+        let Some(confirm) = d.touch_front.as_ref().or(d.touch_rear.as_ref()) else {
+            return Err(DeviceError {
+                kind: ErrorKind::WrongDevice,
+                message: "PLACE needs a touch sensor for the operator to confirm (--touch-front or --touch-rear)".into(),
+            });
+        };
+        eprintln!(
+            "ev3-agent: place the robot at its start, then press and release the touch sensor at {}",
+            confirm.port
+        );
+        d.leds.set_amber(true);
+        let deadline = Instant::now() + self.config.place_timeout;
+        let wait_for = |pressed: bool| -> Result<(), DeviceError> {
+            while (confirm.read()? != 0.0) != pressed {
+                if Instant::now() > deadline {
+                    return Err(DeviceError {
+                        kind: ErrorKind::Timeout,
+                        message: format!(
+                            "{}: the operator did not confirm the placement within {} s",
+                            confirm.port,
+                            self.config.place_timeout.as_secs()
+                        ),
+                    });
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            Ok(())
+        };
+        let confirmed = wait_for(false)
+            .and_then(|_| wait_for(true))
+            .and_then(|_| wait_for(false));
+        d.leds.set_amber(false);
+        confirmed
     }
 
     /// Light readings (left, forward, right) and touch state.

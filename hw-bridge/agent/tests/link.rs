@@ -6,7 +6,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};
 use std::time::{Duration, Instant};
 
-use ev3_agent::fake::{FakeEv3, COUNTS_PER_CM};
+use ev3_agent::fake::{FakeBrick, FakeEv3, COUNTS_PER_CM};
 use ev3_agent::protocol::{ErrorKind, Reply, Request};
 use ev3_agent::robot::{serve, Robot, RobotConfig, REFIND_EVERY};
 
@@ -243,4 +243,124 @@ fn a_garbled_line_is_a_protocol_error_and_the_link_goes_on() {
     assert_eq!(link.ask(Request::Ping { seq: 9 }), Reply::Pong { seq: 9 });
     drop(link);
     agent.join().unwrap();
+}
+
+#[test]
+fn a_placement_waits_for_the_operator_and_times_out_without_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let brick = FakeBrick {
+        operator_seed: Some(7),
+        ..FakeBrick::new("lego-ev3-color")
+    };
+    let fake = FakeEv3::with(dir.path(), &brick).unwrap();
+    let mut robot = Robot::new(RobotConfig {
+        root: dir.path().to_path_buf(),
+        counts_per_cm: COUNTS_PER_CM,
+        ..RobotConfig::default()
+    });
+    assert_eq!(
+        robot.handle(&Request::Drive {
+            seq: 1,
+            left_cm_s: 20.0,
+            right_cm_s: 20.0,
+            ms: 300
+        }),
+        Reply::Done { seq: 1 }
+    );
+    wait_until("the robot left the start", || fake.pose().0 > 2.0);
+    assert_eq!(
+        robot.handle(&Request::Place { seq: 2 }),
+        Reply::Done { seq: 2 }
+    );
+    assert_eq!(fake.placements(), 1);
+    let (x, y, heading) = fake.pose();
+    assert!(
+        x.abs() <= 2.0 && y.abs() <= 2.0 && heading.abs() <= 20.0,
+        "{:?}",
+        fake.pose()
+    );
+    assert!(!fake.any_motor_running(), "placing stopped the drive");
+    let led = dir.path().join("leds/led0:red:brick-status/brightness");
+    assert_eq!(
+        std::fs::read_to_string(&led).unwrap().trim(),
+        "0",
+        "LEDs off after the placement"
+    );
+
+    // Nobody there: the agent gives up after its timeout, with the LEDs off again.
+    let dir = tempfile::tempdir().unwrap();
+    let _fake = FakeEv3::create(dir.path(), "lego-ev3-color").unwrap();
+    let mut robot = Robot::new(RobotConfig {
+        root: dir.path().to_path_buf(),
+        place_timeout: Duration::from_millis(200),
+        ..RobotConfig::default()
+    });
+    let Reply::Error { kind, message, .. } = robot.handle(&Request::Place { seq: 3 }) else {
+        panic!("no error")
+    };
+    assert_eq!(kind, ErrorKind::Timeout, "{message}");
+    assert!(
+        message.contains("in2") && message.contains("confirm"),
+        "{message}"
+    );
+    let led = dir.path().join("leds/led0:red:brick-status/brightness");
+    assert_eq!(std::fs::read_to_string(&led).unwrap().trim(), "0");
+}
+
+#[test]
+fn three_light_sensors_read_left_forward_right_without_turning_and_a_wall_presses_the_bumper() {
+    let dir = tempfile::tempdir().unwrap();
+    let brick = FakeBrick {
+        three_lights: true,
+        ..FakeBrick::new("lego-nxt-light")
+    };
+    let fake = FakeEv3::with(dir.path(), &brick).unwrap();
+    let mut robot = Robot::new(RobotConfig {
+        root: dir.path().to_path_buf(),
+        light: vec!["in1".into(), "in2".into(), "in3".into()],
+        touch_front: Some("in4".into()),
+        touch_rear: None,
+        counts_per_cm: COUNTS_PER_CM,
+        ..RobotConfig::default()
+    });
+    // Turned 40 degrees to the right of the lamp: the left sensor sees more than the right.
+    let spin_ms = (40f64.to_radians() * 12.0 / 2.0 / 10.0 * 1000.0) as u32;
+    robot.handle(&Request::Drive {
+        seq: 1,
+        left_cm_s: 10.0,
+        right_cm_s: -10.0,
+        ms: spin_ms,
+    });
+    wait_until("the spin ended", || {
+        !fake.any_motor_running() && fake.pose().2 < -30.0
+    });
+    let Reply::Frame {
+        light,
+        touch_front,
+        touch_rear,
+        ..
+    } = robot.handle(&Request::Scan { seq: 2 })
+    else {
+        panic!("no frame")
+    };
+    assert!(light[0] > light[1] && light[1] > light[2], "{light:?}");
+    assert!(!touch_front && !touch_rear);
+    assert!(
+        fake.commands().len() == 2,
+        "no scan turns: {:?}",
+        fake.commands()
+    );
+    // Straight on into the right wall (y = -40): the front bumper is pressed and stays so.
+    robot.handle(&Request::Drive {
+        seq: 3,
+        left_cm_s: 25.0,
+        right_cm_s: 25.0,
+        ms: 5000,
+    });
+    wait_until("the drive started", || fake.any_motor_running());
+    wait_until("the drive ended", || !fake.any_motor_running());
+    let Reply::Frame { touch_front, .. } = robot.handle(&Request::Scan { seq: 4 }) else {
+        panic!("no frame")
+    };
+    assert!(touch_front, "pose {:?}", fake.pose());
 }
