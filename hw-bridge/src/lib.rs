@@ -1,7 +1,8 @@
-//! hw-bridge: the real-robot bridge (the bridge process is not built yet; its robot side,
-//! `ev3-agent` in `hw-bridge/agent`, is — see `hw-bridge/README.md`).
+//! hw-bridge: the real-robot bridge, a drop-in for `sim-bridge`. The same service names and
+//! payloads (`RawFrame` out, `MotorCommand`, verdicts and safety in), so the same service set
+//! drives a LEGO robot through its `ev3-agent` over the robot link
+//! (`ev3_agent::protocol`, see `hw-bridge/README.md`) instead of the simulated world.
 //!
-//! It will be a drop-in for `sim-bridge`: the same service names and payloads
-//! (`phototaxis_types::payloads::RawFrame` out, `MotorCommand` in), so the same service set
-//! drives a LEGO robot through the robot link (`ev3_agent::protocol`) instead of the
-//! simulated world.
+//! - [`link`]: the bridge's end of the robot link (one request, one reply, timeouts).
+
+pub mod link;

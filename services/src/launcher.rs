@@ -15,7 +15,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::config::{RestartPolicy, RobotConfig, WaitSettings};
+use phototaxis_types::config::{BridgeKind, RestartPolicy, RobotConfig, WaitSettings};
 use phototaxis_types::ipc::{self as px_ipc, Inbox, Outbox, RobotIpc, Tap, Wakeable};
 use phototaxis_types::payloads::tool_to_launcher::{get_str, put_str, MAX_MESSAGE};
 use phototaxis_types::payloads::{
@@ -31,10 +31,14 @@ use crate::chaos::Chaos;
 /// How often the supervisor looks at its children and publishes the set's status.
 const SUPERVISOR_TICK: Duration = Duration::from_millis(10);
 
-/// The executable of each role, found beside the launcher's own.
-pub fn executable_name(role: Role) -> &'static str {
+/// The executable of each role (the bridge's from `bridge.kind`), found beside the
+/// launcher's own.
+pub fn executable_name(role: Role, bridge: BridgeKind) -> &'static str {
     match role {
-        Role::Bridge => "sim-bridge",
+        Role::Bridge => match bridge {
+            BridgeKind::Sim => "sim-bridge",
+            BridgeKind::Hw => "hw-bridge",
+        },
         Role::Sensor => "sensor-service",
         Role::Learner => "learner-service",
         Role::Actuator => "actuator-service",
@@ -43,9 +47,9 @@ pub fn executable_name(role: Role) -> &'static str {
     }
 }
 
-fn executable(role: Role) -> Result<PathBuf> {
+fn executable(role: Role, bridge: BridgeKind) -> Result<PathBuf> {
     let me = std::env::current_exe().context("cannot find the launcher's own executable")?;
-    let path = me.with_file_name(executable_name(role));
+    let path = me.with_file_name(executable_name(role, bridge));
     if !path.exists() {
         bail!(
             "cannot find {} beside {} (build the whole workspace: cargo build --release --workspace)",
@@ -60,15 +64,11 @@ fn executable(role: Role) -> Result<PathBuf> {
 /// launcher, which then stops the set in order) that gets SIGTERM when the launcher dies.
 fn spawn(
     role: Role,
-    exe: Option<&Path>,
+    exe: &Path,
     config_file: &Path,
     resume_file: Option<&Path>,
     extra: &[String],
 ) -> Result<Child> {
-    let exe = match exe {
-        Some(path) => path.to_path_buf(),
-        None => executable(role)?,
-    };
     let mut command = Command::new(&exe);
     command
         .arg("--config")
@@ -131,9 +131,9 @@ pub(crate) struct Supervised {
     respawned: bool,
     respawn_at: Option<Instant>,
     resume_file: Option<PathBuf>,
-    /// What a (re)spawn of this role runs: its executable (None: the installed one), config
-    /// and extra arguments (the learner's generation).
-    exe: Option<PathBuf>,
+    /// What a (re)spawn of this role runs: its executable, config and extra arguments (the
+    /// learner's generation).
+    exe: PathBuf,
     config_file: PathBuf,
     extra_args: Vec<String>,
     /// Every pid this role ever had, to check none is left over.
@@ -141,8 +141,13 @@ pub(crate) struct Supervised {
 }
 
 impl Supervised {
-    fn start(role: Role, config_file: &Path, extra_args: Vec<String>) -> Result<Self> {
-        let child = spawn(role, None, config_file, None, &extra_args)?;
+    fn start(
+        role: Role,
+        exe: PathBuf,
+        config_file: &Path,
+        extra_args: Vec<String>,
+    ) -> Result<Self> {
+        let child = spawn(role, &exe, config_file, None, &extra_args)?;
         let pid = child.id();
         Ok(Self {
             role,
@@ -156,11 +161,18 @@ impl Supervised {
             respawned: false,
             respawn_at: None,
             resume_file: None,
-            exe: None,
+            exe,
             config_file: config_file.to_path_buf(),
             extra_args,
             all_pids: vec![pid],
         })
+    }
+
+    /// The executable's file name, for messages.
+    fn program(&self) -> String {
+        self.exe
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
     }
 
     /// Sends `signal`, waits up to `grace` for the exit, then kills.
@@ -536,7 +548,7 @@ impl ServiceSet {
                     p.state = ProcessState::Stopped;
                     bail!(
                         "{role} ({}) {}; restart policy {policy:?}: the set was stopped",
-                        executable_name(role),
+                        p.program(),
                         describe_status(status)
                     );
                 }
@@ -551,7 +563,7 @@ impl ServiceSet {
                     p.state = ProcessState::Stopped;
                     bail!(
                         "{role} ({}) {}: more than {} restarts within {} s; the set was stopped",
-                        executable_name(role),
+                        p.program(),
                         describe_status(status),
                         supervisor.max_restarts,
                         supervisor.window_s
@@ -572,7 +584,7 @@ impl ServiceSet {
                 let p = &mut self.processes[i];
                 let child = spawn(
                     p.role,
-                    p.exe.as_deref(),
+                    &p.exe,
                     &p.config_file,
                     p.resume_file.as_deref(),
                     &p.extra_args,
@@ -689,7 +701,11 @@ impl ServiceSet {
             generation.to_string(),
             "--takeover".to_string(),
         ];
-        let child = spawn(Role::Learner, exe.as_deref(), &config_file, None, &extra)?;
+        let exe = match exe {
+            Some(path) => path,
+            None => executable(Role::Learner, config.bridge.kind)?,
+        };
+        let child = spawn(Role::Learner, &exe, &config_file, None, &extra)?;
         let new_pid = child.id();
         let timeout =
             Duration::from_millis(config.learner.handover_timeout_ms) + Duration::from_secs(5);
@@ -944,8 +960,12 @@ pub fn run(
             ],
             _ => Vec::new(),
         };
-        set.processes
-            .push(Supervised::start(role, &config_file, extra)?);
+        set.processes.push(Supervised::start(
+            role,
+            executable(role, config.bridge.kind)?,
+            &config_file,
+            extra,
+        )?);
     }
 
     let ready_deadline = Instant::now() + Duration::from_secs(30);
@@ -968,13 +988,14 @@ pub fn run(
                         let pids: Vec<(Role, u32)> =
                             set.processes.iter().map(|p| (p.role, p.pid)).collect();
                         tracing::info!(robot = %set.config.robot, ?pids, "service set ready");
-                    } else if let Some((role, status)) = set.processes.iter_mut().find_map(|p| {
-                        let status = p.child.as_mut().and_then(|c| c.try_wait().ok().flatten());
-                        status.map(|s| (p.role, s))
-                    }) {
+                    } else if let Some((role, program, status)) =
+                        set.processes.iter_mut().find_map(|p| {
+                            let status = p.child.as_mut().and_then(|c| c.try_wait().ok().flatten());
+                            status.map(|s| (p.role, p.program(), s))
+                        })
+                    {
                         bail!(
-                            "{role} ({}) {} before it was ready",
-                            executable_name(role),
+                            "{role} ({program}) {} before it was ready",
                             describe_status(status)
                         );
                     } else if Instant::now() > ready_deadline {

@@ -26,6 +26,7 @@ pub struct RobotConfig {
     pub watchdog: WatchdogConfig,
     pub supervisor: SupervisorConfig,
     pub ipc: IpcConfig,
+    pub bridge: BridgeConfig,
 }
 
 impl Default for RobotConfig {
@@ -40,6 +41,7 @@ impl Default for RobotConfig {
             watchdog: WatchdogConfig::default(),
             supervisor: SupervisorConfig::default(),
             ipc: IpcConfig::default(),
+            bridge: BridgeConfig::default(),
         }
     }
 }
@@ -537,6 +539,56 @@ impl IpcConfig {
     }
 }
 
+/// Which bridge drives the robot: both publish and take the same samples under the same
+/// service names, so the rest of the set does not know which one runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum BridgeKind {
+    /// `sim-bridge`: the simulated reference world (`[world]`).
+    Sim,
+    /// `hw-bridge`: a real robot through its `ev3-agent`, over the robot link.
+    Hw,
+}
+
+impl fmt::Display for BridgeKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            BridgeKind::Sim => "sim",
+            BridgeKind::Hw => "hw",
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BridgeConfig {
+    pub kind: BridgeKind,
+    /// hw: the agent's address (`host:port`).
+    pub link: String,
+    /// hw: how long one connection attempt may take.
+    pub connect_timeout_ms: u64,
+    /// hw: how long the agent may take to answer a scan, drive or stop.
+    pub reply_timeout_ms: u64,
+    /// hw: how long a placement may wait for the operator (the agent's own limit should be
+    /// shorter).
+    pub place_timeout_s: u64,
+    /// hw: reconnect attempts after a lost link start at 100 ms apart and back off to this.
+    pub reconnect_max_ms: u64,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            kind: BridgeKind::Sim,
+            link: "127.0.0.1:7010".into(),
+            connect_timeout_ms: 2000,
+            reply_timeout_ms: 5000,
+            place_timeout_s: 900,
+            reconnect_max_ms: 2000,
+        }
+    }
+}
+
 /// A field whose value is not acceptable.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FieldError {
@@ -881,6 +933,23 @@ impl RobotConfig {
             "must be at least 1",
         )?;
         check_process_names("ipc.wait_overrides", self.ipc.wait_overrides.keys())?;
+        let bridge = &self.bridge;
+        check(
+            bridge.link.rsplit_once(':').is_some_and(|(host, port)| {
+                !host.is_empty() && port.parse::<u16>().is_ok_and(|p| p > 0)
+            }),
+            "bridge.link",
+            format!("{:?}", bridge.link),
+            "must be host:port (e.g. \"ev3dev.local:7010\")",
+        )?;
+        for (field, value) in [
+            ("bridge.connect_timeout_ms", bridge.connect_timeout_ms),
+            ("bridge.reply_timeout_ms", bridge.reply_timeout_ms),
+            ("bridge.place_timeout_s", bridge.place_timeout_s),
+            ("bridge.reconnect_max_ms", bridge.reconnect_max_ms),
+        ] {
+            check(value >= 1, field, value, "must be at least 1")?;
+        }
         check(
             (1..=1_000_000).contains(&self.ipc.spin_us),
             "ipc.spin_us",

@@ -13,6 +13,7 @@
 //! - [`exit`]: what each process's exit status means to the supervisor.
 //! - [`measure`]: what a run measures about itself (hop latencies, CPU, peak memory).
 
+pub mod bridge;
 pub mod clock;
 pub mod config;
 pub mod exit;

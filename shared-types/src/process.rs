@@ -316,8 +316,9 @@ fn end_of(
     }
 }
 
-/// SIGTERM or SIGINT, as iceoryx2's own waits see them.
-fn requested_end() -> Option<LoopEnd> {
+/// SIGTERM or SIGINT, as iceoryx2's own waits see them (for a process busy outside its
+/// wait loop, e.g. waiting on a device).
+pub fn requested_end() -> Option<LoopEnd> {
     use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
     match SignalHandler::last_signal() {
         Some(NonFatalFetchableSignal::Terminate) => Some(LoopEnd::Terminated),

@@ -14,16 +14,12 @@
 use std::time::Duration;
 
 use clap::Parser;
+use phototaxis_types::bridge::{log_step, BridgeInboxes, Held, Step};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{Clock, SeedStream};
-use phototaxis_types::ipc::Wakeable;
 use phototaxis_types::measure::LoopTimer;
 use phototaxis_types::motor_log::{MotorEvent, MotorLog};
-use phototaxis_types::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
-use phototaxis_types::payloads::{
-    ControlCommand, ControlKind, EpisodeEvent, MotorCommand, RawFrame, SafetyReason, SafetyState,
-    Verdict,
-};
+use phototaxis_types::payloads::RawFrame;
 use phototaxis_types::process::{
     exit_after, fail, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
@@ -49,10 +45,8 @@ fn main() {
     let cli = Cli::parse();
     let process = ServiceProcess::start(Role::Bridge, &cli.service);
     let frames = process.ipc(process.ipc.outbox::<RawFrame>());
-    let motors = process.ipc(process.ipc.inbox::<MotorCommand>());
-    let verdicts = process.ipc(process.ipc.inbox::<EpisodeEvent>());
-    let safety = process.ipc(process.ipc.inbox::<SafetyState>());
-    let control = process.ipc(process.ipc.inbox::<ControlCommand>());
+    let inboxes = BridgeInboxes::open(&process);
+    let mut held = Held::default();
     let config = &process.config;
     let clock = config.run.clock;
     let mut log = MotorLog::open(&cli.service.run_dir()).unwrap_or_else(|e| {
@@ -71,10 +65,6 @@ fn main() {
     let mut phase = Phase::WaitingForStart;
     let mut current: Option<RawFrame> = None;
     let mut last_sent_ns = 0;
-    let mut motor: Option<MotorCommand> = None;
-    let mut verdict: Option<EpisodeEvent> = None;
-    let mut safe_stop = false;
-    let mut stop_reason = SafetyReason::Clear;
     let mut idle_periods: u64 = 0;
     let mut resends: u64 = 0;
     process.report_ready();
@@ -103,67 +93,30 @@ fn main() {
         Clock::Lockstep => 0,
     };
     let mut timer = LoopTimer::default();
-    let inboxes: [&dyn Wakeable; 4] = [&motors, &verdicts, &safety, &control];
-    let end = wait_loop(&inboxes, ticks, process.wait_settings(), |ticked| {
-        let mut start = false;
-        let mut stop = false;
-        let drained = control.drain(|c| match ControlKind::from_u32(c.kind) {
-            Some(ControlKind::Start) => start = true,
-            Some(ControlKind::Stop) => stop = true,
-            None => tracing::warn!(kind = c.kind, "unknown control command ignored"),
-        });
-        let was_safe_stop = safe_stop;
-        let current_seq = current.map(|f| f.seq);
-        let current_stamp = current.map_or(0, |f| f.stamp_ns);
-        let drained = drained
-            .and_then(|_| {
-                safety.drain(|s| {
-                    safe_stop = s.stopped != 0;
-                    stop_reason = SafetyReason::from_u32(s.reason);
-                })
-            })
-            .and_then(|_| {
-                motors.drain(|m| {
-                    if Some(m.seq) == current_seq {
-                        motor = Some(*m);
-                        timer.command_taken(current_stamp, m, monotonic_ns());
-                    }
-                })
-            })
-            .and_then(|_| {
-                verdicts.drain(|v| {
-                    if Some(v.seq) == current_seq {
-                        verdict = Some(*v);
-                    }
-                })
-            });
-        if let Err(e) = drained {
-            return Next::End(LoopEnd::Failed(e.to_string()));
-        }
+    let wakeables = inboxes.wakeables();
+    let end = wait_loop(&wakeables, ticks, process.wait_settings(), |ticked| {
+        let wake = match inboxes.drain(&mut held, current.as_ref(), &mut timer) {
+            Ok(wake) => wake,
+            Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+        };
         let now = monotonic_ns();
-        if safe_stop && !was_safe_stop && phase == Phase::Running {
-            let seq = current_seq.unwrap_or(0);
-            log.record(MotorEvent::Stop, now, seq, motor.as_ref());
-            if stop_reason == SafetyReason::NotRunning {
-                tracing::info!(seq, "the watchdog ended: motors stopped");
-            } else {
-                tracing::warn!(seq, reason = ?stop_reason, "safe stop: motors stopped");
-            }
+        if wake.safe_stop_began && phase == Phase::Running {
+            held.log_safe_stop(&mut log, current.map_or(0, |f| f.seq));
         }
-        if stop && phase != Phase::Stopped {
+        if wake.stop && phase != Phase::Stopped {
             phase = Phase::Stopped;
             tracing::info!(seq = stepper.seq(), "stop requested: motors stopped");
             return Next::End(LoopEnd::Finished);
         }
         let next = match phase {
-            Phase::WaitingForStart if start => {
+            Phase::WaitingForStart if wake.start => {
                 phase = Phase::Running;
                 log.record(MotorEvent::Start, now, 0, None);
                 Some(stepper.first_frame(now))
             }
             Phase::Running => {
                 let ready = match clock {
-                    Clock::Lockstep => verdict.is_some() && motor.is_some(),
+                    Clock::Lockstep => held.answered(),
                     Clock::Realtime => ticked,
                 };
                 if !ready {
@@ -171,7 +124,7 @@ fn main() {
                     // when the launcher says a process was respawned (a repeated start).
                     let overdue = now - last_sent_ns > resend_ns;
                     match current {
-                        Some(frame) if clock == Clock::Lockstep && (overdue || start) => {
+                        Some(frame) if clock == Clock::Lockstep && (overdue || wake.start) => {
                             resends += 1;
                             if let Err(e) = frames.send(RawFrame {
                                 stamp_ns: now,
@@ -184,50 +137,36 @@ fn main() {
                         _ => {}
                     }
                     None
-                } else if let Some(v) = verdict
-                    .filter(|v| v.flags & EPISODE_RUN_COMPLETE != 0 && v.run + 1 < config.run.runs)
-                {
-                    let run = v.run + 1;
-                    (motor, verdict) = (None, None);
-                    tracing::debug!(run, "next run");
-                    Some(stepper.start_run(
-                        run,
-                        config.run.seed_for_run(SeedStream::World, run),
-                        now,
-                    ))
-                } else if verdict.is_some_and(|v| v.flags & EPISODE_RUN_COMPLETE != 0) {
-                    phase = Phase::Stopped;
-                    log.record(MotorEvent::Stop, now, stepper.seq(), None);
-                    tracing::info!(seq = stepper.seq(), "run complete: motors stopped");
-                    None
                 } else {
-                    let drivable = motor.filter(|m| !safe_stop && now <= m.deadline_ns);
-                    let frame = match verdict {
-                        Some(v) => {
-                            let places =
-                                Verdict::from_u32(v.verdict).is_some_and(Verdict::places_robot);
-                            match drivable {
-                                Some(m) if !places && !m.is_stop() => {
-                                    log.record(MotorEvent::Drive, now, m.seq, Some(&m));
-                                }
-                                Some(m) if !places && m.is_stop() => {
-                                    log.record(MotorEvent::Stop, now, m.seq, Some(&m));
-                                }
-                                _ => {}
-                            }
-                            if drivable.is_none() && !places {
-                                idle_periods += 1;
-                            }
-                            stepper.next_frame(&v, drivable.as_ref(), now)
+                    let step = held.next_step(now, config.run.runs);
+                    log_step(&mut log, &step, now, stepper.seq());
+                    match step {
+                        Step::NextRun(run) => {
+                            tracing::debug!(run, "next run");
+                            Some(stepper.start_run(
+                                run,
+                                config.run.seed_for_run(SeedStream::World, run),
+                                now,
+                            ))
                         }
-                        None => {
+                        Step::Complete => {
+                            phase = Phase::Stopped;
+                            tracing::info!(seq = stepper.seq(), "run complete: motors stopped");
+                            None
+                        }
+                        Step::Place(v) => Some(stepper.next_frame(&v, None, now)),
+                        Step::Drive(v, m) | Step::Halt(v, m) => {
+                            Some(stepper.next_frame(&v, Some(&m), now))
+                        }
+                        Step::Idle(Some(v)) => {
                             idle_periods += 1;
-                            stepper.idle_frame(now)
+                            Some(stepper.next_frame(&v, None, now))
                         }
-                    };
-                    motor = None;
-                    verdict = None;
-                    Some(frame)
+                        Step::Idle(None) => {
+                            idle_periods += 1;
+                            Some(stepper.idle_frame(now))
+                        }
+                    }
                 }
             }
             _ => None,

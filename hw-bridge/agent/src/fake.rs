@@ -70,10 +70,12 @@ impl FakeBrick {
     }
 }
 
-/// The operator: idle, holding the touch sensor, or waiting for the LEDs to go off.
+/// The operator: idle, stepping back after putting the robot down, holding the touch
+/// sensor, or waiting for the LEDs to go off.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Operator {
     Idle,
+    Placed { until: Instant },
     Pressing { until: Instant },
     Released,
 }
@@ -380,8 +382,10 @@ fn operate(s: &mut KernelState, root: &Path, now: Instant) -> bool {
             let heading = 20f64.to_radians() * uniform(&mut seed);
             s.pose = (2.0 * uniform(&mut seed), 2.0 * uniform(&mut seed), heading);
             s.placements += 1;
-            Operator::Pressing { until: now + PRESS }
+            // The agent must see the bumper free (the robot off the wall) before the press.
+            Operator::Placed { until: now + PRESS }
         }
+        Operator::Placed { until } if now >= until => Operator::Pressing { until: now + PRESS },
         Operator::Pressing { until } if now >= until => Operator::Released,
         Operator::Released if !asked => Operator::Idle,
         other => other,

@@ -9,7 +9,9 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_services::chaos::{self, Chaos};
 use phototaxis_services::launcher::{self, alive_nodes};
-use phototaxis_types::config::{Clock, ConfigError, Policy, RobotConfig, WaitMode, WeightInit};
+use phototaxis_types::config::{
+    BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, WeightInit,
+};
 use phototaxis_types::ipc::{robot_nodes, RobotIpc};
 use phototaxis_types::payloads::{ProcessState, SetStatus};
 use phototaxis_types::process::init_logging;
@@ -113,6 +115,13 @@ struct RunArgs {
     /// How the set's processes wait for samples (default: the config's `ipc.wait`).
     #[arg(long, value_enum)]
     wait: Option<WaitMode>,
+    /// Which bridge drives the robot: the simulated world or a real robot through its
+    /// ev3-agent (default: the config's `bridge.kind`).
+    #[arg(long, value_enum)]
+    bridge: Option<BridgeKind>,
+    /// hw bridge: the agent's address (default: the config's `bridge.link`).
+    #[arg(long, value_name = "HOST:PORT")]
+    link: Option<String>,
     /// Folder for episodes.csv, the motor log and the resolved config
     /// (default: phototaxis-runs/<robot>).
     #[arg(long, value_name = "DIR")]
@@ -210,6 +219,12 @@ fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
     if let Some(wait) = args.wait {
         config.ipc.wait = wait;
     }
+    if let Some(bridge) = args.bridge {
+        config.bridge.kind = bridge;
+    }
+    if let Some(link) = &args.link {
+        config.bridge.link = link.clone();
+    }
     config
         .validate()
         .map_err(|error| ConfigError::Invalid { origin, error })?;
@@ -253,7 +268,7 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
         .unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(&config.robot));
     let realtime = config.run.clock == Clock::Realtime;
     println!(
-        "robot {}: {} episodes, seed {}, {} clock{}",
+        "robot {}: {} episodes, seed {}, {} clock{}{}",
         config.robot,
         config.run.episodes,
         config.run.seed,
@@ -262,6 +277,10 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
             format!(", {} ms period", config.run.period_ms)
         } else {
             String::new()
+        },
+        match config.bridge.kind {
+            BridgeKind::Sim => String::new(),
+            BridgeKind::Hw => format!(", robot at {}", config.bridge.link),
         }
     );
     let (episodes, prefix) = (config.run.episodes, config.prefix());

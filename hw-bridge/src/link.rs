@@ -1,0 +1,221 @@
+//! The bridge's end of the robot link: one request, one reply, each with a timeout. A reply
+//! that does not come in time, or does not answer the request, ends the link: the bridge
+//! cannot tell a late answer from the next one, so it reconnects.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::{TcpStream, ToSocketAddrs};
+use std::time::{Duration, Instant};
+
+use ev3_agent::protocol::{ErrorKind, Reply, Request};
+
+/// How often a long wait for an answer asks whether to go on waiting.
+pub const POLL: Duration = Duration::from_millis(50);
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("cannot connect to the robot's ev3-agent at {address}: {reason}")]
+    Connect { address: String, reason: String },
+    #[error("robot link to {address} lost: {reason}")]
+    Lost { address: String, reason: String },
+    /// The bridge gave up waiting because it is being stopped.
+    #[error("gave up waiting for the robot at {address}: the bridge is stopping")]
+    Abandoned { address: String },
+    /// The agent answered with an error; it has stopped the motors.
+    #[error("the robot at {address} reports {}: {message} (motors stopped)", kind.as_str())]
+    Robot {
+        address: String,
+        kind: ErrorKind,
+        message: String,
+    },
+}
+
+/// A scan's readings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scan {
+    pub light: [f64; 3],
+    pub touch_front: bool,
+    pub touch_rear: bool,
+}
+
+#[derive(Debug)]
+pub struct RobotLink {
+    address: String,
+    reader: BufReader<TcpStream>,
+    writer: TcpStream,
+    line: String,
+    seq: u64,
+}
+
+impl RobotLink {
+    /// Connects to the agent at `address` (`host:port`), trying each address it resolves to.
+    pub fn connect(address: &str, timeout: Duration) -> Result<Self, LinkError> {
+        let fail = |reason: String| LinkError::Connect {
+            address: address.to_string(),
+            reason,
+        };
+        let candidates = address
+            .to_socket_addrs()
+            .map_err(|e| fail(format!("cannot resolve it: {e}")))?;
+        let mut last = "it resolves to no address".to_string();
+        for candidate in candidates {
+            match TcpStream::connect_timeout(&candidate, timeout) {
+                Ok(stream) => {
+                    let _ = stream.set_nodelay(true);
+                    let writer = stream.try_clone().map_err(|e| fail(e.to_string()))?;
+                    return Ok(Self {
+                        address: address.to_string(),
+                        reader: BufReader::new(stream),
+                        writer,
+                        line: String::new(),
+                        seq: 0,
+                    });
+                }
+                Err(e) => last = format!("{candidate}: {e}"),
+            }
+        }
+        Err(fail(last))
+    }
+
+    fn lost(&self, reason: impl Into<String>) -> LinkError {
+        LinkError::Lost {
+            address: self.address.clone(),
+            reason: reason.into(),
+        }
+    }
+
+    /// Sends `request` (its seq is set here) and waits up to `timeout` for its reply, asking
+    /// `keep_waiting` every [`POLL`] (a placement can take the operator minutes).
+    fn ask(
+        &mut self,
+        make: impl FnOnce(u64) -> Request,
+        timeout: Duration,
+        keep_waiting: &mut dyn FnMut() -> bool,
+    ) -> Result<Reply, LinkError> {
+        self.seq += 1;
+        let request = make(self.seq);
+        writeln!(self.writer, "{request}")
+            .and_then(|_| self.writer.flush())
+            .map_err(|e| self.lost(format!("cannot send {request}: {e}")))?;
+        self.reader
+            .get_ref()
+            .set_read_timeout(Some(POLL.min(timeout)))
+            .map_err(|e| self.lost(e.to_string()))?;
+        let deadline = Instant::now() + timeout;
+        // A read that times out keeps what it read of the line, so reading on completes it.
+        self.line.clear();
+        loop {
+            match self.reader.read_line(&mut self.line) {
+                Ok(0) => return Err(self.lost("the agent closed the link")),
+                Ok(_) => break,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    if Instant::now() >= deadline {
+                        return Err(self.lost(format!(
+                            "no answer to {request} within {} ms",
+                            timeout.as_millis()
+                        )));
+                    }
+                    if !keep_waiting() {
+                        // The answer may still come: this link cannot be trusted any more.
+                        return Err(LinkError::Abandoned {
+                            address: self.address.clone(),
+                        });
+                    }
+                }
+                Err(e) => return Err(self.lost(e.to_string())),
+            }
+        }
+        let reply = Reply::parse(&self.line)
+            .map_err(|e| self.lost(format!("unreadable answer to {request}: {e}")))?;
+        let seq = match &reply {
+            Reply::Frame { seq, .. } | Reply::Done { seq } | Reply::Pong { seq } => *seq,
+            Reply::Error { seq, kind, message } => {
+                // A protocol error may carry seq 0 (the agent could not read the request).
+                if *seq == request.seq() || *kind == ErrorKind::Protocol {
+                    return Err(LinkError::Robot {
+                        address: self.address.clone(),
+                        kind: *kind,
+                        message: message.clone(),
+                    });
+                }
+                *seq
+            }
+        };
+        if seq != request.seq() {
+            return Err(self.lost(format!(
+                "answer {:?} does not answer {request}",
+                self.line.trim_end()
+            )));
+        }
+        Ok(reply)
+    }
+
+    pub fn scan(
+        &mut self,
+        timeout: Duration,
+        keep_waiting: &mut dyn FnMut() -> bool,
+    ) -> Result<Scan, LinkError> {
+        match self.ask(|seq| Request::Scan { seq }, timeout, keep_waiting)? {
+            Reply::Frame {
+                light,
+                touch_front,
+                touch_rear,
+                ..
+            } => Ok(Scan {
+                light,
+                touch_front,
+                touch_rear,
+            }),
+            other => Err(self.lost(format!("a scan was answered with {other}"))),
+        }
+    }
+
+    pub fn drive(
+        &mut self,
+        wheel_speed: [f64; 2],
+        ms: u32,
+        timeout: Duration,
+        keep_waiting: &mut dyn FnMut() -> bool,
+    ) -> Result<(), LinkError> {
+        let request = |seq| Request::Drive {
+            seq,
+            left_cm_s: wheel_speed[0],
+            right_cm_s: wheel_speed[1],
+            ms,
+        };
+        self.expect_done(request, timeout, keep_waiting)
+    }
+
+    pub fn stop(
+        &mut self,
+        timeout: Duration,
+        keep_waiting: &mut dyn FnMut() -> bool,
+    ) -> Result<(), LinkError> {
+        self.expect_done(|seq| Request::Stop { seq }, timeout, keep_waiting)
+    }
+
+    /// The operator places the robot; this waits until they confirmed.
+    pub fn place(
+        &mut self,
+        timeout: Duration,
+        keep_waiting: &mut dyn FnMut() -> bool,
+    ) -> Result<(), LinkError> {
+        self.expect_done(|seq| Request::Place { seq }, timeout, keep_waiting)
+    }
+
+    fn expect_done(
+        &mut self,
+        make: impl FnOnce(u64) -> Request,
+        timeout: Duration,
+        keep_waiting: &mut dyn FnMut() -> bool,
+    ) -> Result<(), LinkError> {
+        match self.ask(make, timeout, keep_waiting)? {
+            Reply::Done { .. } => Ok(()),
+            other => Err(self.lost(format!("answered with {other}"))),
+        }
+    }
+}

@@ -1,0 +1,438 @@
+//! hw-bridge: a real robot as the bridge process, through its `ev3-agent` over the robot
+//! link. Publishes raw frames and carries out the set's answers under the same service
+//! names as `sim-bridge`, so the rest of the set does not know which one runs.
+//!
+//! Lockstep (robot-paced): frame n+1 is scanned once the set has answered frame n and the
+//! robot has carried the answer out: placed by the operator (the paper's manual reset), or
+//! driven for the command's duration. Real time: an answer is carried out when it is
+//! complete (a drive starts at once), and a frame is scanned and published every period.
+//! A command past its deadline, for another frame or under a safe stop is never driven; a
+//! safe stop stops the motors at once. Every drive and stop goes to the motor log.
+//!
+//! A lost link is logged as an error and recorded as a stop (the agent stops the motors when
+//! its link ends, and the kernel ends a timed drive by itself if the agent is gone); the
+//! bridge reconnects with backoff and goes on with the step it was carrying out, a cut drive
+//! making its frame idle. An error the agent reports (a device fault: the agent stopped the
+//! motors) is retried with the same backoff. A respawned bridge publishes again the last
+//! frame its predecessor published.
+
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use hw_bridge::link::{LinkError, RobotLink, Scan};
+use phototaxis_types::bridge::{log_step, BridgeInboxes, Held, Step};
+use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::config::{BridgeConfig, Clock};
+use phototaxis_types::measure::LoopTimer;
+use phototaxis_types::motor_log::{MotorEvent, MotorLog};
+use phototaxis_types::payloads::bridge_to_sensor::{
+    FRAME_IDLE, FRAME_PLACED, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,
+};
+use phototaxis_types::payloads::RawFrame;
+use phototaxis_types::process::{
+    exit_after, fail, requested_end, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
+};
+use phototaxis_types::{exit, Role};
+
+#[derive(Debug, Parser)]
+#[command(about = "phototaxis hw-bridge: a real robot through its ev3-agent")]
+struct Cli {
+    #[command(flatten)]
+    service: ServiceArgs,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    WaitingForStart,
+    Running,
+    /// Run complete or stopped by the launcher: motors stopped, no more frames.
+    Stopped,
+}
+
+/// What the frame after the current step says about it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FrameSpec {
+    flags: u32,
+    episode: u32,
+    run: u32,
+}
+
+/// The robot's part of one step: what is left to carry out, then the frame that follows.
+#[derive(Debug, Clone, Copy)]
+struct Work {
+    todo: Option<Step>,
+    frame: FrameSpec,
+    /// The frame is scanned from then on (the end of a drive, lockstep).
+    due_ns: u64,
+}
+
+/// The robot at the other end of the link, and the link's health.
+struct Robot<'a> {
+    config: &'a BridgeConfig,
+    /// Asked during long waits whether the bridge is being stopped.
+    inboxes: &'a BridgeInboxes,
+    /// A wait was given up because the bridge is being stopped: the loop ends.
+    abandoned: bool,
+    link: Option<RobotLink>,
+    retry_at: Instant,
+    backoff: Duration,
+    /// Set while the link or the robot is failing, so repeated failures are logged once.
+    failing: bool,
+    link_losses: u64,
+    robot_faults: u64,
+}
+
+const BACKOFF_INITIAL: Duration = Duration::from_millis(100);
+
+impl<'a> Robot<'a> {
+    fn new(config: &'a BridgeConfig, inboxes: &'a BridgeInboxes) -> Self {
+        Self {
+            config,
+            inboxes,
+            abandoned: false,
+            link: None,
+            retry_at: Instant::now(),
+            backoff: BACKOFF_INITIAL,
+            failing: false,
+            link_losses: 0,
+            robot_faults: 0,
+        }
+    }
+
+    fn reply_timeout(&self) -> Duration {
+        Duration::from_millis(self.config.reply_timeout_ms)
+    }
+
+    /// The link, connecting first when it is down and an attempt is due.
+    fn link(&mut self) -> Option<&mut RobotLink> {
+        let now = Instant::now();
+        if now < self.retry_at {
+            return None;
+        }
+        if self.link.is_none() {
+            let timeout = Duration::from_millis(self.config.connect_timeout_ms);
+            match RobotLink::connect(&self.config.link, timeout) {
+                Ok(link) => {
+                    tracing::info!(robot = %self.config.link, "robot link up");
+                    self.link = Some(link);
+                }
+                Err(e) => {
+                    self.back_off(&e);
+                    return None;
+                }
+            }
+        }
+        self.link.as_mut()
+    }
+
+    fn back_off(&mut self, e: &LinkError) {
+        if !self.failing {
+            tracing::error!("{e}; retrying");
+        } else {
+            tracing::debug!("{e}");
+        }
+        self.failing = true;
+        self.retry_at = Instant::now() + self.backoff;
+        self.backoff = (self.backoff * 2).min(Duration::from_millis(self.config.reconnect_max_ms));
+    }
+
+    /// A request failed: a lost link is dropped (reconnected later), a robot fault retried.
+    fn failed(&mut self, e: LinkError, log: &mut MotorLog, seq: u64) {
+        match e {
+            LinkError::Robot { .. } => self.robot_faults += 1,
+            LinkError::Abandoned { .. } => {
+                self.abandoned = true;
+                self.link = None;
+                return;
+            }
+            LinkError::Lost { .. } | LinkError::Connect { .. } => {
+                self.link_losses += 1;
+                self.link = None;
+            }
+        }
+        if !self.failing {
+            log.record(MotorEvent::Stop, monotonic_ns(), seq, None);
+        }
+        self.back_off(&e);
+    }
+
+    fn succeeded(&mut self) {
+        if self.failing {
+            tracing::info!(robot = %self.config.link, "robot answering again");
+        }
+        self.failing = false;
+        self.backoff = BACKOFF_INITIAL;
+    }
+
+    /// Runs `request` on the link, if it is up; `None` when it is not (or just failed).
+    fn ask<T>(
+        &mut self,
+        log: &mut MotorLog,
+        seq: u64,
+        request: impl FnOnce(&mut RobotLink, Duration, &mut dyn FnMut() -> bool) -> Result<T, LinkError>,
+    ) -> Option<T> {
+        let timeout = self.reply_timeout();
+        let inboxes = self.inboxes;
+        let mut keep_waiting = || !inboxes.stop_requested() && requested_end().is_none();
+        let result = request(self.link()?, timeout, &mut keep_waiting);
+        match result {
+            Ok(value) => {
+                self.succeeded();
+                Some(value)
+            }
+            Err(e) => {
+                self.failed(e, log, seq);
+                None
+            }
+        }
+    }
+
+    /// Carries out the robot's part of `step`; false when it must be tried again.
+    fn carry_out(&mut self, step: &Step, log: &mut MotorLog, seq: u64) -> bool {
+        let place = Duration::from_secs(self.config.place_timeout_s);
+        match step {
+            Step::NextRun(_) | Step::Place(_) => self
+                .ask(log, seq, |link, _, k| link.place(place, k))
+                .is_some(),
+            Step::Drive(_, m) => {
+                let (speed, ms) = (m.wheel_speed, m.duration_ms);
+                self.ask(log, seq, |link, t, k| link.drive(speed, ms, t, k))
+                    .is_some()
+            }
+            Step::Halt(..) | Step::Complete => {
+                self.ask(log, seq, |link, t, k| link.stop(t, k)).is_some()
+            }
+            Step::Idle(_) => true,
+        }
+    }
+}
+
+/// The frame that follows `step` from `current`, and when it may be scanned.
+fn work_for(step: Step, current: &RawFrame, now_ns: u64) -> Work {
+    let from = |v: &phototaxis_types::payloads::EpisodeEvent, flags| FrameSpec {
+        flags,
+        episode: v.next_episode,
+        run: v.run,
+    };
+    let (frame, due_ns) = match &step {
+        Step::NextRun(run) => (
+            FrameSpec {
+                flags: FRAME_PLACED,
+                episode: 1,
+                run: *run,
+            },
+            now_ns,
+        ),
+        Step::Place(v) => (from(v, FRAME_PLACED), now_ns),
+        Step::Drive(v, m) => (from(v, 0), now_ns + u64::from(m.duration_ms) * 1_000_000),
+        Step::Halt(v, _) | Step::Idle(Some(v)) => (from(v, FRAME_IDLE), now_ns),
+        Step::Idle(None) | Step::Complete => (
+            FrameSpec {
+                flags: FRAME_IDLE,
+                episode: current.episode,
+                run: current.run,
+            },
+            now_ns,
+        ),
+    };
+    Work {
+        todo: Some(step),
+        frame,
+        due_ns,
+    }
+}
+
+fn frame_from(scan: Scan, seq: u64, spec: FrameSpec, now_ns: u64) -> RawFrame {
+    let mut flags = spec.flags;
+    if scan.touch_front {
+        flags |= FRAME_TOUCH_FRONT;
+    }
+    if scan.touch_rear {
+        flags |= FRAME_TOUCH_REAR;
+    }
+    RawFrame {
+        seq,
+        stamp_ns: now_ns,
+        light: scan.light,
+        // A real robot does not know where it is.
+        pose: [f64::NAN; 3],
+        episode: spec.episode,
+        flags,
+        run: spec.run,
+        reserved: 0,
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let process = ServiceProcess::start(Role::Bridge, &cli.service);
+    let frames = process.ipc(process.ipc.outbox::<RawFrame>());
+    let inboxes = BridgeInboxes::open(&process);
+    let mut held = Held::default();
+    let config = &process.config;
+    let clock = config.run.clock;
+    let mut log = MotorLog::open(&cli.service.run_dir()).unwrap_or_else(|e| {
+        fail(
+            Role::Bridge,
+            exit::RUNTIME_FAILURE,
+            format!("cannot open the motor log: {e}"),
+        )
+    });
+    let mut robot = Robot::new(&config.bridge, &inboxes);
+    let mut phase = Phase::WaitingForStart;
+    let mut current: Option<RawFrame> = process.resume_state::<RawFrame>(&cli.service);
+    let mut work: Option<Work> = None;
+    let mut last_sent_ns = 0;
+    let mut resends: u64 = 0;
+    process.report_ready();
+    if let Some(last) = current.as_mut() {
+        phase = Phase::Running;
+        last.stamp_ns = monotonic_ns();
+        log.record(MotorEvent::Start, last.stamp_ns, last.seq, None);
+        tracing::warn!(seq = last.seq, episode = last.episode, "resumed");
+        process.ipc(frames.send(*last));
+        last_sent_ns = last.stamp_ns;
+    }
+
+    let (ticks, period_ns) = match clock {
+        Clock::Realtime => (
+            Ticks::OnTime(Duration::from_millis(config.run.period_ms)),
+            config.run.period_ms * 1_000_000,
+        ),
+        // Often enough to take the frame when a drive ends, and to reconnect.
+        Clock::Lockstep => (Ticks::Every(Duration::from_millis(2)), 0),
+    };
+    let resend_ns = config.run.lockstep_resend_ms * 1_000_000;
+    let mut timer = LoopTimer::default();
+    let wakeables = inboxes.wakeables();
+    let end = wait_loop(&wakeables, ticks, process.wait_settings(), |ticked| {
+        let wake = match inboxes.drain(&mut held, current.as_ref(), &mut timer) {
+            Ok(wake) => wake,
+            Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+        };
+        let seq = current.map_or(0, |f| f.seq);
+        if wake.safe_stop_began && phase == Phase::Running {
+            held.log_safe_stop(&mut log, seq);
+            robot.ask(&mut log, seq, |link, t, k| link.stop(t, k));
+            // A drive being carried out is cut: its frame follows no whole action.
+            if let Some(w) = work.as_mut().filter(|w| w.frame.flags & FRAME_PLACED == 0) {
+                w.frame.flags |= FRAME_IDLE;
+                w.due_ns = w.due_ns.min(monotonic_ns());
+                if matches!(w.todo, Some(Step::Drive(..))) {
+                    w.todo = None;
+                }
+            }
+        }
+        if wake.stop && phase != Phase::Stopped {
+            phase = Phase::Stopped;
+            tracing::info!(seq, "stop requested: motors stopped");
+            return Next::End(LoopEnd::Finished);
+        }
+        let now = monotonic_ns();
+        match phase {
+            Phase::WaitingForStart if wake.start => {
+                phase = Phase::Running;
+                log.record(MotorEvent::Start, now, 0, None);
+                // Frame 0 is scanned once the operator has placed the robot.
+                work = Some(Work {
+                    todo: Some(Step::NextRun(0)),
+                    frame: FrameSpec {
+                        flags: FRAME_PLACED,
+                        episode: 1,
+                        run: 0,
+                    },
+                    due_ns: now,
+                });
+            }
+            Phase::Running if work.is_none() => {
+                let Some(frame) = current else {
+                    return Next::Wait;
+                };
+                let ready = held.answered() || (clock == Clock::Realtime && ticked);
+                if ready {
+                    let step = held.next_step(now, config.run.runs);
+                    log_step(&mut log, &step, now, frame.seq);
+                    if step == Step::Complete {
+                        phase = Phase::Stopped;
+                        robot.ask(&mut log, frame.seq, |link, t, k| link.stop(t, k));
+                        tracing::info!(seq = frame.seq, "run complete: motors stopped");
+                        return Next::Wait;
+                    }
+                    work = Some(work_for(step, &frame, now));
+                } else if clock == Clock::Lockstep && (now - last_sent_ns > resend_ns || wake.start)
+                {
+                    // An unanswered frame goes out again (a sample lost while a process
+                    // was respawned).
+                    resends += 1;
+                    last_sent_ns = now;
+                    if let Err(e) = frames.send(RawFrame {
+                        stamp_ns: now,
+                        ..frame
+                    }) {
+                        return Next::End(LoopEnd::Failed(e.to_string()));
+                    }
+                }
+            }
+            _ => {}
+        }
+        let Some(w) = work.as_mut() else {
+            return Next::Wait;
+        };
+        if let Some(step) = w.todo {
+            if robot.carry_out(&step, &mut log, seq) {
+                w.todo = None;
+            } else if robot.abandoned {
+                return Next::End(LoopEnd::Finished);
+            } else if matches!(step, Step::Drive(..)) {
+                // A drive is not carried out late: the frame follows no action.
+                w.todo = None;
+                w.frame.flags |= FRAME_IDLE;
+                w.due_ns = now;
+            } else {
+                return Next::Wait;
+            }
+        }
+        let due = match clock {
+            Clock::Lockstep => monotonic_ns() >= w.due_ns,
+            Clock::Realtime => ticked,
+        };
+        if !due {
+            return Next::Wait;
+        }
+        let Some(scan) = robot.ask(&mut log, seq, |link, t, k| link.scan(t, k)) else {
+            return match robot.abandoned {
+                true => Next::End(LoopEnd::Finished),
+                false => Next::Wait,
+            };
+        };
+        let next_seq = current.map_or(0, |f| f.seq + 1);
+        let now = monotonic_ns();
+        let frame = frame_from(scan, next_seq, w.frame, now);
+        work = None;
+        current = Some(frame);
+        last_sent_ns = now;
+        timer.frame_published(now, period_ns);
+        if let Err(e) = frames.send(frame) {
+            return Next::End(LoopEnd::Failed(e.to_string()));
+        }
+        Next::Wait
+    });
+    // Whatever ended the loop, the motors are stopped before the process goes.
+    let seq = current.map_or(0, |f| f.seq);
+    if !robot.abandoned {
+        robot.ask(&mut log, seq, |link, t, k| link.stop(t, k));
+    }
+    log.record(MotorEvent::Stop, monotonic_ns(), seq, None);
+    if let Err(e) = timer.write(&cli.service.run_dir()) {
+        tracing::warn!("cannot write latency.csv: {e}");
+    }
+    tracing::info!(
+        seq,
+        resends,
+        link_losses = robot.link_losses,
+        robot_faults = robot.robot_faults,
+        "bridge ending: motors stopped"
+    );
+    process.report_stopping();
+    exit_after(Role::Bridge, end)
+}

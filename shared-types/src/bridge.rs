@@ -1,0 +1,200 @@
+//! What every bridge (the simulated robot and the real one) does the same way around its
+//! robot: take the set's answer to the current frame (the motor command and the watchdog's
+//! verdict), follow the watchdog's safe stop and the launcher's start and stop, decide what
+//! the next step is, and log every drive and stop to the motor log.
+//!
+//! Per step nothing is allocated.
+
+use crate::clock::monotonic_ns;
+use crate::ipc::{Inbox, IpcError, Wakeable};
+use crate::measure::LoopTimer;
+use crate::motor_log::{MotorEvent, MotorLog};
+use crate::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
+use crate::payloads::{
+    ControlCommand, ControlKind, EpisodeEvent, MotorCommand, RawFrame, SafetyReason, SafetyState,
+    Verdict,
+};
+use crate::process::ServiceProcess;
+
+/// What the launcher and the watchdog said since the last wake-up.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Wake {
+    /// The launcher's start (again, when a process was respawned).
+    pub start: bool,
+    /// The launcher's stop: the bridge ends.
+    pub stop: bool,
+    /// The watchdog's safe stop began with this wake-up: the motors must stop now.
+    pub safe_stop_began: bool,
+}
+
+/// What the set's answer to the current frame asks the robot to do next.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Step {
+    /// The run is complete and the set has another: its first frame, robot placed.
+    NextRun(u32),
+    /// The last run is complete: motors stopped, no more frames.
+    Complete,
+    /// The episode ended: place the robot at the start, then the frame of `next_episode`.
+    Place(EpisodeEvent),
+    /// Drive the command, then the next frame.
+    Drive(EpisodeEvent, MotorCommand),
+    /// The command says stop: motors stopped, the next frame follows no action.
+    Halt(EpisodeEvent, MotorCommand),
+    /// Nothing to drive (a stop, an expired command, a safe stop, no command, or in real
+    /// time no verdict in time): the next frame follows no action.
+    Idle(Option<EpisodeEvent>),
+}
+
+/// The bridge's inboxes.
+#[derive(Debug)]
+pub struct BridgeInboxes {
+    motors: Inbox<MotorCommand>,
+    verdicts: Inbox<EpisodeEvent>,
+    safety: Inbox<SafetyState>,
+    control: Inbox<ControlCommand>,
+}
+
+impl BridgeInboxes {
+    /// Opens them, or exits with the IPC failure status.
+    pub fn open(process: &ServiceProcess) -> Self {
+        Self {
+            motors: process.ipc(process.ipc.inbox()),
+            verdicts: process.ipc(process.ipc.inbox()),
+            safety: process.ipc(process.ipc.inbox()),
+            control: process.ipc(process.ipc.inbox()),
+        }
+    }
+
+    /// True when the launcher asked the bridge to stop (for a bridge busy with its robot;
+    /// other control commands are dropped, as a stopping bridge needs none).
+    pub fn stop_requested(&self) -> bool {
+        self.control.stop_requested().unwrap_or(true)
+    }
+
+    /// The inboxes to wait on.
+    pub fn wakeables(&self) -> [&dyn Wakeable; 4] {
+        [&self.motors, &self.verdicts, &self.safety, &self.control]
+    }
+
+    /// Takes everything that arrived into `held`, keeping the motor command and the verdict
+    /// only when they answer `current` (the frame last published), and times the command's
+    /// hops.
+    pub fn drain(
+        &self,
+        held: &mut Held,
+        current: Option<&RawFrame>,
+        timer: &mut LoopTimer,
+    ) -> Result<Wake, IpcError> {
+        let mut wake = Wake::default();
+        self.control
+            .drain(|c| match ControlKind::from_u32(c.kind) {
+                Some(ControlKind::Start) => wake.start = true,
+                Some(ControlKind::Stop) => wake.stop = true,
+                None => tracing::warn!(kind = c.kind, "unknown control command ignored"),
+            })?;
+        let was_safe_stop = held.safe_stop;
+        self.safety.drain(|s| {
+            held.safe_stop = s.stopped != 0;
+            held.stop_reason = SafetyReason::from_u32(s.reason);
+        })?;
+        wake.safe_stop_began = held.safe_stop && !was_safe_stop;
+        let current_seq = current.map(|f| f.seq);
+        let current_stamp = current.map_or(0, |f| f.stamp_ns);
+        self.motors.drain(|m| {
+            if Some(m.seq) == current_seq {
+                held.motor = Some(*m);
+                timer.command_taken(current_stamp, m, monotonic_ns());
+            }
+        })?;
+        self.verdicts.drain(|v| {
+            if Some(v.seq) == current_seq {
+                held.verdict = Some(*v);
+            }
+        })?;
+        Ok(wake)
+    }
+}
+
+/// What the bridge holds from its inboxes: the answer to the current frame and the safety
+/// state.
+#[derive(Debug, Clone, Copy)]
+pub struct Held {
+    motor: Option<MotorCommand>,
+    verdict: Option<EpisodeEvent>,
+    safe_stop: bool,
+    stop_reason: SafetyReason,
+}
+
+impl Default for Held {
+    fn default() -> Self {
+        Self {
+            motor: None,
+            verdict: None,
+            safe_stop: false,
+            stop_reason: SafetyReason::Clear,
+        }
+    }
+}
+
+impl Held {
+    pub fn safe_stop(&self) -> bool {
+        self.safe_stop
+    }
+
+    /// Both halves of the answer to the current frame are here (lockstep's condition).
+    pub fn answered(&self) -> bool {
+        self.motor.is_some() && self.verdict.is_some()
+    }
+
+    /// The command for the current frame, if it may be driven now: not past its deadline
+    /// and not under a safe stop (the bridge's dead-man).
+    pub fn drivable(&self, now_ns: u64) -> Option<MotorCommand> {
+        self.motor
+            .filter(|m| !self.safe_stop && now_ns <= m.deadline_ns)
+    }
+
+    /// What comes next for the answer held (call once it is complete, or on a real-time
+    /// tick), in a set of `runs` runs. The answer is used up.
+    pub fn next_step(&mut self, now_ns: u64, runs: u32) -> Step {
+        let drivable = self.drivable(now_ns);
+        let (verdict, _) = (self.verdict.take(), self.motor.take());
+        let Some(v) = verdict else {
+            return Step::Idle(None);
+        };
+        if v.flags & EPISODE_RUN_COMPLETE != 0 {
+            return if v.run + 1 < runs {
+                Step::NextRun(v.run + 1)
+            } else {
+                Step::Complete
+            };
+        }
+        if Verdict::from_u32(v.verdict).is_some_and(Verdict::places_robot) {
+            return Step::Place(v);
+        }
+        match drivable {
+            Some(m) if m.is_stop() => Step::Halt(v, m),
+            Some(m) => Step::Drive(v, m),
+            None => Step::Idle(Some(v)),
+        }
+    }
+
+    /// Logs the start of a safe stop (the motors stop now) and says why.
+    pub fn log_safe_stop(&self, log: &mut MotorLog, seq: u64) {
+        log.record(MotorEvent::Stop, monotonic_ns(), seq, self.motor.as_ref());
+        if self.stop_reason == SafetyReason::NotRunning {
+            tracing::info!(seq, "the watchdog ended: motors stopped");
+        } else {
+            tracing::warn!(seq, reason = ?self.stop_reason, "safe stop: motors stopped");
+        }
+    }
+}
+
+/// The motor log's record of a step the bridge carries out.
+pub fn log_step(log: &mut MotorLog, step: &Step, now_ns: u64, last_seq: u64) {
+    match step {
+        Step::Drive(_, m) => log.record(MotorEvent::Drive, now_ns, m.seq, Some(m)),
+        Step::Halt(_, m) => log.record(MotorEvent::Stop, now_ns, m.seq, Some(m)),
+        Step::Complete => log.record(MotorEvent::Stop, now_ns, last_seq, None),
+        Step::NextRun(_) | Step::Place(_) | Step::Idle(_) => {}
+    }
+}
