@@ -107,18 +107,16 @@ impl LauncherGuard {
 
     /// Starts a real-time set with a `period_ms` control period that runs until stopped.
     pub fn realtime(robot: &str, period_ms: u64) -> Self {
+        Self::realtime_with(robot, period_ms, &[])
+    }
+
+    /// [`LauncherGuard::realtime`] with more arguments (e.g. [`FakeRobot::run_args`]).
+    pub fn realtime_with(robot: &str, period_ms: u64, more: &[String]) -> Self {
         let period = period_ms.to_string();
-        Self::run(
-            robot,
-            &[
-                "--clock",
-                "realtime",
-                "--period-ms",
-                &period,
-                "--episodes",
-                "1000",
-            ],
-        )
+        let mut args = vec!["--clock", "realtime", "--period-ms", &period];
+        args.extend(["--episodes", "1000"]);
+        args.extend(more.iter().map(String::as_str));
+        Self::run(robot, &args)
     }
 
     /// Waits until the six processes of the set are alive over iceoryx2 (so an observer
@@ -378,5 +376,121 @@ impl<T: phototaxis_types::payloads::Message + Send> Drop for StreamRecorder<T> {
 impl<T: phototaxis_types::payloads::Message + Send> std::fmt::Debug for StreamRecorder<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str("StreamRecorder")
+    }
+}
+
+/// Which bridge a system test drives its set with: the same test code runs against both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Bridge {
+    Sim,
+    /// `hw-bridge` and a real `ev3-agent` process on a [`FakeRobot`].
+    Hw,
+}
+
+/// A fake EV3 brick, its kernel and operator in this process (so they outlive the agent),
+/// and a real `ev3-agent` process serving it on a loopback port; dropping it kills the
+/// agent. The brick has three light sensors, so a scan is a read, not a manoeuvre.
+pub struct FakeRobot {
+    pub brick: ev3_agent::fake::FakeEv3,
+    /// The agent's `host:port`.
+    pub address: String,
+    agent: Option<Child>,
+    config_file: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl FakeRobot {
+    /// Drives of 20 ms, so an episode takes about a second.
+    pub fn start() -> Self {
+        Self::with_action_ms(20)
+    }
+
+    /// Each action a drive of `action_ms` (5 cm forward at most).
+    pub fn with_action_ms(action_ms: u64) -> Self {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let root = dir.path().join("sys-class");
+        let brick = ev3_agent::fake::FakeBrick {
+            three_lights: true,
+            operator_seed: Some(1),
+            ..ev3_agent::fake::FakeBrick::new("lego-ev3-color")
+        };
+        let brick = ev3_agent::fake::FakeEv3::with(&root, &brick).expect("fake brick");
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port();
+        let address = format!("127.0.0.1:{port}");
+        // Short drives and fast wheels, so an episode takes seconds on the fake brick.
+        let config_file = dir.path().join("hw.toml");
+        std::fs::write(
+            &config_file,
+            format!(
+                "[run]\nmax_steps_per_episode = 300\n\
+                 [bridge]\nkind = \"hw\"\nlink = \"{address}\"\nreply_timeout_ms = 3000\n\
+                 [actuator]\naction_ms = {action_ms}\nmax_wheel_speed_cm_s = 400.0\n"
+            ),
+        )
+        .expect("write the hw config");
+        let mut robot = Self {
+            brick,
+            address,
+            agent: None,
+            config_file,
+            _dir: dir,
+        };
+        robot.start_agent();
+        robot
+    }
+
+    /// The `phototaxis run` arguments that drive this robot.
+    pub fn run_args(&self) -> Vec<String> {
+        vec!["--config".into(), self.config_file.display().to_string()]
+    }
+
+    /// Starts the agent (again); it serves at [`FakeRobot::address`].
+    pub fn start_agent(&mut self) {
+        let root = self.brick.root.display().to_string();
+        let counts = ev3_agent::fake::COUNTS_PER_CM.to_string();
+        let child = Command::new(bin("ev3-agent"))
+            .args(["--listen", &self.address, "--root", &root])
+            .args(["--light", "in1,in2,in3", "--touch-front", "in4"])
+            .args(["--touch-rear", "none", "--counts-per-cm", &counts])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start ev3-agent");
+        self.agent = Some(child);
+        let address = self.address.clone();
+        assert!(
+            wait_until(Duration::from_secs(20), || {
+                std::net::TcpStream::connect(&address).is_ok()
+            }),
+            "ev3-agent did not listen on {address}"
+        );
+    }
+
+    /// SIGKILLs the agent; returns its pid.
+    pub fn kill_agent(&mut self) -> u32 {
+        let mut child = self.agent.take().expect("the agent runs");
+        let pid = child.id();
+        let _ = child.kill();
+        let _ = child.wait();
+        pid
+    }
+}
+
+impl Drop for FakeRobot {
+    fn drop(&mut self) {
+        if self.agent.is_some() {
+            self.kill_agent();
+        }
+    }
+}
+
+impl std::fmt::Debug for FakeRobot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FakeRobot")
+            .field("address", &self.address)
+            .finish()
     }
 }

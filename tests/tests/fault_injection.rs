@@ -1,6 +1,7 @@
 //! Fault injection with real processes: kill each process of a running set (and the
 //! launcher) with SIGKILL and check that the robot stops, the process comes back, samples
-//! flow again and learning goes on where it was.
+//! flow again and learning goes on where it was. The per-process kills run against both
+//! bridges: the simulated robot and `hw-bridge` with an `ev3-agent` on a fake brick.
 
 use std::time::Duration;
 
@@ -38,10 +39,12 @@ fn kill_via_cli(robot: &str, role: Role) -> u32 {
     pid
 }
 
-/// Kills `role` of a running real-time set and checks what must follow.
-fn kill_and_recover(role: Role) {
+/// Kills `role` of a running real-time set driven by `bridge` and checks what must follow.
+fn kill_and_recover(role: Role, bridge: Bridge) {
     let robot = unique_robot(&format!("kill-{}", role.as_str()));
-    let set = LauncherGuard::realtime(&robot, PERIOD_MS);
+    let fake_robot = (bridge == Bridge::Hw).then(FakeRobot::start);
+    let more = fake_robot.as_ref().map_or(Vec::new(), FakeRobot::run_args);
+    let set = LauncherGuard::realtime_with(&robot, PERIOD_MS, &more);
     set.wait_up(BOUND);
     let mut obs = Observer::new(&robot);
     let learning = obs.wait_for(BOUND, |o| {
@@ -154,9 +157,14 @@ fn kill_and_recover(role: Role) {
             .find(|f| f.stamp_ns < kill_ns)
             .copied()
             .unwrap_or(frame_before);
+        // (Bits: a real robot's pose is unknown, NaN.)
         assert_eq!(
-            (first_new.seq, first_new.pose, first_new.episode),
-            (resume.seq, resume.pose, resume.episode)
+            (
+                first_new.seq,
+                first_new.pose.map(f64::to_bits),
+                first_new.episode
+            ),
+            (resume.seq, resume.pose.map(f64::to_bits), resume.episode)
         );
         assert!(
             resume.seq == last_old.seq || resume.seq == last_old.seq + 1,
@@ -168,7 +176,7 @@ fn kill_and_recover(role: Role) {
             + (resume.pose[1] - last_old.pose[1]).powi(2))
         .sqrt();
         assert!(
-            moved < 8.0 || resume.flags & FRAME_PLACED != 0,
+            moved.is_nan() || moved < 8.0 || resume.flags & FRAME_PLACED != 0,
             "the robot jumped {moved:.1} cm across the respawn"
         );
     }
@@ -221,27 +229,52 @@ fn kill_and_recover(role: Role) {
 
 #[test]
 fn killing_the_sensor_stops_the_robot_and_it_recovers() {
-    kill_and_recover(Role::Sensor);
+    kill_and_recover(Role::Sensor, Bridge::Sim);
+}
+
+#[test]
+fn killing_the_sensor_stops_the_robot_and_it_recovers_on_the_hw_bridge() {
+    kill_and_recover(Role::Sensor, Bridge::Hw);
 }
 
 #[test]
 fn killing_the_actuator_stops_the_robot_and_it_recovers() {
-    kill_and_recover(Role::Actuator);
+    kill_and_recover(Role::Actuator, Bridge::Sim);
+}
+
+#[test]
+fn killing_the_actuator_stops_the_robot_and_it_recovers_on_the_hw_bridge() {
+    kill_and_recover(Role::Actuator, Bridge::Hw);
 }
 
 #[test]
 fn killing_the_learner_keeps_its_weights() {
-    kill_and_recover(Role::Learner);
+    kill_and_recover(Role::Learner, Bridge::Sim);
+}
+
+#[test]
+fn killing_the_learner_keeps_its_weights_on_the_hw_bridge() {
+    kill_and_recover(Role::Learner, Bridge::Hw);
 }
 
 #[test]
 fn killing_the_watchdog_keeps_the_episode_counts() {
-    kill_and_recover(Role::Watchdog);
+    kill_and_recover(Role::Watchdog, Bridge::Sim);
+}
+
+#[test]
+fn killing_the_watchdog_keeps_the_episode_counts_on_the_hw_bridge() {
+    kill_and_recover(Role::Watchdog, Bridge::Hw);
 }
 
 #[test]
 fn killing_the_bridge_resumes_the_robot_where_it_was() {
-    kill_and_recover(Role::Bridge);
+    kill_and_recover(Role::Bridge, Bridge::Sim);
+}
+
+#[test]
+fn killing_the_bridge_resumes_the_robot_where_it_was_on_the_hw_bridge() {
+    kill_and_recover(Role::Bridge, Bridge::Hw);
 }
 
 #[test]

@@ -14,11 +14,13 @@ use std::time::{Duration, Instant};
 
 /// Counts of a tacho motor per cm of wheel travel in the fake world.
 pub const COUNTS_PER_CM: f64 = 20.0;
-/// Distance between the wheels (cm).
-const AXLE_CM: f64 = 12.0;
-/// The arena: the lamp stands in front of the back wall, the robot starts 120 cm from it.
-const LAMP: (f64, f64) = (120.0, 0.0);
-const WALLS_X: (f64, f64) = (-50.0, 135.0);
+/// Distance between the wheels (cm), as in the reference world.
+const AXLE_CM: f64 = 15.28;
+const SENSOR_AHEAD_CM: f64 = 8.0;
+/// The arena: the lamp stands against the back wall (no room to pass behind it), the robot
+/// starts 121 cm from it.
+const LAMP: (f64, f64) = (121.0, 0.0);
+const WALLS_X: (f64, f64) = (-50.0, 128.0);
 const WALLS_Y: (f64, f64) = (-40.0, 80.0);
 /// From the axle to the bumpers, front and rear.
 const BODY_CM: f64 = 8.0;
@@ -98,6 +100,8 @@ struct KernelState {
     commands: Vec<String>,
     operator: Option<(Operator, u64)>,
     placements: u32,
+    /// The light sensors' noise (a real sensor never repeats itself for long).
+    noise: u64,
 }
 
 /// The fake tree and its kernel thread; dropping it stops the thread.
@@ -187,6 +191,7 @@ impl FakeEv3 {
             commands: Vec::new(),
             operator: brick.operator_seed.map(|seed| (Operator::Idle, seed | 1)),
             placements: 0,
+            noise: brick.operator_seed.unwrap_or(0).rotate_left(32) | 1,
         }));
         // The readings are there before anyone can look.
         step(&state, root, 0.0);
@@ -323,19 +328,26 @@ impl Drop for FakeEv3 {
     }
 }
 
-/// What a light sensor looking `off_deg` left of the heading sees from `pose`: brighter
-/// near the lamp and facing it (a cone of about 30 degrees).
+/// The mean light a sensor looking `off_deg` left of the heading sees from `pose`: the
+/// reference model's lamp (`paper/REFERENCE-MODEL.md`: ambient 25, gain 4.5, intensity 5370,
+/// a 20 degree cone, the sensor 8 cm ahead of the axle), so what the learner learns on the
+/// simulated world carries over to the fake brick.
 fn light_at(pose: (f64, f64, f64), off_deg: f64) -> f64 {
-    let (dx, dy) = (LAMP.0 - pose.0, LAMP.1 - pose.1);
-    let distance = (dx * dx + dy * dy).sqrt();
-    let mut phi = (dy.atan2(dx) - pose.2 - off_deg.to_radians()).to_degrees() % 360.0;
+    let direction = pose.2 + off_deg.to_radians();
+    let (sx, sy) = (
+        pose.0 + SENSOR_AHEAD_CM * direction.cos(),
+        pose.1 + SENSOR_AHEAD_CM * direction.sin(),
+    );
+    let (dx, dy) = (LAMP.0 - sx, LAMP.1 - sy);
+    let distance = ((dx * dx + dy * dy).sqrt() - 3.0).max(0.0);
+    let mut phi = (dy.atan2(dx) - direction).to_degrees() % 360.0;
     if phi > 180.0 {
         phi -= 360.0;
     } else if phi < -180.0 {
         phi += 360.0;
     }
-    let cone = (-(phi * phi) / (2.0 * 30.0 * 30.0)).exp();
-    (100.0 * 60.0 / (60.0 + distance) * (0.25 + 0.75 * cone)).clamp(0.0, 100.0)
+    let cone = (-(phi * phi) / (2.0 * 20.0 * 20.0)).exp();
+    25.0 + 4.5 * (1.0 + cone * 5370f64.powi(2) / (distance * distance + 4.0)).ln()
 }
 
 /// Whether the front and the rear bumper touch a wall (the lamp's post counts as a wall).
@@ -345,7 +357,7 @@ fn bumpers(pose: (f64, f64, f64)) -> (bool, bool) {
             pose.0 + sign * BODY_CM * pose.2.cos(),
             pose.1 + sign * BODY_CM * pose.2.sin(),
         );
-        let lamp = ((LAMP.0 - x).powi(2) + (LAMP.1 - y).powi(2)).sqrt() < 2.0;
+        let lamp = ((LAMP.0 - x).powi(2) + (LAMP.1 - y).powi(2)).sqrt() < 3.0;
         lamp || x <= WALLS_X.0 || x >= WALLS_X.1 || y <= WALLS_Y.0 || y >= WALLS_Y.1
     };
     (outside(1.0), outside(-1.0))
@@ -467,13 +479,14 @@ fn step(state: &Mutex<KernelState>, root: &Path, dt: f64) {
             .iter()
             .filter(|d| d.class == "lego-sensor" && d.dir.exists())
         {
+            // About the reference model's noise (sd 2), from three uniforms.
+            let noise = 2.0 * (0..3).map(|_| uniform(&mut s.noise)).sum::<f64>();
+            let light = |off| (light_at(s.pose, off) + noise).clamp(0.0, 100.0);
             let value = match (device.part, device.driver.as_str()) {
                 (Part::Light(off), "lego-nxt-light") => {
-                    format!("{}", (light_at(s.pose, off) * 10.0).round() as i64)
+                    format!("{}", (light(off) * 10.0).round() as i64)
                 }
-                (Part::Light(off), "lego-ev3-color") => {
-                    format!("{}", light_at(s.pose, off).round() as i64)
-                }
+                (Part::Light(off), "lego-ev3-color") => format!("{}", light(off).round() as i64),
                 (Part::TouchFront, _) => format!("{}", u8::from(front || pressing)),
                 (Part::TouchRear, _) => format!("{}", u8::from(rear)),
                 _ => "0".to_string(),

@@ -324,7 +324,7 @@ fn three_light_sensors_read_left_forward_right_without_turning_and_a_wall_presse
         ..RobotConfig::default()
     });
     // Turned 40 degrees to the right of the lamp: the left sensor sees more than the right.
-    let spin_ms = (40f64.to_radians() * 12.0 / 2.0 / 10.0 * 1000.0) as u32;
+    let spin_ms = (40f64.to_radians() * 15.28 / 2.0 / 10.0 * 1000.0) as u32;
     robot.handle(&Request::Drive {
         seq: 1,
         left_cm_s: 10.0,
