@@ -69,7 +69,7 @@ fn spawn(
     resume_file: Option<&Path>,
     extra: &[String],
 ) -> Result<Child> {
-    let mut command = Command::new(&exe);
+    let mut command = Command::new(exe);
     command
         .arg("--config")
         .arg(config_file)
