@@ -389,11 +389,13 @@ pub enum Bridge {
 
 /// A fake EV3 brick, its kernel and operator in this process (so they outlive the agent),
 /// and a real `ev3-agent` process serving it on a loopback port; dropping it kills the
-/// agent. The brick has three light sensors, so a scan is a read, not a manoeuvre.
+/// agent. By default the brick has three light sensors, so a scan is a read, not a
+/// manoeuvre.
 pub struct FakeRobot {
     pub brick: ev3_agent::fake::FakeEv3,
     /// The agent's `host:port`.
     pub address: String,
+    three_lights: bool,
     agent: Option<Child>,
     config_file: PathBuf,
     _dir: tempfile::TempDir,
@@ -407,10 +409,15 @@ impl FakeRobot {
 
     /// Each action a drive of `action_ms` (5 cm forward at most).
     pub fn with_action_ms(action_ms: u64) -> Self {
+        Self::with(action_ms, true)
+    }
+
+    /// With one light sensor (a scan is the paper's manoeuvre) or three.
+    pub fn with(action_ms: u64, three_lights: bool) -> Self {
         let dir = tempfile::tempdir().expect("temp dir");
         let root = dir.path().join("sys-class");
         let brick = ev3_agent::fake::FakeBrick {
-            three_lights: true,
+            three_lights,
             operator_seed: Some(1),
             ..ev3_agent::fake::FakeBrick::new("lego-ev3-color")
         };
@@ -434,6 +441,7 @@ impl FakeRobot {
         let mut robot = Self {
             brick,
             address,
+            three_lights,
             agent: None,
             config_file,
             _dir: dir,
@@ -451,10 +459,22 @@ impl FakeRobot {
     pub fn start_agent(&mut self) {
         let root = self.brick.root.display().to_string();
         let counts = ev3_agent::fake::COUNTS_PER_CM.to_string();
+        let ports: &[&str] = if self.three_lights {
+            &[
+                "--light",
+                "in1,in2,in3",
+                "--touch-front",
+                "in4",
+                "--touch-rear",
+                "none",
+            ]
+        } else {
+            &["--scan-turn-ms", "20"]
+        };
         let child = Command::new(bin("ev3-agent"))
             .args(["--listen", &self.address, "--root", &root])
-            .args(["--light", "in1,in2,in3", "--touch-front", "in4"])
-            .args(["--touch-rear", "none", "--counts-per-cm", &counts])
+            .args(ports)
+            .args(["--counts-per-cm", &counts])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()

@@ -224,3 +224,80 @@ fn a_cut_link_and_a_killed_agent_stop_the_motors_are_reported_and_the_set_goes_o
         "a command was driven past its deadline"
     );
 }
+
+#[test]
+fn one_light_sensor_scans_by_the_papers_manoeuvre_through_the_set() {
+    let robot = FakeRobot::with(20, false);
+    let name = unique_robot("hwscan");
+    let mut args = robot.run_args();
+    args.extend(["--episodes", "2"].map(String::from));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut set = LauncherGuard::run(&name, &args);
+    let (status, stdout, stderr) = set.wait(Duration::from_secs(240));
+    assert!(status.success(), "{stdout}\n{stderr}");
+    let episodes = read_episodes(&set.episodes_csv());
+    assert_eq!(episodes.len(), 2, "{episodes:?}");
+    let steps: u32 = episodes.iter().map(|e| e.steps).sum();
+    // Every frame came from a scan: three turns on each motor, besides the drives.
+    let commands = robot.brick.commands();
+    let timed = commands.iter().filter(|c| c.ends_with("run-timed")).count();
+    assert!(
+        timed >= 2 * 3 * steps as usize,
+        "{timed} timed runs for {steps} steps: {:?}",
+        &commands[..commands.len().min(20)]
+    );
+}
+
+#[test]
+fn an_unplugged_sensor_is_reported_by_the_bridge_and_the_set_goes_on_when_it_is_back() {
+    let robot = FakeRobot::start();
+    let name = unique_robot("hwunplug");
+    let mut args = robot.run_args();
+    args.extend(["--episodes", "1000"].map(String::from));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut set = LauncherGuard::run(&name, &args);
+    set.wait_up(BOUND);
+    let mut obs = Observer::new(&name);
+    assert!(obs.wait_for(BOUND, |o| o.frame_log.len() >= 5), "no frames");
+    robot.brick.unplug("in2");
+    let unplugged_ns = monotonic_ns();
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        !robot.brick.any_motor_running(),
+        "motors run without a sensor"
+    );
+    obs.poll();
+    let last_seq = obs.frame_log.last().map(|f| f.seq);
+    std::thread::sleep(Duration::from_millis(500));
+    obs.poll();
+    assert_eq!(
+        obs.frame_log.last().map(|f| f.seq),
+        last_seq,
+        "frames went on without the forward light sensor"
+    );
+    robot.brick.replug("in2");
+    let replugged_ns = monotonic_ns();
+    assert!(
+        obs.wait_for(BOUND, |o| o
+            .frame_log
+            .iter()
+            .filter(|f| f.stamp_ns > replugged_ns)
+            .count()
+            >= 5),
+        "no frames after the sensor was replugged"
+    );
+    drop(obs);
+    set.signal(Signal::SIGINT);
+    let (status, stdout, stderr) = set.wait(BOUND);
+    assert_eq!(status.code(), Some(130), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("reports unplugged") && stderr.contains("in2"),
+        "the bridge did not report the unplugged sensor:\n{stderr}"
+    );
+    let log = motor_log::read(set.out.path()).expect("motor log");
+    assert!(
+        log.iter()
+            .any(|e| e.event == MotorEvent::Stop && e.time_ns > unplugged_ns),
+        "no stop in the motor log after the unplug"
+    );
+}
