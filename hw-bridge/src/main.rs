@@ -351,8 +351,8 @@ fn main() {
                 let ready = held.answered() || (clock == Clock::Realtime && ticked);
                 if ready {
                     let step = held.next_step(now, config.run.runs);
-                    log_step(&mut log, &step, now, frame.seq);
                     if step == Step::Complete {
+                        log_step(&mut log, &step, now, frame.seq);
                         phase = Phase::Stopped;
                         robot.ask(&mut log, frame.seq, |link, t, k| link.stop(t, k));
                         tracing::info!(seq = frame.seq, "run complete: motors stopped");
@@ -380,6 +380,9 @@ fn main() {
         };
         if let Some(step) = w.todo {
             if robot.carry_out(&step, &mut log, seq) {
+                // Logged once done (a drive the link lost is not logged as driven), at the
+                // time it was checked against its deadline.
+                log_step(&mut log, &step, now, seq);
                 w.todo = None;
             } else if robot.abandoned {
                 return Next::End(LoopEnd::Finished);

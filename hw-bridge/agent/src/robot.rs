@@ -5,6 +5,7 @@
 //! [`REFIND_EVERY`]), so a replugged sensor is picked up under its new number.
 
 use std::io::{BufRead, BufReader, Write};
+use std::net::TcpStream;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -93,6 +94,9 @@ pub struct Robot {
     config: RobotConfig,
     devices: Result<Devices, DeviceError>,
     last_find: Instant,
+    /// The link being served, looked at during a placement: a bridge that went away no
+    /// longer waits for the operator, and the next one should not wait for it either.
+    link: Option<TcpStream>,
 }
 
 impl Robot {
@@ -104,6 +108,7 @@ impl Robot {
             config,
             devices,
             last_find: Instant::now(),
+            link: None,
         }
     }
 
@@ -249,6 +254,12 @@ impl Robot {
         let deadline = Instant::now() + self.config.place_timeout;
         let wait_for = |pressed: bool| -> Result<(), DeviceError> {
             while (confirm.read()? != 0.0) != pressed {
+                if self.link_ended() {
+                    return Err(DeviceError {
+                        kind: ErrorKind::Io,
+                        message: "the link ended during the placement".into(),
+                    });
+                }
                 if Instant::now() > deadline {
                     return Err(DeviceError {
                         kind: ErrorKind::Timeout,
@@ -268,6 +279,19 @@ impl Robot {
             .and_then(|_| wait_for(false));
         d.leds.set_amber(false);
         confirmed
+    }
+
+    /// True when the bridge closed the link being served (a look that takes nothing from it).
+    fn link_ended(&self) -> bool {
+        let Some(link) = &self.link else {
+            return false;
+        };
+        if link.set_nonblocking(true).is_err() {
+            return false;
+        }
+        let ended = matches!(link.peek(&mut [0u8; 1]), Ok(0));
+        let _ = link.set_nonblocking(false);
+        ended
     }
 
     /// Light readings (left, forward, right) and touch state.
@@ -298,7 +322,8 @@ impl Robot {
 }
 
 /// Serves one link until it ends; the motors are stopped whatever ended it.
-pub fn serve(robot: &mut Robot, link: impl std::io::Read + Write) -> std::io::Result<()> {
+pub fn serve(robot: &mut Robot, link: TcpStream) -> std::io::Result<()> {
+    robot.link = link.try_clone().ok();
     let mut reader = BufReader::new(link);
     let mut line = String::new();
     let result = loop {
@@ -325,5 +350,6 @@ pub fn serve(robot: &mut Robot, link: impl std::io::Read + Write) -> std::io::Re
         }
     };
     robot.stop();
+    robot.link = None;
     result
 }

@@ -364,3 +364,19 @@ fn three_light_sensors_read_left_forward_right_without_turning_and_a_wall_presse
     };
     assert!(touch_front, "pose {:?}", fake.pose());
 }
+
+#[test]
+fn a_bridge_that_leaves_during_a_placement_is_not_waited_for() {
+    // Nobody confirms, and the placement may wait 600 s: only the bridge's leaving ends it.
+    let (_dir, _fake, mut link, agent) = start("lego-ev3-color");
+    writeln!(link.writer, "{}", Request::Place { seq: 1 }).unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    drop(link);
+    let left = Instant::now();
+    agent.join().unwrap();
+    assert!(
+        left.elapsed() < Duration::from_secs(5),
+        "the agent waited {:?} for an operator after the bridge left",
+        left.elapsed()
+    );
+}
