@@ -20,7 +20,9 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use hw_bridge::link::{LinkError, RobotLink, Scan};
-use phototaxis_types::bridge::{log_step, BridgeInboxes, Held, Step};
+use phototaxis_types::bridge::{
+    log_step, wind_up, BridgeInboxes, BridgeProcess, Held, Phase, Step,
+};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{BridgeConfig, Clock};
 use phototaxis_types::measure::LoopTimer;
@@ -29,24 +31,13 @@ use phototaxis_types::payloads::bridge_to_sensor::{
     FRAME_IDLE, FRAME_PLACED, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,
 };
 use phototaxis_types::payloads::RawFrame;
-use phototaxis_types::process::{
-    exit_after, fail, requested_end, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
-};
-use phototaxis_types::{exit, Role};
+use phototaxis_types::process::{requested_end, wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 
 #[derive(Debug, Parser)]
 #[command(about = "phototaxis hw-bridge: a real robot through its ev3-agent")]
 struct Cli {
     #[command(flatten)]
     service: ServiceArgs,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Phase {
-    WaitingForStart,
-    Running,
-    /// Run complete or stopped by the launcher: motors stopped, no more frames.
-    Stopped,
 }
 
 /// What the frame after the current step says about it.
@@ -265,19 +256,15 @@ fn frame_from(scan: Scan, seq: u64, spec: FrameSpec, now_ns: u64) -> RawFrame {
 
 fn main() {
     let cli = Cli::parse();
-    let process = ServiceProcess::start(Role::Bridge, &cli.service);
-    let frames = process.ipc(process.ipc.outbox::<RawFrame>());
-    let inboxes = BridgeInboxes::open(&process);
+    let BridgeProcess {
+        process,
+        frames,
+        inboxes,
+        mut log,
+    } = BridgeProcess::start(&cli.service);
     let mut held = Held::default();
     let config = &process.config;
     let clock = config.run.clock;
-    let mut log = MotorLog::open(&cli.service.run_dir()).unwrap_or_else(|e| {
-        fail(
-            Role::Bridge,
-            exit::RUNTIME_FAILURE,
-            format!("cannot open the motor log: {e}"),
-        )
-    });
     let mut robot = Robot::new(&config.bridge, &inboxes);
     let mut phase = Phase::WaitingForStart;
     let mut current: Option<RawFrame> = process.resume_state::<RawFrame>(&cli.service);
@@ -425,10 +412,6 @@ fn main() {
     if !robot.abandoned {
         robot.ask(&mut log, seq, |link, t, k| link.stop(t, k));
     }
-    log.record(MotorEvent::Stop, monotonic_ns(), seq, None);
-    if let Err(e) = timer.write(&cli.service.run_dir()) {
-        tracing::warn!("cannot write latency.csv: {e}");
-    }
     tracing::info!(
         seq,
         resends,
@@ -436,6 +419,5 @@ fn main() {
         robot_faults = robot.robot_faults,
         "bridge ending: motors stopped"
     );
-    process.report_stopping();
-    exit_after(Role::Bridge, end)
+    wind_up(&process, &mut log, &timer, &cli.service, seq, end)
 }

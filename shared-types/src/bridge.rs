@@ -6,15 +6,77 @@
 //! Per step nothing is allocated.
 
 use crate::clock::monotonic_ns;
+use crate::ipc::Outbox;
 use crate::ipc::{Inbox, IpcError, Wakeable};
 use crate::measure::LoopTimer;
 use crate::motor_log::{MotorEvent, MotorLog};
+use crate::names::Role;
 use crate::payloads::watchdog_to_all::EPISODE_RUN_COMPLETE;
 use crate::payloads::{
     ControlCommand, ControlKind, EpisodeEvent, MotorCommand, RawFrame, SafetyReason, SafetyState,
     Verdict,
 };
-use crate::process::ServiceProcess;
+use crate::process::{exit_after, fail, LoopEnd, ServiceArgs, ServiceProcess};
+
+/// A started bridge process: its ports and its motor log.
+#[derive(Debug)]
+pub struct BridgeProcess {
+    pub process: ServiceProcess,
+    pub frames: Outbox<RawFrame>,
+    pub inboxes: BridgeInboxes,
+    pub log: MotorLog,
+}
+
+impl BridgeProcess {
+    /// Starts the process as the robot's bridge; exits with the matching status when its
+    /// config, ports or motor log cannot be had.
+    pub fn start(args: &ServiceArgs) -> Self {
+        let process = ServiceProcess::start(Role::Bridge, args);
+        let frames = process.ipc(process.ipc.outbox::<RawFrame>());
+        let inboxes = BridgeInboxes::open(&process);
+        let log = MotorLog::open(&args.run_dir()).unwrap_or_else(|e| {
+            fail(
+                Role::Bridge,
+                crate::exit::RUNTIME_FAILURE,
+                format!("cannot open the motor log: {e}"),
+            )
+        });
+        Self {
+            process,
+            frames,
+            inboxes,
+            log,
+        }
+    }
+}
+
+/// Whatever ended the bridge's loop: the motors are recorded stopped, the loop's timings
+/// written, the launcher told, and the process exits as `end` says.
+pub fn wind_up(
+    process: &ServiceProcess,
+    log: &mut MotorLog,
+    timer: &LoopTimer,
+    args: &ServiceArgs,
+    seq: u64,
+    end: LoopEnd,
+) -> ! {
+    log.record(MotorEvent::Stop, monotonic_ns(), seq, None);
+    if let Err(e) = timer.write(&args.run_dir()) {
+        tracing::warn!("cannot write latency.csv: {e}");
+    }
+    process.report_stopping();
+    exit_after(Role::Bridge, end)
+}
+
+/// Where a bridge is in its set's life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// Ports open, waiting for the launcher's start.
+    WaitingForStart,
+    Running,
+    /// Run complete or stopped by the launcher: motors stopped, no more frames.
+    Stopped,
+}
 
 /// What the launcher and the watchdog said since the last wake-up.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

@@ -14,16 +14,13 @@
 use std::time::Duration;
 
 use clap::Parser;
-use phototaxis_types::bridge::{log_step, BridgeInboxes, Held, Step};
+use phototaxis_types::bridge::{log_step, wind_up, BridgeProcess, Held, Phase, Step};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{Clock, SeedStream};
 use phototaxis_types::measure::LoopTimer;
-use phototaxis_types::motor_log::{MotorEvent, MotorLog};
+use phototaxis_types::motor_log::MotorEvent;
 use phototaxis_types::payloads::RawFrame;
-use phototaxis_types::process::{
-    exit_after, fail, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
-};
-use phototaxis_types::{exit, Role};
+use phototaxis_types::process::{wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 use sim_bridge::SimStepper;
 
 #[derive(Debug, Parser)]
@@ -33,29 +30,17 @@ struct Cli {
     service: ServiceArgs,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Phase {
-    WaitingForStart,
-    Running,
-    /// Run complete or stopped by the launcher: motors stopped, no more frames.
-    Stopped,
-}
-
 fn main() {
     let cli = Cli::parse();
-    let process = ServiceProcess::start(Role::Bridge, &cli.service);
-    let frames = process.ipc(process.ipc.outbox::<RawFrame>());
-    let inboxes = BridgeInboxes::open(&process);
+    let BridgeProcess {
+        process,
+        frames,
+        inboxes,
+        mut log,
+    } = BridgeProcess::start(&cli.service);
     let mut held = Held::default();
     let config = &process.config;
     let clock = config.run.clock;
-    let mut log = MotorLog::open(&cli.service.run_dir()).unwrap_or_else(|e| {
-        fail(
-            Role::Bridge,
-            exit::RUNTIME_FAILURE,
-            format!("cannot open the motor log: {e}"),
-        )
-    });
     let resumed = process.resume_state::<RawFrame>(&cli.service);
     // A respawned bridge draws other noise than the one it replaces.
     let seed = resumed.map_or(config.run.seed_for(SeedStream::World), |f| {
@@ -182,16 +167,11 @@ fn main() {
         Next::Wait
     });
     // Whatever ended the loop, the motors are stopped before the process goes.
-    log.record(MotorEvent::Stop, monotonic_ns(), stepper.seq(), None);
-    if let Err(e) = timer.write(&cli.service.run_dir()) {
-        tracing::warn!("cannot write latency.csv: {e}");
-    }
     tracing::info!(
         seq = stepper.seq(),
         idle_periods,
         resends,
         "bridge ending: motors stopped"
     );
-    process.report_stopping();
-    exit_after(Role::Bridge, end)
+    wind_up(&process, &mut log, &timer, &cli.service, stepper.seq(), end)
 }
