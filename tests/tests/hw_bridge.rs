@@ -18,8 +18,8 @@ const BOUND: Duration = Duration::from_secs(60);
 
 #[test]
 fn the_set_learns_through_hw_bridge_and_the_operator_places_the_robot() {
-    let seeds = [1u64, 2, 3, 4];
-    // Robot-paced: the four robots run at once without disturbing each other's results.
+    let seeds = [1u64, 2, 3, 4, 5, 6];
+    // Robot-paced: the robots run at once without disturbing each other's results.
     let runs: Vec<_> = seeds
         .iter()
         .map(|&seed| {
@@ -52,7 +52,10 @@ fn the_set_learns_through_hw_bridge_and_the_operator_places_the_robot() {
             "seed {seed}: {placements} placements for 10 episodes and {resets} resets"
         );
         first += episodes[0].steps as f64;
-        late += episodes[7..10].iter().map(|e| e.steps as f64).sum::<f64>() / 3.0;
+        // The median, so one episode that exploration sent astray does not decide.
+        let mut last_three: Vec<u32> = episodes[7..10].iter().map(|e| e.steps).collect();
+        last_three.sort_unstable();
+        late += last_three[1] as f64;
         eprintln!(
             "seed {seed}: steps {:?}",
             episodes.iter().map(|e| e.steps).collect::<Vec<_>>()
@@ -60,10 +63,10 @@ fn the_set_learns_through_hw_bridge_and_the_operator_places_the_robot() {
     }
     let n = seeds.len() as f64;
     let (first, late) = (first / n, late / n);
-    eprintln!("episode 1 mean {first:.1} steps, episodes 8-10 mean {late:.1}");
+    eprintln!("episode 1 mean {first:.1} steps, median of episodes 8-10 mean {late:.1}");
     assert!(
         late < 0.7 * first,
-        "episode 1 mean {first:.1} steps, episodes 8-10 mean {late:.1}"
+        "episode 1 mean {first:.1} steps, median of episodes 8-10 mean {late:.1}"
     );
 }
 
