@@ -937,6 +937,8 @@ pub fn run(
         );
     }
     let robot_ipc = RobotIpc::open(&config.robot, &prefix, Role::Launcher)?;
+    // Listed by `phototaxis list` while the set runs.
+    let _registration = px_ipc::register_robot(&config.robot, &prefix)?;
     let reports = Reports {
         lifecycle: robot_ipc.inbox()?,
         summaries: robot_ipc.inbox()?,

@@ -12,6 +12,7 @@ pub mod chaos;
 pub mod checkpoint;
 pub mod experiment;
 pub mod inprocess;
+pub mod inspect;
 pub mod launcher;
 pub mod learner;
 pub mod plots;

@@ -8,12 +8,13 @@ use clap::{Args, Parser, Subcommand};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_services::chaos::{self, Chaos};
-use phototaxis_services::launcher::{self, alive_nodes};
+use phototaxis_services::inspect::{self, state_name};
+use phototaxis_services::launcher;
 use phototaxis_types::config::{
     BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, WeightInit,
 };
 use phototaxis_types::ipc::{robot_nodes, RobotIpc};
-use phototaxis_types::payloads::{ProcessState, SetStatus};
+use phototaxis_types::payloads::SetStatus;
 use phototaxis_types::process::init_logging;
 use phototaxis_types::{exit, names, Role};
 
@@ -34,6 +35,14 @@ enum Command {
     Run(RunArgs),
     /// Show the processes of a running set: pid, state, restarts, age of the last sample.
     Status(RobotArgs),
+    /// Every robot's service set running on this machine, with its processes.
+    List {
+        /// One JSON document instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print one stream of a running robot live (text or JSON lines), or its rate (--hz).
+    Echo(phototaxis_services::inspect::EchoArgs),
     /// SIGKILL one process of a running set (the launcher then restarts it).
     Kill {
         #[command(flatten)]
@@ -343,32 +352,7 @@ fn prefix_of(args: &RobotArgs) -> Result<String, String> {
 /// The newest status the robot's launcher published.
 fn fetch_status(args: &RobotArgs) -> Result<SetStatus, String> {
     let prefix = prefix_of(args)?;
-    let alive = alive_nodes(&args.robot, &prefix).map_err(|e| e.to_string())?;
-    if !alive.iter().any(|(name, _)| name.ends_with("/launcher")) {
-        return Err(format!(
-            "robot {:?} is not running (no launcher found over iceoryx2)",
-            args.robot
-        ));
-    }
-    let ipc = RobotIpc::open_tool(&args.robot, &prefix, "status").map_err(|e| e.to_string())?;
-    let mut tap = ipc.tap::<SetStatus>().map_err(|e| e.to_string())?;
-    let deadline = Instant::now() + Duration::from_secs(3);
-    loop {
-        if let Some(status) = tap.poll() {
-            return Ok(*status);
-        }
-        if Instant::now() > deadline {
-            return Err(format!(
-                "the launcher of {:?} published no status within 3 s",
-                args.robot
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
-fn state_name(code: u32) -> &'static str {
-    ProcessState::from_u32(code).map_or("unknown", ProcessState::as_str)
+    inspect::fetch_status(&args.robot, &prefix).map_err(|e| format!("{e:#}"))
 }
 
 fn status(args: RobotArgs) -> i32 {
@@ -875,6 +859,17 @@ fn main() {
             which: ExperimentKind::MovingLamp(args),
         } => run_experiment(args, &MOVING_LAMP),
         Command::Status(args) => status(args),
+        Command::List { json } => match inspect::list(json) {
+            Ok(text) => {
+                println!("{text}");
+                exit::OK
+            }
+            Err(e) => error(format!("list: {e:#}")),
+        },
+        Command::Echo(args) => match inspect::echo(&args) {
+            Ok(()) => exit::OK,
+            Err(e) => error(format!("{e:#}")),
+        },
         Command::Bench(args) => match std::env::current_exe()
             .map_err(anyhow::Error::from)
             .and_then(|me| phototaxis_services::bench::run(&args, &me))

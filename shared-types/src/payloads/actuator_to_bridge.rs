@@ -3,7 +3,7 @@
 use iceoryx2::prelude::*;
 
 /// Wheel speeds to drive for `duration_ms`, valid until `deadline_ns`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("phototaxis::MotorCommand::v2")]
 #[repr(C)]
 pub struct MotorCommand {

@@ -3,7 +3,7 @@
 use iceoryx2::prelude::*;
 
 /// Whether the robot must stand still, and why.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("phototaxis::SafetyState::v2")]
 #[repr(C)]
 pub struct SafetyState {
@@ -117,7 +117,7 @@ pub struct EpisodeEvent {
 pub const EPISODE_RUN_COMPLETE: u32 = 1 << 0;
 
 /// One finished episode, for the launcher's progress and `episodes.csv`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
 #[type_name("phototaxis::EpisodeSummary::v3")]
 #[repr(C)]
 pub struct EpisodeSummary {
