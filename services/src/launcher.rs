@@ -408,6 +408,8 @@ impl LauncherPorts {
 #[derive(Debug)]
 pub struct RunReport {
     pub summaries: Vec<EpisodeSummary>,
+    /// What the recorder reported (`phototaxis run --record`).
+    pub recording: Option<String>,
     pub interrupted: bool,
     pub elapsed: Duration,
     pub episodes_csv: PathBuf,
@@ -888,6 +890,7 @@ pub fn run(
     out_dir: &Path,
     quiet: bool,
     mut chaos: Option<Chaos>,
+    record: Option<&Path>,
 ) -> Result<RunReport> {
     let started = Instant::now();
     let prefix = config.prefix();
@@ -939,6 +942,18 @@ pub fn run(
     let robot_ipc = RobotIpc::open(&config.robot, &prefix, Role::Launcher)?;
     // Listed by `phototaxis list` while the set runs.
     let _registration = px_ipc::register_robot(&config.robot, &prefix)?;
+    let recorder = match record {
+        Some(file) => {
+            let me =
+                std::env::current_exe().context("cannot find the launcher's own executable")?;
+            Some(crate::record::RecorderProcess::start(
+                &me,
+                &config.robot,
+                file,
+            )?)
+        }
+        None => None,
+    };
     let reports = Reports {
         lifecycle: robot_ipc.inbox()?,
         summaries: robot_ipc.inbox()?,
@@ -1073,11 +1088,16 @@ pub fn run(
         .flat_map(|p| p.all_pids.iter().copied())
         .collect();
     set.shutdown();
+    let recording = recorder
+        .map(crate::record::RecorderProcess::finish)
+        .transpose();
     if let Some(e) = failure {
         return Err(e);
     }
+    let recording = recording?;
     let interrupted = matches!(end, LoopEnd::Interrupted | LoopEnd::Terminated);
     Ok(RunReport {
+        recording,
         summaries,
         interrupted,
         elapsed: started.elapsed(),

@@ -16,5 +16,7 @@ pub mod inspect;
 pub mod launcher;
 pub mod learner;
 pub mod plots;
+pub mod record;
+pub mod recording;
 pub mod sensor;
 pub mod watchdog;

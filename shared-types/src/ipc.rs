@@ -64,6 +64,9 @@ pub fn stream_settings(stream: Stream) -> StreamSettings {
     }
 }
 
+/// How many samples a recorder's inbox holds.
+pub const RECORDING_BUFFER: usize = 1024;
+
 const MAX_NODES: usize = 64;
 const MAX_EVENT_PORTS: usize = 32;
 const EVENT_ID_MAX: usize = 1;
@@ -136,7 +139,8 @@ impl RobotIpc {
             .publish_subscribe::<T>()
             .max_publishers(s.max_publishers)
             .max_subscribers(s.max_subscribers)
-            .subscriber_max_buffer_size(s.buffer_size)
+            // The set's own subscribers keep `buffer_size`; a recorder may hold more.
+            .subscriber_max_buffer_size(s.buffer_size.max(RECORDING_BUFFER))
             .history_size(s.history_size)
             .max_nodes(MAX_NODES)
             .open_or_create()
@@ -195,17 +199,34 @@ impl RobotIpc {
     }
 
     fn subscriber<T: Message>(&self) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+        self.subscriber_with_buffer(stream_settings(T::STREAM).buffer_size)
+    }
+
+    fn subscriber_with_buffer<T: Message>(
+        &self,
+        buffer: usize,
+    ) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
         self.pubsub::<T>()?
             .subscriber_builder()
-            .buffer_size(stream_settings(T::STREAM).buffer_size)
+            .buffer_size(buffer)
             .create()
             .map_err(|e| ipc_error(format!("{} subscriber", T::STREAM.as_str()), e))
     }
 
     /// The receiving end of the stream of `T`.
     pub fn inbox<T: Message>(&self) -> Result<Inbox<T>, IpcError> {
+        self.inbox_with_buffer(stream_settings(T::STREAM).buffer_size)
+    }
+
+    /// An inbox that holds [`RECORDING_BUFFER`] samples, for a recorder that must not lose
+    /// any while it writes (a lockstep set runs tens of thousands of steps a second).
+    pub fn recording_inbox<T: Message>(&self) -> Result<Inbox<T>, IpcError> {
+        self.inbox_with_buffer(RECORDING_BUFFER)
+    }
+
+    fn inbox_with_buffer<T: Message>(&self, buffer: usize) -> Result<Inbox<T>, IpcError> {
         let what = || format!("{} subscriber", T::STREAM.as_str());
-        let subscriber = self.subscriber::<T>()?;
+        let subscriber = self.subscriber_with_buffer::<T>(buffer)?;
         let listener = self
             .event(T::STREAM)?
             .listener_builder()

@@ -43,6 +43,27 @@ enum Command {
     },
     /// Print one stream of a running robot live (text or JSON lines), or its rate (--hz).
     Echo(phototaxis_services::inspect::EchoArgs),
+    /// Record every data stream of a running robot to an MCAP file until Ctrl-C or the end
+    /// of its run.
+    Record(phototaxis_services::record::RecordArgs),
+    /// Draw a recording: the robot's paths in the arena (trajectory.png) and the steps to
+    /// the goal per episode (learning.png).
+    Plot {
+        /// An MCAP file from `phototaxis record` or `run --record`.
+        recording: PathBuf,
+        /// Folder for the PNG files (default: beside the recording).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// The run of the set to draw the paths of.
+        #[arg(long, default_value_t = 0)]
+        run: u32,
+        /// Episodes to draw the paths of (default: the first three and the last three).
+        #[arg(long, value_delimiter = ',')]
+        episodes: Vec<u32>,
+        /// The run's config (its arena and lamp; default: the reference world).
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
     /// SIGKILL one process of a running set (the launcher then restarts it).
     Kill {
         #[command(flatten)]
@@ -138,6 +159,9 @@ struct RunArgs {
     /// Print no per-episode progress.
     #[arg(long)]
     quiet: bool,
+    /// Record every data stream of the run, from its first frame, to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -293,7 +317,7 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
         }
     );
     let (episodes, prefix) = (config.run.episodes, config.prefix());
-    let report = match launcher::run(config, &out, args.quiet, chaos) {
+    let report = match launcher::run(config, &out, args.quiet, chaos, args.record.as_deref()) {
         Ok(report) => report,
         Err(e) => return error(format!("{e:#}")),
     };
@@ -304,6 +328,9 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
             "interrupted after {} episodes; set stopped",
             report.summaries.len()
         );
+    }
+    if let Some(recording) = &report.recording {
+        println!("{recording}");
     }
     let restarts: u32 = report.restarts.values().sum();
     println!(
@@ -347,6 +374,47 @@ fn prefix_of(args: &RobotArgs) -> Result<String, String> {
             .map_err(|e| e.to_string()),
         None => Ok(names::default_prefix(&args.robot)),
     }
+}
+
+/// `phototaxis plot`: the figures of a recording.
+fn plot_recording(
+    recording: &std::path::Path,
+    out: Option<PathBuf>,
+    run: u32,
+    mut episodes: Vec<u32>,
+    config: Option<PathBuf>,
+) -> anyhow::Result<String> {
+    use phototaxis_services::recording;
+    let world = match config {
+        Some(path) => RobotConfig::load(&path)?.world,
+        None => RobotConfig::default().world,
+    };
+    let recorded = recording::read(recording)?;
+    if episodes.is_empty() {
+        let all: Vec<u32> = recorded
+            .paths
+            .keys()
+            .filter(|(r, _)| *r == run)
+            .map(|(_, e)| *e)
+            .collect();
+        episodes = all
+            .iter()
+            .take(3)
+            .chain(all.iter().rev().take(3).rev())
+            .copied()
+            .collect();
+        episodes.dedup();
+    }
+    let out = out.unwrap_or_else(|| recording.parent().map(PathBuf::from).unwrap_or_default());
+    std::fs::create_dir_all(&out)?;
+    let (trajectory, learning) = (out.join("trajectory.png"), out.join("learning.png"));
+    recording::trajectory_figure(&recorded, run, &episodes, &world, &trajectory)?;
+    recording::learning_curve_figure(&recorded, &learning)?;
+    Ok(format!(
+        "wrote {} (run {run}, episodes {episodes:?}) and {}",
+        trajectory.display(),
+        learning.display()
+    ))
 }
 
 /// The newest status the robot's launcher published.
@@ -865,6 +933,29 @@ fn main() {
                 exit::OK
             }
             Err(e) => error(format!("list: {e:#}")),
+        },
+        Command::Record(args) => match phototaxis_services::record::record(&args) {
+            Ok(report) => {
+                println!(
+                    "{}",
+                    phototaxis_services::record::describe(&report, &args.out)
+                );
+                exit::OK
+            }
+            Err(e) => error(format!("record: {e:#}")),
+        },
+        Command::Plot {
+            recording,
+            out,
+            run,
+            episodes,
+            config,
+        } => match plot_recording(&recording, out, run, episodes, config) {
+            Ok(text) => {
+                println!("{text}");
+                exit::OK
+            }
+            Err(e) => error(format!("plot: {e:#}")),
         },
         Command::Echo(args) => match inspect::echo(&args) {
             Ok(()) => exit::OK,

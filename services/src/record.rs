@@ -1,0 +1,411 @@
+//! `phototaxis record`: a process that subscribes to every data stream of a running robot and
+//! writes each sample, with its timestamps, to an MCAP file (the robotics log format that
+//! Foxglove and the ROS 2 tools open): one channel per stream, JSON messages with a declared
+//! JSON Schema. It ends on Ctrl-C or when the robot's set shuts down, with the file finished
+//! (summary and indexes written), and reports how many samples it wrote per stream, any it
+//! could not write, and any step it did not see (a gap in a stream's sequence numbers).
+
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use anyhow::{anyhow, bail, Context, Result};
+use phototaxis_types::config::{WaitMode, WaitSettings};
+use phototaxis_types::ipc::{Inbox, RobotIpc, Wakeable};
+use phototaxis_types::payloads::{
+    Action, EpisodeEvent, EpisodeSummary, LearnerState, Message, MotorCommand, RawFrame,
+    SafetyState, SensorSample,
+};
+use phototaxis_types::process::{wait_loop, LoopEnd, Next, Ticks};
+
+use crate::inspect::{launcher_alive, prefix_of_running};
+
+#[derive(Debug, clap::Args)]
+pub struct RecordArgs {
+    #[arg(long, default_value = "robot1")]
+    pub robot: String,
+    /// The MCAP file to write (replaced if it exists).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub out: PathBuf,
+}
+
+/// A recorded stream's payload: how to tell a step it did not see.
+trait Recorded: Message + serde::Serialize {
+    /// The step this sample belongs to, on streams that carry one sample per step.
+    fn step(&self) -> Option<u64> {
+        None
+    }
+}
+
+impl Recorded for RawFrame {
+    fn step(&self) -> Option<u64> {
+        Some(self.seq)
+    }
+}
+impl Recorded for SensorSample {
+    fn step(&self) -> Option<u64> {
+        Some(self.seq)
+    }
+}
+impl Recorded for Action {
+    fn step(&self) -> Option<u64> {
+        Some(self.seq)
+    }
+}
+impl Recorded for MotorCommand {
+    fn step(&self) -> Option<u64> {
+        Some(self.seq)
+    }
+}
+impl Recorded for EpisodeEvent {
+    fn step(&self) -> Option<u64> {
+        Some(self.seq)
+    }
+}
+// On change, per episode, or every `learner.state_every_steps`: no step sequence to check.
+impl Recorded for SafetyState {}
+impl Recorded for EpisodeSummary {}
+impl Recorded for LearnerState {}
+
+/// What was recorded of one stream.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct StreamCount {
+    pub written: u64,
+    /// Samples that could not be encoded or written.
+    pub failed: u64,
+    /// Steps between two recorded samples that were never seen (None: not checked).
+    pub gaps: Option<u64>,
+}
+
+/// What a recording holds, per stream (the channel's topic).
+pub type RecordReport = BTreeMap<String, StreamCount>;
+
+/// One stream being recorded (its state in a cell: the wait loop holds the inboxes while
+/// samples are written).
+struct Channel<T: Recorded> {
+    inbox: Inbox<T>,
+    topic: String,
+    state: RefCell<ChannelState>,
+}
+
+#[derive(Default)]
+struct ChannelState {
+    id: Option<u16>,
+    last_step: Option<u64>,
+    count: StreamCount,
+}
+
+/// The JSON Schema of a payload, from the JSON of one of its samples (every field is a
+/// number or an array of numbers).
+fn json_schema(name: &str, example: &serde_json::Value) -> serde_json::Value {
+    fn of(value: &serde_json::Value) -> serde_json::Value {
+        match value {
+            serde_json::Value::Array(items) => serde_json::json!({
+                "type": "array",
+                "items": items.first().map_or(serde_json::json!({}), of),
+                "minItems": items.len(),
+                "maxItems": items.len(),
+            }),
+            serde_json::Value::Object(fields) => serde_json::json!({
+                "type": "object",
+                "properties": fields.iter().map(|(k, v)| (k.clone(), of(v))).collect::<serde_json::Map<_, _>>(),
+                "required": fields.keys().collect::<Vec<_>>(),
+            }),
+            serde_json::Value::Number(n) if n.is_f64() => serde_json::json!({"type": "number"}),
+            serde_json::Value::Number(_) => serde_json::json!({"type": "integer"}),
+            // A NaN (e.g. a real robot's unknown pose) is written as null.
+            serde_json::Value::Null => serde_json::json!({"type": ["number", "null"]}),
+            _ => serde_json::json!({}),
+        }
+    }
+    let mut schema = of(example);
+    schema["title"] = serde_json::Value::String(name.to_string());
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema".into();
+    schema
+}
+
+fn wall_clock_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+type McapWriter = mcap::Writer<BufWriter<std::fs::File>>;
+
+impl<T: Recorded> Channel<T> {
+    fn open(ipc: &RobotIpc, robot: &str) -> Result<Self> {
+        Ok(Self {
+            inbox: ipc.recording_inbox::<T>()?,
+            topic: format!("/{robot}/{}", T::STREAM.as_str()),
+            state: RefCell::default(),
+        })
+    }
+
+    /// Writes everything that arrived; the channel is declared with its first sample.
+    fn record(&self, writer: &mut McapWriter) -> Result<()> {
+        let (inbox, topic) = (&self.inbox, &self.topic);
+        let mut state = self.state.borrow_mut();
+        let ChannelState {
+            id,
+            last_step,
+            count,
+        } = &mut *state;
+        let mut failure = None;
+        inbox.drain(|sample| {
+            let log_time = wall_clock_ns();
+            if let Some(step) = sample.step() {
+                let gaps = count.gaps.get_or_insert(0);
+                if let Some(last) = *last_step {
+                    // A resent frame repeats its step and a new run counts on: only a step
+                    // skipped forward is a gap.
+                    *gaps += step.saturating_sub(last + 1);
+                }
+                if last_step.is_none_or(|last| step > last) {
+                    *last_step = Some(step);
+                }
+            }
+            let written = serde_json::to_value(sample)
+                .map_err(|e| anyhow!("{topic}: cannot encode: {e}"))
+                .and_then(|value| {
+                    let channel = match *id {
+                        Some(channel) => channel,
+                        None => {
+                            let name = std::any::type_name::<T>()
+                                .rsplit("::")
+                                .next()
+                                .unwrap_or("payload");
+                            let schema = json_schema(name, &value).to_string();
+                            let schema_id =
+                                writer.add_schema(name, "jsonschema", schema.as_bytes())?;
+                            let channel =
+                                writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
+                            *id = Some(channel);
+                            channel
+                        }
+                    };
+                    let header = mcap::records::MessageHeader {
+                        channel_id: channel,
+                        sequence: count.written as u32,
+                        log_time,
+                        publish_time: stamp_of(&value).unwrap_or(log_time),
+                    };
+                    writer.write_to_known_channel(&header, value.to_string().as_bytes())?;
+                    Ok(())
+                });
+            match written {
+                Ok(()) => count.written += 1,
+                Err(e) => {
+                    count.failed += 1;
+                    failure.get_or_insert(e);
+                }
+            }
+        })?;
+        if let Some(e) = failure {
+            tracing::warn!("{e:#}");
+        }
+        Ok(())
+    }
+}
+
+/// The sample's own (monotonic) timestamp, as the message's publish time.
+fn stamp_of(value: &serde_json::Value) -> Option<u64> {
+    value.get("stamp_ns")?.as_u64()
+}
+
+/// The streams a recording holds.
+struct Channels {
+    frame: Channel<RawFrame>,
+    sample: Channel<SensorSample>,
+    action: Channel<Action>,
+    motor: Channel<MotorCommand>,
+    safety: Channel<SafetyState>,
+    episode: Channel<EpisodeEvent>,
+    summary: Channel<EpisodeSummary>,
+    learner_state: Channel<LearnerState>,
+}
+
+impl Channels {
+    fn open(ipc: &RobotIpc, robot: &str) -> Result<Self> {
+        Ok(Self {
+            frame: Channel::open(ipc, robot)?,
+            sample: Channel::open(ipc, robot)?,
+            action: Channel::open(ipc, robot)?,
+            motor: Channel::open(ipc, robot)?,
+            safety: Channel::open(ipc, robot)?,
+            episode: Channel::open(ipc, robot)?,
+            summary: Channel::open(ipc, robot)?,
+            learner_state: Channel::open(ipc, robot)?,
+        })
+    }
+
+    fn wakeables(&self) -> [&dyn Wakeable; 8] {
+        [
+            &self.frame.inbox,
+            &self.sample.inbox,
+            &self.action.inbox,
+            &self.motor.inbox,
+            &self.safety.inbox,
+            &self.episode.inbox,
+            &self.summary.inbox,
+            &self.learner_state.inbox,
+        ]
+    }
+
+    fn record(&self, writer: &mut McapWriter) -> Result<()> {
+        self.frame.record(writer)?;
+        self.sample.record(writer)?;
+        self.action.record(writer)?;
+        self.motor.record(writer)?;
+        self.safety.record(writer)?;
+        self.episode.record(writer)?;
+        self.summary.record(writer)?;
+        self.learner_state.record(writer)
+    }
+
+    fn report(&self) -> RecordReport {
+        let mut report = RecordReport::new();
+        let mut add = |topic: &str, state: &RefCell<ChannelState>| {
+            report.insert(topic.to_string(), state.borrow().count.clone());
+        };
+        add(&self.frame.topic, &self.frame.state);
+        add(&self.sample.topic, &self.sample.state);
+        add(&self.action.topic, &self.action.state);
+        add(&self.motor.topic, &self.motor.state);
+        add(&self.safety.topic, &self.safety.state);
+        add(&self.episode.topic, &self.episode.state);
+        add(&self.summary.topic, &self.summary.state);
+        add(&self.learner_state.topic, &self.learner_state.state);
+        report
+    }
+}
+
+/// How often the recorder looks whether the robot still runs.
+const LIVENESS_EVERY: Duration = Duration::from_millis(200);
+
+/// Records `args.robot` into `args.out` until Ctrl-C or the robot's set ends; the file is
+/// complete and indexed either way.
+pub fn record(args: &RecordArgs) -> Result<RecordReport> {
+    let robot = &args.robot;
+    let prefix = prefix_of_running(robot)?;
+    if !launcher_alive(robot, &prefix)? {
+        bail!("robot {robot:?} is not running (no launcher found over iceoryx2)");
+    }
+    let ipc = RobotIpc::open_tool(robot, &prefix, "record")?;
+    let channels = Channels::open(&ipc, robot)?;
+    let file = create(&args.out)?;
+    // Subscribed from here on: a launcher that started this recorder may start its set.
+    println!("recording {robot} to {}", args.out.display());
+    let _ = std::io::Write::flush(&mut std::io::stdout());
+    let mut writer = mcap::Writer::new(BufWriter::new(file))
+        .with_context(|| format!("cannot start {}", args.out.display()))?;
+    let mut failure = None;
+    // Polls while samples come (keeps up with a lockstep set), blocks when the robot idles.
+    let wait = WaitSettings {
+        mode: WaitMode::Adaptive,
+        spin: Duration::from_micros(200),
+    };
+    let wakeables = channels.wakeables();
+    let end = wait_loop(&wakeables, Ticks::Every(LIVENESS_EVERY), wait, |ticked| {
+        if let Err(e) = channels.record(&mut writer) {
+            failure = Some(e);
+            return Next::End(LoopEnd::Finished);
+        }
+        if ticked && !launcher_alive(robot, &prefix).unwrap_or(false) {
+            return Next::End(LoopEnd::Finished);
+        }
+        Next::Wait
+    });
+    // What arrived while the loop ended still goes in.
+    let last = channels.record(&mut writer);
+    writer
+        .finish()
+        .with_context(|| format!("cannot finish {}", args.out.display()))?;
+    if let Some(e) = failure.or(last.err()) {
+        return Err(e);
+    }
+    if let LoopEnd::Failed(e) = end {
+        bail!("recording {robot}: {e}");
+    }
+    Ok(channels.report())
+}
+
+fn create(path: &Path) -> Result<std::fs::File> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))
+}
+
+/// The report as the command prints it.
+pub fn describe(report: &RecordReport, path: &Path) -> String {
+    let mut text = format!("{}:\n", path.display());
+    for (topic, c) in report {
+        let gaps = c.gaps.map_or("not checked".to_string(), |g| g.to_string());
+        text += &format!(
+            "  {topic:<28} {:>8} messages, {} not written, steps not seen: {gaps}\n",
+            c.written, c.failed
+        );
+    }
+    text.trim_end().to_string()
+}
+
+/// A `phototaxis record` process started with a run (`phototaxis run --record FILE`): it is
+/// subscribed before the set starts, so the file holds the run from its first frame.
+#[derive(Debug)]
+pub struct RecorderProcess {
+    child: std::process::Child,
+    lines: std::sync::mpsc::Receiver<String>,
+}
+
+impl RecorderProcess {
+    /// Starts `exe record --robot ROBOT --out FILE` (in its own process group, so a
+    /// terminal's Ctrl-C reaches only the launcher, which then ends it after the set) and
+    /// waits until it is subscribed.
+    pub fn start(exe: &Path, robot: &str, out: &Path) -> Result<Self> {
+        use std::io::BufRead;
+        use std::os::unix::process::CommandExt;
+        let mut child = std::process::Command::new(exe)
+            .args(["record", "--robot", robot, "--out"])
+            .arg(out)
+            .stdout(std::process::Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .with_context(|| format!("cannot start the recorder {}", exe.display()))?;
+        let stdout = child.stdout.take().context("the recorder's output")?;
+        let (send, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stdout)
+                .lines()
+                .map_while(Result::ok)
+            {
+                if send.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        match lines.recv_timeout(Duration::from_secs(30)) {
+            Ok(line) if line.starts_with("recording ") => Ok(Self { child, lines }),
+            other => {
+                let _ = child.kill();
+                let status = child.wait().map(|s| s.to_string()).unwrap_or_default();
+                bail!("the recorder did not start ({status}): {other:?}")
+            }
+        }
+    }
+
+    /// Ends the recording (SIGINT: the file is finished and indexed) and returns what the
+    /// recorder reported.
+    pub fn finish(mut self) -> Result<String> {
+        use nix::sys::signal::{kill, Signal};
+        use nix::unistd::Pid;
+        let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGINT);
+        let status = self.child.wait().context("cannot wait for the recorder")?;
+        let report: Vec<String> = self.lines.try_iter().collect();
+        if !status.success() {
+            bail!("the recorder failed ({status}): {}", report.join("\n"));
+        }
+        Ok(report.join("\n"))
+    }
+}

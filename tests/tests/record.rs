@@ -1,0 +1,120 @@
+//! Recording a run to MCAP: complete from its first frame, readable by a reader this project
+//! did not write (the Python `mcap` package, installed by `.ci/run`), and drawn as the
+//! robot's paths and learning curve.
+
+use std::collections::BTreeMap;
+use std::process::Command;
+use std::time::Duration;
+
+use phototaxis_system_tests::*;
+
+/// Messages per topic, as the Python `mcap` reader counts them.
+fn count_with_python(path: &std::path::Path) -> BTreeMap<String, u64> {
+    let script = "import sys, json\n\
+        from mcap.reader import make_reader\n\
+        counts = {}\n\
+        with open(sys.argv[1], 'rb') as f:\n\
+        \x20   reader = make_reader(f)\n\
+        \x20   for schema, channel, message in reader.iter_messages():\n\
+        \x20       assert schema.encoding == 'jsonschema' and channel.message_encoding == 'json'\n\
+        \x20       json.loads(message.data)\n\
+        \x20       counts[channel.topic] = counts.get(channel.topic, 0) + 1\n\
+        print(json.dumps(counts))\n";
+    let output = Command::new("python3")
+        .args(["-c", script])
+        .arg(path)
+        .output()
+        .expect("run python3");
+    assert!(
+        output.status.success(),
+        "the Python mcap reader failed (install it: python3 -m pip install mcap): {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).expect("counts as JSON")
+}
+
+#[test]
+fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
+    let robot = unique_robot("record");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = dir.path().join("run.mcap");
+    let file_arg = file.display().to_string();
+    let mut set = LauncherGuard::run(
+        &robot,
+        // Lockstep is deterministic: with seed 4 the first episode takes 216 steps, the
+        // late ones 88 to 114 (`phototaxis run --episodes 10 --seed 4`).
+        &["--episodes", "10", "--seed", "4", "--record", &file_arg],
+    );
+    let (status, stdout, stderr) = set.wait(Duration::from_secs(120));
+    assert!(status.success(), "{stdout}\n{stderr}");
+    assert_no_leftovers(&robot);
+
+    // The recorder's own report: every stream, nothing unwritten, no step unseen.
+    let reported: BTreeMap<String, u64> = stdout
+        .lines()
+        .filter(|l| l.trim_start().starts_with(&format!("/{robot}/")))
+        .map(|l| {
+            let mut words = l.split_whitespace();
+            let topic = words.next().expect("topic").to_string();
+            let count = words.next().and_then(|n| n.parse().ok()).expect("count");
+            assert!(l.contains(" 0 not written"), "{l}");
+            assert!(
+                !l.contains("not seen: ")
+                    || l.ends_with("not seen: 0")
+                    || l.ends_with("not checked"),
+                "{l}"
+            );
+            (topic, count)
+        })
+        .collect();
+    assert_eq!(reported.len(), 8, "{stdout}");
+
+    let counted = count_with_python(&file);
+    assert_eq!(
+        counted, reported,
+        "the Python reader and the recorder disagree"
+    );
+    // episodes.csv's last column is the episode's last frame.
+    let csv = std::fs::read_to_string(set.episodes_csv()).expect("episodes.csv");
+    let last_seq: u64 = csv
+        .lines()
+        .last()
+        .and_then(|l| l.rsplit(',').next())
+        .and_then(|n| n.parse().ok())
+        .expect("last_seq of the last episode");
+    assert_eq!(
+        counted[&format!("/{robot}/frame")],
+        last_seq + 1,
+        "frames 0..={last_seq} were published"
+    );
+    assert_eq!(counted[&format!("/{robot}/summary")], 10);
+
+    // Drawn: the paths of the first and late episodes, and the learning curve.
+    let config = set.out.path().join("config.toml").display().to_string();
+    let out = dir.path().join("plots").display().to_string();
+    let text = phototaxis_ok(&["plot", &file_arg, "--config", &config, "--out", &out]);
+    for png in ["trajectory.png", "learning.png"] {
+        let path = dir.path().join("plots").join(png);
+        let size = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        assert!(size > 10_000, "{} is {size} bytes: {text}", path.display());
+    }
+    // The late episodes head for the lamp: each path ends near it, in fewer steps than the
+    // first episode took.
+    let recorded = phototaxis_services::recording::read(&file).expect("read the recording");
+    let lamp = (121.0, 0.0);
+    let first = recorded.paths[&(0, 1)].len();
+    for episode in 8..=10 {
+        let path = &recorded.paths[&(0, episode)];
+        let (x, y) = *path.last().expect("a path");
+        let distance = ((x - lamp.0).powi(2) + (y - lamp.1).powi(2)).sqrt();
+        assert!(
+            distance < 30.0,
+            "episode {episode} ends {distance:.0} cm from the lamp"
+        );
+        assert!(
+            path.len() < first,
+            "episode {episode}: {} frames, episode 1: {first}",
+            path.len()
+        );
+    }
+}
