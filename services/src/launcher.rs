@@ -950,6 +950,7 @@ pub fn run(
                 &me,
                 &config.robot,
                 file,
+                &config_file,
             )?)
         }
         None => None,

@@ -7,8 +7,9 @@ use nalgebra::{SMatrix, SVector, Vector3};
 use phototaxis_types::config::{LearnerConfig, Policy, WeightInit};
 use phototaxis_types::payloads::learner_to_actuator::{ACTION_COUNT, ACTION_STOP};
 use phototaxis_types::payloads::{LearnerState, SensorSample, FORWARD};
-use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+// The algorithm of rand's StdRng, with a seed and a stream position that can be saved.
+use rand_chacha::ChaCha12Rng;
 
 pub type Weights = SMatrix<f64, ACTION_COUNT, 3>;
 pub type Values = SVector<f64, ACTION_COUNT>;
@@ -38,7 +39,7 @@ pub struct Learner {
     policy: Policy,
     epsilon: f64,
     tau: f64,
-    rng: StdRng,
+    rng: ChaCha12Rng,
     pending: Option<Pending>,
     /// The last sample answered and the answer, repeated if that sample comes again.
     last_answer: Option<(u64, Decision)>,
@@ -51,7 +52,7 @@ pub struct Learner {
 
 impl Learner {
     pub fn new(config: &LearnerConfig, seed: u64) -> Self {
-        let mut rng = StdRng::seed_from_u64(seed);
+        let mut rng = ChaCha12Rng::seed_from_u64(seed);
         let weights = match config.init {
             WeightInit::Uniform => Weights::from_fn(|_, _| rng.random::<f64>()),
             WeightInit::Zero => Weights::zeros(),
@@ -180,6 +181,17 @@ impl Learner {
         self.decisions = state.decisions;
         self.explorations = state.explorations;
         self.run = state.run;
+        let mut seed = [0u8; 32];
+        for (bytes, word) in seed.chunks_exact_mut(4).zip(state.rng_seed) {
+            bytes.copy_from_slice(&word.to_le_bytes());
+        }
+        let pos = state
+            .rng_word_pos
+            .iter()
+            .rev()
+            .fold(0u128, |acc, w| (acc << 32) | u128::from(*w));
+        self.rng = ChaCha12Rng::from_seed(seed);
+        self.rng.set_word_pos(pos);
         self.pending = (state.pending_action != u32::MAX).then(|| Pending {
             inputs: Vector3::from(state.pending_inputs),
             action: state.pending_action as usize,
@@ -253,9 +265,18 @@ impl Learner {
             Some(p) => ([p.inputs[0], p.inputs[1], p.inputs[2]], p.action as u32),
             None => ([f64::NAN; 3], u32::MAX),
         };
+        let seed = self.rng.get_seed();
+        let mut rng_seed = [0u32; 8];
+        for (word, bytes) in rng_seed.iter_mut().zip(seed.chunks_exact(4)) {
+            *word = u32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]);
+        }
+        let pos = self.rng.get_word_pos();
+        let rng_word_pos = [0, 1, 2, 3].map(|i| (pos >> (32 * i)) as u32);
         LearnerState {
             generation,
             stamp_ns,
+            rng_seed,
+            rng_word_pos,
             last_answered_seq: self.last_answer.map_or(0, |(seq, _)| seq),
             updates: self.updates,
             decisions: self.decisions,
@@ -431,6 +452,34 @@ mod tests {
         assert!(l
             .on_sample(&sample(0, [60.0, 60.0, 60.0], FRAME_PLACED))
             .is_none());
+    }
+
+    #[test]
+    fn a_restored_learner_explores_exactly_as_the_one_it_replaces() {
+        let inputs = |seq: u64| {
+            let x = seq as f64;
+            [
+                50.0 + (x * 0.7).sin() * 20.0,
+                55.0 + (x * 0.3).cos() * 20.0,
+                50.0 + x % 7.0,
+            ]
+        };
+        let mut a = Learner::new(&config(0.5), 11);
+        for seq in 0..20 {
+            a.on_sample(&sample(seq, inputs(seq), 0)).unwrap();
+        }
+        let mut b = Learner::new(&config(0.5), 12345);
+        b.restore(&a.state(1, 0));
+        for seq in 20..200 {
+            let (da, db) = (
+                a.on_sample(&sample(seq, inputs(seq), 0)),
+                b.on_sample(&sample(seq, inputs(seq), 0)),
+            );
+            assert_eq!(da, db, "seq {seq}");
+        }
+        let bits = |l: &Learner| l.weights().iter().map(|w| w.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a), bits(&b));
+        assert_eq!(a.state(1, 0), b.state(1, 0));
     }
 
     #[test]

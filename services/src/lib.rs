@@ -18,5 +18,6 @@ pub mod learner;
 pub mod plots;
 pub mod record;
 pub mod recording;
+pub mod replay;
 pub mod sensor;
 pub mod watchdog;

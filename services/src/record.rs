@@ -29,6 +29,10 @@ pub struct RecordArgs {
     /// The MCAP file to write (replaced if it exists).
     #[arg(long, value_name = "FILE.mcap")]
     pub out: PathBuf,
+    /// The run's resolved config (its run folder's config.toml), kept in the file for
+    /// `phototaxis replay`.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
 }
 
 /// A recorded stream's payload: how to tell a step it did not see.
@@ -300,6 +304,14 @@ pub fn record(args: &RecordArgs) -> Result<RecordReport> {
     let _ = std::io::Write::flush(&mut std::io::stdout());
     let mut writer = mcap::Writer::new(BufWriter::new(file))
         .with_context(|| format!("cannot start {}", args.out.display()))?;
+    if let Some(config) = &args.config {
+        let text = std::fs::read_to_string(config)
+            .with_context(|| format!("cannot read {}", config.display()))?;
+        writer.write_metadata(&mcap::records::Metadata {
+            name: crate::replay::CONFIG_METADATA.into(),
+            metadata: BTreeMap::from([(crate::replay::CONFIG_KEY.to_string(), text)]),
+        })?;
+    }
     let mut failure = None;
     // Polls while samples come (keeps up with a lockstep set), blocks when the robot idles.
     let wait = WaitSettings {
@@ -363,12 +375,14 @@ impl RecorderProcess {
     /// Starts `exe record --robot ROBOT --out FILE` (in its own process group, so a
     /// terminal's Ctrl-C reaches only the launcher, which then ends it after the set) and
     /// waits until it is subscribed.
-    pub fn start(exe: &Path, robot: &str, out: &Path) -> Result<Self> {
+    pub fn start(exe: &Path, robot: &str, out: &Path, config: &Path) -> Result<Self> {
         use std::io::BufRead;
         use std::os::unix::process::CommandExt;
         let mut child = std::process::Command::new(exe)
             .args(["record", "--robot", robot, "--out"])
             .arg(out)
+            .arg("--config")
+            .arg(config)
             .stdout(std::process::Stdio::piped())
             .process_group(0)
             .spawn()

@@ -89,6 +89,31 @@ fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
     );
     assert_eq!(counted[&format!("/{robot}/summary")], 10);
 
+    // A fresh learner fed the recorded samples reproduces every action and state.
+    let replayed = phototaxis_ok(&["replay", &file_arg]);
+    let steps = counted[&format!("/{robot}/sample")];
+    assert!(
+        replayed.contains(&format!(
+            "{steps} actions and {steps} learner states reproduced bit for bit"
+        )),
+        "{replayed}"
+    );
+    // ...and a learner with another step size does not: the check can fail.
+    let other = dir.path().join("other.toml");
+    let config_text = std::fs::read_to_string(set.out.path().join("config.toml")).expect("config");
+    std::fs::write(&other, config_text.replace("alpha = 0.5", "alpha = 0.25")).expect("write");
+    assert!(config_text.contains("alpha = 0.5"), "{config_text}");
+    let differs = Command::new(bin("phototaxis"))
+        .args(["replay", &file_arg, "--config"])
+        .arg(&other)
+        .output()
+        .expect("run phototaxis replay");
+    let stderr = String::from_utf8_lossy(&differs.stderr);
+    assert!(
+        !differs.status.success() && stderr.contains("differs"),
+        "{stderr}"
+    );
+
     // Drawn: the paths of the first and late episodes, and the learning curve.
     let config = set.out.path().join("config.toml").display().to_string();
     let out = dir.path().join("plots").display().to_string();

@@ -46,6 +46,15 @@ enum Command {
     /// Record every data stream of a running robot to an MCAP file until Ctrl-C or the end
     /// of its run.
     Record(phototaxis_services::record::RecordArgs),
+    /// Feed a recording's sensor samples to a fresh learner and check that it reproduces the
+    /// recorded actions and learner states bit for bit.
+    Replay {
+        /// An MCAP file from `phototaxis run --record`.
+        recording: PathBuf,
+        /// The run's config, if the recording holds none.
+        #[arg(long, value_name = "FILE")]
+        config: Option<PathBuf>,
+    },
     /// Draw a recording: the robot's paths in the arena (trajectory.png) and the steps to
     /// the goal per episode (learning.png).
     Plot {
@@ -957,6 +966,24 @@ fn main() {
             }
             Err(e) => error(format!("plot: {e:#}")),
         },
+        Command::Replay { recording, config } => {
+            match phototaxis_services::replay::replay(&recording, config.as_deref()) {
+                Ok(r) => {
+                    println!(
+                        "{}: replayed {} samples: {} actions and {} learner states reproduced bit for bit",
+                        recording.display(),
+                        r.samples,
+                        r.actions_equal,
+                        r.states_equal
+                    );
+                    match r.mismatch {
+                        None => exit::OK,
+                        Some(m) => error(format!("replay differs from the recording: {m}")),
+                    }
+                }
+                Err(e) => error(format!("replay: {e:#}")),
+            }
+        }
         Command::Echo(args) => match inspect::echo(&args) {
             Ok(()) => exit::OK,
             Err(e) => error(format!("{e:#}")),

@@ -4,7 +4,7 @@ use iceoryx2::prelude::*;
 
 /// Weights and counters of one learner generation.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
-#[type_name("phototaxis::LearnerState::v3")]
+#[type_name("phototaxis::LearnerState::v4")]
 #[repr(C)]
 pub struct LearnerState {
     pub generation: u64,
@@ -20,6 +20,11 @@ pub struct LearnerState {
     pub weights: [f64; 15],
     /// Inputs of the pending transition (chosen on, not yet learned from).
     pub pending_inputs: [f64; 3],
+    /// The exploration generator (ChaCha12): its 32-byte seed, little-endian words...
+    pub rng_seed: [u32; 8],
+    /// ...and its position in the stream (a u128, low word first), so a learner restored
+    /// from this state draws exactly what this one would have drawn next.
+    pub rng_word_pos: [u32; 4],
     /// Action of the pending transition, or `u32::MAX` when nothing is pending.
     pub pending_action: u32,
     /// `LEARNER_*` bits.

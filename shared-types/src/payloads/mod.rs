@@ -90,7 +90,7 @@ mod layout_tests {
             SafetyState => 48,
             EpisodeEvent => 56,
             EpisodeSummary => 64,
-            LearnerState => 208,
+            LearnerState => 256,
             ControlCommand => 32,
             Lifecycle => 32,
             ProcessStatus => 32,
