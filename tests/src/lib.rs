@@ -475,6 +475,8 @@ impl FakeRobot {
             .args(["--listen", &self.address, "--root", &root])
             .args(ports)
             .args(["--counts-per-cm", &counts])
+            // A placement the agent missed is asked for again after this, not after 10 min.
+            .args(["--place-timeout-s", "5"])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()

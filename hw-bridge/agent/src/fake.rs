@@ -26,6 +26,10 @@ const WALLS_Y: (f64, f64) = (-40.0, 80.0);
 const BODY_CM: f64 = 8.0;
 /// Where the light sensors look off the heading when three are fitted (left, forward, right).
 const SIDE_SENSOR_DEG: f64 = 15.0;
+/// The motor commands the fake kernel knows.
+const MOTOR_COMMANDS: [&str; 3] = ["run-timed", "stop", "reset"];
+/// How long the operator waits for the LEDs to go off before pressing again.
+const PRESS_AGAIN_AFTER: Duration = Duration::from_millis(300);
 /// How long the operator holds the touch sensor to confirm a placement.
 const PRESS: Duration = Duration::from_millis(30);
 
@@ -77,9 +81,16 @@ impl FakeBrick {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Operator {
     Idle,
-    Placed { until: Instant },
-    Pressing { until: Instant },
-    Released,
+    Placed {
+        until: Instant,
+    },
+    Pressing {
+        until: Instant,
+    },
+    /// Let go at `since`; the LEDs should go off now.
+    Released {
+        since: Instant,
+    },
 }
 
 #[derive(Debug, Default)]
@@ -388,7 +399,11 @@ fn operate(s: &mut KernelState, root: &Path, now: Instant) -> bool {
     let Some((operator, mut seed)) = s.operator else {
         return false;
     };
-    let asked = read(&root.join("leds/led0:red:brick-status/brightness")) != "0";
+    // The agent writes the file as a user does sysfs (truncate, then write): a read can fall
+    // in between and see nothing, which is no signal.
+    let asked = read(&root.join("leds/led0:red:brick-status/brightness"))
+        .parse::<u32>()
+        .is_ok_and(|b| b > 0);
     let next = match operator {
         Operator::Idle if asked => {
             let heading = 20f64.to_radians() * uniform(&mut seed);
@@ -398,8 +413,13 @@ fn operate(s: &mut KernelState, root: &Path, now: Instant) -> bool {
             Operator::Placed { until: now + PRESS }
         }
         Operator::Placed { until } if now >= until => Operator::Pressing { until: now + PRESS },
-        Operator::Pressing { until } if now >= until => Operator::Released,
-        Operator::Released if !asked => Operator::Idle,
+        Operator::Pressing { until } if now >= until => Operator::Released { since: now },
+        Operator::Released { .. } if !asked => Operator::Idle,
+        // Still amber: the agent missed the press (it was busy); press again, as a person
+        // would.
+        Operator::Released { since } if now - since >= PRESS_AGAIN_AFTER => {
+            Operator::Pressing { until: now + PRESS }
+        }
         other => other,
     };
     s.operator = Some((next, seed));
@@ -424,8 +444,10 @@ fn step(state: &Mutex<KernelState>, root: &Path, dt: f64) {
                 s.motors[i].until = None;
                 continue;
             }
+            // Only a whole command counts: one read while the agent writes it is read again
+            // on the next tick.
             let command = read(&dir.join("command"));
-            if !command.is_empty() {
+            if MOTOR_COMMANDS.contains(&command.as_str()) {
                 write(&dir.join("command"), "");
                 let port = device
                     .address
