@@ -435,6 +435,15 @@ impl RobotIpc {
             latest: None,
         })
     }
+
+    /// A [`Tap`] that holds [`RECORDING_BUFFER`] samples between polls, for an observer that
+    /// keeps every sample (a test's log of frames and learner states).
+    pub fn recording_tap<T: Message>(&self) -> Result<Tap<T>, IpcError> {
+        Ok(Tap {
+            subscriber: self.subscriber_with_buffer::<T>(RECORDING_BUFFER)?,
+            latest: None,
+        })
+    }
 }
 
 /// Names of the alive nodes under `prefix`, whatever they are (set processes or tools).

@@ -243,8 +243,9 @@ impl Observer {
         Self {
             status: node.tap().expect("status tap"),
             samples: node.tap().expect("sample tap"),
-            frames: node.tap().expect("frame tap"),
-            learner_states: node.tap().expect("learner-state tap"),
+            // Every frame and learner state is kept, also while a test is busy elsewhere.
+            frames: node.recording_tap().expect("frame tap"),
+            learner_states: node.recording_tap().expect("learner-state tap"),
             handovers: node.tap().expect("handover tap"),
             handover_log: Vec::new(),
             state_log: Vec::new(),
