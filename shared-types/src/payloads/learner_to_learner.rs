@@ -10,7 +10,7 @@ use iceoryx2::prelude::*;
 use super::LearnerState;
 
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::Handover::v1")]
+#[type_name("phototaxis::Handover::v2")]
 #[repr(C)]
 pub struct Handover {
     pub stamp_ns: u64,

@@ -95,7 +95,7 @@ mod layout_tests {
             Lifecycle => 32,
             ProcessStatus => 32,
             SetStatus => 184,
-            Handover => 240,
+            Handover => 288,
             AdminRequest => 800,
             AdminReply => 304,
         }
