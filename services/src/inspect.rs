@@ -10,8 +10,8 @@ use anyhow::{anyhow, bail, Context, Result};
 use phototaxis_types::config::WaitSettings;
 use phototaxis_types::ipc::{self as px_ipc, RobotIpc};
 use phototaxis_types::payloads::{
-    Action, EpisodeEvent, LearnerState, Message, MotorCommand, ProcessState, RawFrame, SafetyState,
-    SensorSample, SetStatus,
+    Action, EpisodeEvent, LearnerState, Message, MotorCommand, ProcessState, ProcessStatus,
+    RawFrame, SafetyState, SensorSample, SetStatus,
 };
 use phototaxis_types::process::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::{names, Role};
@@ -79,6 +79,18 @@ pub fn fetch_status(robot: &str, prefix: &str) -> Result<SetStatus> {
     }
 }
 
+/// One process of a set's status, as `status --json` and `list --json` show it.
+pub fn process_json(role: Role, p: &ProcessStatus) -> serde_json::Value {
+    serde_json::json!({
+        "name": role.as_str(),
+        "pid": (p.pid != 0).then_some(p.pid),
+        "state": state_name(p.state),
+        "restarts": p.restarts,
+        "last_exit": (p.last_exit != 0).then_some(p.last_exit),
+        "last_sample_age_ms": p.last_sample_age_ms.is_finite().then_some(p.last_sample_age_ms),
+    })
+}
+
 pub fn state_name(code: u32) -> &'static str {
     ProcessState::from_u32(code).map_or("unknown", ProcessState::as_str)
 }
@@ -95,14 +107,7 @@ pub fn list(json: bool) -> Result<String> {
         let processes: Vec<serde_json::Value> = status
             .iter()
             .flat_map(|s| Role::SERVICE_SET.iter().zip(s.processes.iter()))
-            .map(|(role, p)| {
-                serde_json::json!({
-                    "name": role.as_str(),
-                    "pid": (p.pid != 0).then_some(p.pid),
-                    "state": state_name(p.state),
-                    "restarts": p.restarts,
-                })
-            })
+            .map(|(role, p)| process_json(*role, p))
             .collect();
         robots.push(serde_json::json!({
             "robot": r.robot,

@@ -440,16 +440,7 @@ fn status(args: RobotArgs) -> i32 {
     let rows = Role::SERVICE_SET.iter().zip(status.processes.iter());
     if args.json {
         let processes: Vec<serde_json::Value> = rows
-            .map(|(role, p)| {
-                serde_json::json!({
-                    "name": role.as_str(),
-                    "pid": (p.pid != 0).then_some(p.pid),
-                    "state": state_name(p.state),
-                    "restarts": p.restarts,
-                    "last_exit": (p.last_exit != 0).then_some(p.last_exit),
-                    "last_sample_age_ms": p.last_sample_age_ms.is_finite().then_some(p.last_sample_age_ms),
-                })
-            })
+            .map(|(role, p)| inspect::process_json(*role, p))
             .collect();
         let doc = serde_json::json!({
             "robot": args.robot,
