@@ -60,6 +60,50 @@ pub fn launcher_alive(robot: &str, prefix: &str) -> Result<bool> {
     Ok(alive.iter().any(|(name, _)| name.ends_with("/launcher")))
 }
 
+/// A tool looking at a running robot (`echo`, `record`, `view`): its iceoryx2 node.
+/// A tool that ends after the robot's set (which removed the robot's files while this node
+/// still held some) removes what its node kept, as the launcher would have.
+#[derive(Debug)]
+pub struct ToolSession {
+    pub robot: String,
+    pub prefix: String,
+    ipc: Option<RobotIpc>,
+}
+
+impl ToolSession {
+    /// Opens a `tool` node on `robot`, which must be running.
+    pub fn open(robot: &str, tool: &str) -> Result<Self> {
+        let prefix = prefix_of_running(robot)?;
+        if !launcher_alive(robot, &prefix)? {
+            bail!("robot {robot:?} is not running (no launcher found over iceoryx2)");
+        }
+        let ipc = RobotIpc::open_tool(robot, &prefix, tool)?;
+        Ok(Self {
+            robot: robot.to_string(),
+            prefix,
+            ipc: Some(ipc),
+        })
+    }
+
+    pub fn ipc(&self) -> &RobotIpc {
+        self.ipc.as_ref().expect("open until dropped")
+    }
+
+    /// False once the robot's launcher has gone (its set ended or it died).
+    pub fn robot_running(&self) -> bool {
+        launcher_alive(&self.robot, &self.prefix).unwrap_or(false)
+    }
+}
+
+impl Drop for ToolSession {
+    fn drop(&mut self) {
+        drop(self.ipc.take());
+        if !self.robot_running() {
+            px_ipc::clean_up_after_dead(&self.prefix);
+        }
+    }
+}
+
 /// The newest status the launcher of `robot` (under `prefix`) published.
 pub fn fetch_status(robot: &str, prefix: &str) -> Result<SetStatus> {
     if !launcher_alive(robot, prefix)? {
@@ -174,12 +218,8 @@ const EVERY: Duration = Duration::from_secs(1);
 
 fn echo_stream<T: Message + serde::Serialize>(args: &EchoArgs) -> Result<()> {
     let robot = &args.robot;
-    let prefix = prefix_of_running(robot)?;
-    if !launcher_alive(robot, &prefix)? {
-        bail!("robot {robot:?} is not running (no launcher found over iceoryx2)");
-    }
-    let ipc = RobotIpc::open_tool(robot, &prefix, "echo")?;
-    let inbox = ipc.inbox::<T>()?;
+    let session = ToolSession::open(robot, "echo")?;
+    let inbox = session.ipc().inbox::<T>()?;
     let mut out = std::io::stdout().lock();
     let (mut seen, mut in_window) = (0u64, 0u64);
     let (mut window_start, mut last_at) = (Instant::now(), None::<Instant>);
@@ -226,7 +266,7 @@ fn echo_stream<T: Message + serde::Serialize>(args: &EchoArgs) -> Result<()> {
                     );
                     (in_window, window_start) = (0, Instant::now());
                 }
-                if !launcher_alive(robot, &prefix).unwrap_or(false) {
+                if !session.robot_running() {
                     return Next::End(LoopEnd::Finished);
                 }
             }

@@ -20,4 +20,5 @@ pub mod record;
 pub mod recording;
 pub mod replay;
 pub mod sensor;
+pub mod view;
 pub mod watchdog;

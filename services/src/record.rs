@@ -20,7 +20,7 @@ use phototaxis_types::payloads::{
 };
 use phototaxis_types::process::{wait_loop, LoopEnd, Next, Ticks};
 
-use crate::inspect::{launcher_alive, prefix_of_running};
+use crate::inspect::ToolSession;
 
 #[derive(Debug, clap::Args)]
 pub struct RecordArgs {
@@ -35,43 +35,62 @@ pub struct RecordArgs {
     pub config: Option<PathBuf>,
 }
 
-/// A recorded stream's payload: how to tell a step it did not see.
+/// A recorded stream's payload: its stamp, and how to tell a step it did not see.
 trait Recorded: Message + serde::Serialize {
+    /// When the sample was published (the publisher's monotonic clock).
+    fn stamp_ns(&self) -> u64;
+
     /// The step this sample belongs to, on streams that carry one sample per step.
     fn step(&self) -> Option<u64> {
         None
     }
 }
 
-impl Recorded for RawFrame {
-    fn step(&self) -> Option<u64> {
-        Some(self.seq)
-    }
+macro_rules! recorded {
+    (per step: $($stepped:ty),*; unsequenced: $($other:ty),* $(,)?) => {
+        $(impl Recorded for $stepped {
+            fn stamp_ns(&self) -> u64 {
+                self.stamp_ns
+            }
+            fn step(&self) -> Option<u64> {
+                Some(self.seq)
+            }
+        })*
+        $(impl Recorded for $other {
+            fn stamp_ns(&self) -> u64 {
+                self.stamp_ns
+            }
+        })*
+    };
 }
-impl Recorded for SensorSample {
-    fn step(&self) -> Option<u64> {
-        Some(self.seq)
-    }
+
+// Safety states come on change, summaries per episode, learner states every
+// `learner.state_every_steps`: no step sequence to check.
+recorded! {
+    per step: RawFrame, SensorSample, Action, MotorCommand, EpisodeEvent;
+    unsequenced: SafetyState, EpisodeSummary, LearnerState,
 }
-impl Recorded for Action {
-    fn step(&self) -> Option<u64> {
-        Some(self.seq)
+
+/// Where a robot's streams go: an MCAP file (`record`) or the Foxglove WebSocket server
+/// (`view`). Messages are JSON, one channel per stream, declared with a JSON Schema.
+pub(crate) trait Sink {
+    /// Declares the channel `topic` of `schema_name` messages; returns its id.
+    fn declare(&mut self, topic: &str, schema_name: &str, schema: &[u8]) -> Result<u16>;
+    /// False while nobody reads `channel` (its samples are then not even encoded).
+    fn wants(&self, _channel: u16) -> bool {
+        true
     }
+    /// Writes one message; times are nanoseconds (`log_time` the wall clock at receipt,
+    /// `publish_time` the sample's own stamp).
+    fn write(
+        &mut self,
+        channel: u16,
+        sequence: u32,
+        log_time: u64,
+        publish_time: u64,
+        json: &[u8],
+    ) -> Result<()>;
 }
-impl Recorded for MotorCommand {
-    fn step(&self) -> Option<u64> {
-        Some(self.seq)
-    }
-}
-impl Recorded for EpisodeEvent {
-    fn step(&self) -> Option<u64> {
-        Some(self.seq)
-    }
-}
-// On change, per episode, or every `learner.state_every_steps`: no step sequence to check.
-impl Recorded for SafetyState {}
-impl Recorded for EpisodeSummary {}
-impl Recorded for LearnerState {}
 
 /// What was recorded of one stream.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -130,13 +149,37 @@ fn json_schema(name: &str, example: &serde_json::Value) -> serde_json::Value {
     schema
 }
 
-fn wall_clock_ns() -> u64 {
+pub(crate) fn wall_clock_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
 type McapWriter = mcap::Writer<BufWriter<std::fs::File>>;
+
+impl Sink for McapWriter {
+    fn declare(&mut self, topic: &str, schema_name: &str, schema: &[u8]) -> Result<u16> {
+        let schema_id = self.add_schema(schema_name, "jsonschema", schema)?;
+        Ok(self.add_channel(schema_id, topic, "json", &BTreeMap::new())?)
+    }
+
+    fn write(
+        &mut self,
+        channel: u16,
+        sequence: u32,
+        log_time: u64,
+        publish_time: u64,
+        json: &[u8],
+    ) -> Result<()> {
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence,
+            log_time,
+            publish_time,
+        };
+        Ok(self.write_to_known_channel(&header, json)?)
+    }
+}
 
 impl<T: Recorded> Channel<T> {
     fn open(ipc: &RobotIpc, robot: &str) -> Result<Self> {
@@ -147,8 +190,9 @@ impl<T: Recorded> Channel<T> {
         })
     }
 
-    /// Writes everything that arrived; the channel is declared with its first sample.
-    fn record(&self, writer: &mut McapWriter) -> Result<()> {
+    /// Writes everything that arrived, showing each sample to `seen` as well; the channel is
+    /// declared with its first sample (its JSON Schema is drawn from it).
+    fn forward(&self, sink: &mut dyn Sink, mut seen: impl FnMut(&T)) -> Result<()> {
         let (inbox, topic) = (&self.inbox, &self.topic);
         let mut state = self.state.borrow_mut();
         let ChannelState {
@@ -156,9 +200,10 @@ impl<T: Recorded> Channel<T> {
             last_step,
             count,
         } = &mut *state;
-        let mut failure = None;
+        let mut failure: Option<anyhow::Error> = None;
         inbox.drain(|sample| {
             let log_time = wall_clock_ns();
+            seen(sample);
             if let Some(step) = sample.step() {
                 let gaps = count.gaps.get_or_insert(0);
                 if let Some(last) = *last_step {
@@ -170,36 +215,34 @@ impl<T: Recorded> Channel<T> {
                     *last_step = Some(step);
                 }
             }
-            let written = serde_json::to_value(sample)
-                .map_err(|e| anyhow!("{topic}: cannot encode: {e}"))
-                .and_then(|value| {
-                    let channel = match *id {
-                        Some(channel) => channel,
-                        None => {
-                            let name = std::any::type_name::<T>()
-                                .rsplit("::")
-                                .next()
-                                .unwrap_or("payload");
-                            let schema = json_schema(name, &value).to_string();
-                            let schema_id =
-                                writer.add_schema(name, "jsonschema", schema.as_bytes())?;
-                            let channel =
-                                writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
-                            *id = Some(channel);
-                            channel
-                        }
-                    };
-                    let header = mcap::records::MessageHeader {
-                        channel_id: channel,
-                        sequence: count.written as u32,
-                        log_time,
-                        publish_time: stamp_of(&value).unwrap_or(log_time),
-                    };
-                    writer.write_to_known_channel(&header, value.to_string().as_bytes())?;
-                    Ok(())
-                });
+            let written = (|| -> Result<bool> {
+                let channel = match *id {
+                    Some(channel) => channel,
+                    None => {
+                        let name = std::any::type_name::<T>()
+                            .rsplit("::")
+                            .next()
+                            .unwrap_or("payload");
+                        let example = serde_json::to_value(sample)
+                            .map_err(|e| anyhow!("{topic}: cannot encode: {e}"))?;
+                        let schema = json_schema(name, &example).to_string();
+                        let channel = sink.declare(topic, name, schema.as_bytes())?;
+                        *id = Some(channel);
+                        channel
+                    }
+                };
+                if !sink.wants(channel) {
+                    return Ok(false);
+                }
+                let json = serde_json::to_vec(sample)
+                    .map_err(|e| anyhow!("{topic}: cannot encode: {e}"))?;
+                let sequence = count.written as u32;
+                sink.write(channel, sequence, log_time, sample.stamp_ns(), &json)?;
+                Ok(true)
+            })();
             match written {
-                Ok(()) => count.written += 1,
+                Ok(true) => count.written += 1,
+                Ok(false) => (),
                 Err(e) => {
                     count.failed += 1;
                     failure.get_or_insert(e);
@@ -213,13 +256,8 @@ impl<T: Recorded> Channel<T> {
     }
 }
 
-/// The sample's own (monotonic) timestamp, as the message's publish time.
-fn stamp_of(value: &serde_json::Value) -> Option<u64> {
-    value.get("stamp_ns")?.as_u64()
-}
-
-/// The streams a recording holds.
-struct Channels {
+/// A robot's data streams, each on its own channel.
+pub(crate) struct Channels {
     frame: Channel<RawFrame>,
     sample: Channel<SensorSample>,
     action: Channel<Action>,
@@ -231,7 +269,7 @@ struct Channels {
 }
 
 impl Channels {
-    fn open(ipc: &RobotIpc, robot: &str) -> Result<Self> {
+    pub(crate) fn open(ipc: &RobotIpc, robot: &str) -> Result<Self> {
         Ok(Self {
             frame: Channel::open(ipc, robot)?,
             sample: Channel::open(ipc, robot)?,
@@ -244,7 +282,7 @@ impl Channels {
         })
     }
 
-    fn wakeables(&self) -> [&dyn Wakeable; 8] {
+    pub(crate) fn wakeables(&self) -> [&dyn Wakeable; 8] {
         [
             &self.frame.inbox,
             &self.sample.inbox,
@@ -257,18 +295,23 @@ impl Channels {
         ]
     }
 
-    fn record(&self, writer: &mut McapWriter) -> Result<()> {
-        self.frame.record(writer)?;
-        self.sample.record(writer)?;
-        self.action.record(writer)?;
-        self.motor.record(writer)?;
-        self.safety.record(writer)?;
-        self.episode.record(writer)?;
-        self.summary.record(writer)?;
-        self.learner_state.record(writer)
+    /// Writes everything that arrived to `sink`; every frame is shown to `on_frame` too.
+    pub(crate) fn forward(
+        &self,
+        sink: &mut dyn Sink,
+        on_frame: impl FnMut(&RawFrame),
+    ) -> Result<()> {
+        self.frame.forward(sink, on_frame)?;
+        self.sample.forward(sink, |_| ())?;
+        self.action.forward(sink, |_| ())?;
+        self.motor.forward(sink, |_| ())?;
+        self.safety.forward(sink, |_| ())?;
+        self.episode.forward(sink, |_| ())?;
+        self.summary.forward(sink, |_| ())?;
+        self.learner_state.forward(sink, |_| ())
     }
 
-    fn report(&self) -> RecordReport {
+    pub(crate) fn report(&self) -> RecordReport {
         let mut report = RecordReport::new();
         let mut add = |topic: &str, state: &RefCell<ChannelState>| {
             report.insert(topic.to_string(), state.borrow().count.clone());
@@ -292,12 +335,8 @@ const LIVENESS_EVERY: Duration = Duration::from_millis(200);
 /// complete and indexed either way.
 pub fn record(args: &RecordArgs) -> Result<RecordReport> {
     let robot = &args.robot;
-    let prefix = prefix_of_running(robot)?;
-    if !launcher_alive(robot, &prefix)? {
-        bail!("robot {robot:?} is not running (no launcher found over iceoryx2)");
-    }
-    let ipc = RobotIpc::open_tool(robot, &prefix, "record")?;
-    let channels = Channels::open(&ipc, robot)?;
+    let session = ToolSession::open(robot, "record")?;
+    let channels = Channels::open(session.ipc(), robot)?;
     let file = create(&args.out)?;
     // Subscribed from here on: a launcher that started this recorder may start its set.
     println!("recording {robot} to {}", args.out.display());
@@ -320,17 +359,17 @@ pub fn record(args: &RecordArgs) -> Result<RecordReport> {
     };
     let wakeables = channels.wakeables();
     let end = wait_loop(&wakeables, Ticks::Every(LIVENESS_EVERY), wait, |ticked| {
-        if let Err(e) = channels.record(&mut writer) {
+        if let Err(e) = channels.forward(&mut writer, |_| ()) {
             failure = Some(e);
             return Next::End(LoopEnd::Finished);
         }
-        if ticked && !launcher_alive(robot, &prefix).unwrap_or(false) {
+        if ticked && !session.robot_running() {
             return Next::End(LoopEnd::Finished);
         }
         Next::Wait
     });
     // What arrived while the loop ended still goes in.
-    let last = channels.record(&mut writer);
+    let last = channels.forward(&mut writer, |_| ());
     writer
         .finish()
         .with_context(|| format!("cannot finish {}", args.out.display()))?;

@@ -46,6 +46,9 @@ enum Command {
     /// Record every data stream of a running robot to an MCAP file until Ctrl-C or the end
     /// of its run.
     Record(phototaxis_services::record::RecordArgs),
+    /// Serve every stream of a running robot live over the Foxglove WebSocket protocol (open
+    /// it in the Foxglove app) until Ctrl-C or the end of its run.
+    View(phototaxis_services::view::ViewArgs),
     /// Feed a recording's sensor samples to a fresh learner and check that it reproduces the
     /// recorded actions and learner states bit for bit.
     Replay {
@@ -944,6 +947,23 @@ fn main() {
             }
             Err(e) => error(format!("record: {e:#}")),
         },
+        Command::View(args) => {
+            let served = phototaxis_services::view::view(&args, |port| {
+                println!(
+                    "serving {} on ws://{}:{port} (Foxglove WebSocket protocol)",
+                    args.robot, args.host
+                );
+                let _ = std::io::Write::flush(&mut std::io::stdout());
+            });
+            match served {
+                Ok(report) => {
+                    let sent: u64 = report.values().map(|c| c.written).sum();
+                    println!("{} ended: {sent} messages sent to clients", args.robot);
+                    exit::OK
+                }
+                Err(e) => error(format!("view: {e:#}")),
+            }
+        }
         Command::Plot {
             recording,
             out,
