@@ -36,7 +36,7 @@ const SUPERVISOR_TICK: Duration = Duration::from_millis(10);
 pub fn executable_name(role: Role, bridge: BridgeKind) -> &'static str {
     match role {
         Role::Bridge => match bridge {
-            BridgeKind::Sim => "sim-bridge",
+            BridgeKind::Sim | BridgeKind::Replay => "sim-bridge",
             BridgeKind::Hw => "hw-bridge",
         },
         Role::Sensor => "sensor-service",

@@ -1,14 +1,17 @@
 //! `phototaxis replay`: feeds the sensor samples of a recording (`phototaxis run --record`)
 //! to a fresh learner, built from the recorded config exactly as `learner-service` builds
 //! it, and checks that it reproduces the recorded actions and learner states (weights bit
-//! for bit, counters, and the exploration generator's position).
+//! for bit, counters, and the exploration generator's position). [`replay_set`] is the
+//! other way to replay: the config of a set that plays a recording's frames into live
+//! services (`phototaxis run --replay`).
 
 use std::collections::HashMap;
 use std::path::Path;
 
 use anyhow::{anyhow, bail, Context, Result};
 use phototaxis_types::config::{RobotConfig, SeedStream};
-use phototaxis_types::payloads::{LearnerState, SensorSample};
+use phototaxis_types::payloads::json::{sample_of, state_of, u64_of};
+use phototaxis_types::payloads::LearnerState;
 
 use crate::learner::Learner;
 
@@ -26,63 +29,6 @@ pub struct ReplayReport {
     pub mismatch: Option<String>,
 }
 
-fn f64_of(v: &serde_json::Value) -> f64 {
-    // NaN is recorded as null.
-    v.as_f64().unwrap_or(f64::NAN)
-}
-
-fn u64_of(v: &serde_json::Value, field: &str) -> Result<u64> {
-    v[field]
-        .as_u64()
-        .ok_or_else(|| anyhow!("field {field:?} missing in {v}"))
-}
-
-fn array<const N: usize, T>(
-    v: &serde_json::Value,
-    field: &str,
-    f: impl Fn(&serde_json::Value) -> T,
-) -> Result<[T; N]> {
-    let items = v[field]
-        .as_array()
-        .filter(|a| a.len() == N)
-        .ok_or_else(|| anyhow!("field {field:?} is not {N} values in {v}"))?;
-    Ok(std::array::from_fn(|i| f(&items[i])))
-}
-
-fn sample_of(v: &serde_json::Value) -> Result<SensorSample> {
-    Ok(SensorSample {
-        seq: u64_of(v, "seq")?,
-        stamp_ns: u64_of(v, "stamp_ns")?,
-        frame_stamp_ns: u64_of(v, "frame_stamp_ns")?,
-        readings: array(v, "readings", f64_of)?,
-        inputs: array(v, "inputs", f64_of)?,
-        episode: u64_of(v, "episode")? as u32,
-        flags: u64_of(v, "flags")? as u32,
-        run: u64_of(v, "run")? as u32,
-        reserved: 0,
-    })
-}
-
-fn state_of(v: &serde_json::Value) -> Result<LearnerState> {
-    let word = |x: &serde_json::Value| x.as_u64().unwrap_or(0) as u32;
-    Ok(LearnerState {
-        generation: u64_of(v, "generation")?,
-        stamp_ns: u64_of(v, "stamp_ns")?,
-        last_answered_seq: u64_of(v, "last_answered_seq")?,
-        updates: u64_of(v, "updates")?,
-        decisions: u64_of(v, "decisions")?,
-        explorations: u64_of(v, "explorations")?,
-        weights: array(v, "weights", f64_of)?,
-        pending_inputs: array(v, "pending_inputs", f64_of)?,
-        rng_seed: array(v, "rng_seed", word)?,
-        rng_word_pos: array(v, "rng_word_pos", word)?,
-        pending_action: u64_of(v, "pending_action")? as u32,
-        flags: u64_of(v, "flags")? as u32,
-        run: u64_of(v, "run")? as u32,
-        reserved: 0,
-    })
-}
-
 /// What of two states must be equal: weights to the bit, counters, the generator.
 fn same_learning(a: &LearnerState, b: &LearnerState) -> bool {
     a.weights.map(f64::to_bits) == b.weights.map(f64::to_bits)
@@ -91,26 +37,88 @@ fn same_learning(a: &LearnerState, b: &LearnerState) -> bool {
         && a.last_answered_seq == b.last_answered_seq
 }
 
+/// The config recorded in an MCAP file's metadata, if it holds one.
+fn recorded_config(bytes: &[u8], path: &Path) -> Result<Option<String>> {
+    let mut recorded = None;
+    for record in mcap::read::LinearReader::new(bytes)
+        .with_context(|| format!("{}: not an MCAP file", path.display()))?
+    {
+        let record = record.with_context(|| format!("{}: not an MCAP file", path.display()))?;
+        if let mcap::records::Record::Metadata(m) = record {
+            if m.name == CONFIG_METADATA {
+                recorded = m.metadata.get(CONFIG_KEY).cloned();
+            }
+        }
+    }
+    Ok(recorded)
+}
+
+/// The config of the recording at `path`: `config` if given, else the one it holds.
+fn config_of(bytes: &[u8], path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
+    match config {
+        Some(file) => Ok(RobotConfig::load(file)?),
+        None => {
+            let text = recorded_config(bytes, path)?.ok_or_else(|| {
+                anyhow!(
+                    "{} holds no config (record with `phototaxis run --record`, or pass --config RUN_DIR/config.toml)",
+                    path.display()
+                )
+            })?;
+            Ok(RobotConfig::parse(&text, path)?)
+        }
+    }
+}
+
+/// The config of a set that plays the recording at `path` into live services: the
+/// recorded config (or `config`), its bridge playing the file, and as many runs and
+/// episodes as the recording holds finished — all its runs if each was finished, else the
+/// finished episodes of its first run.
+pub fn replay_set(path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut config = config_of(&bytes, path, config)?;
+    let (mut finished_runs, mut first_run_episodes) = (0u32, 0u32);
+    let unreadable = || format!("{}: not an MCAP file", path.display());
+    for message in mcap::MessageStream::new(&bytes).with_context(unreadable)? {
+        let message = message.with_context(unreadable)?;
+        if !message.channel.topic.ends_with("/summary") {
+            continue;
+        }
+        let value: serde_json::Value = serde_json::from_slice(&message.data)
+            .with_context(|| format!("{}: {}: not JSON", path.display(), message.channel.topic))?;
+        if u64_of(&value, "run")? == 0 {
+            first_run_episodes += 1;
+        }
+        if u64_of(&value, "run_complete")? != 0 {
+            finished_runs += 1;
+        }
+    }
+    if finished_runs == 0 {
+        if first_run_episodes == 0 {
+            bail!("{}: no finished episode to replay", path.display());
+        }
+        config.run.runs = 1;
+        config.run.episodes = first_run_episodes;
+    } else {
+        config.run.runs = finished_runs;
+    }
+    let absolute =
+        std::path::absolute(path).with_context(|| format!("cannot resolve {}", path.display()))?;
+    config.bridge.kind = phototaxis_types::config::BridgeKind::Replay;
+    config.bridge.recording = absolute.display().to_string();
+    Ok(config)
+}
+
 /// Replays the recording at `path`; `config` overrides the config recorded in it.
 pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut recorded_config = None;
     let mut samples = Vec::new();
     // Per step (numbers count on across the set's runs): the first action and learner
     // state recorded for it.
     let mut actions: HashMap<u64, u32> = HashMap::new();
     let mut states: HashMap<u64, LearnerState> = HashMap::new();
-    for record in mcap::read::LinearReader::new(&bytes)
-        .with_context(|| format!("{}: not an MCAP file", path.display()))?
-    {
-        if let mcap::records::Record::Metadata(m) = record? {
-            if m.name == CONFIG_METADATA {
-                recorded_config = m.metadata.get(CONFIG_KEY).cloned();
-            }
-        }
-    }
-    for message in mcap::MessageStream::new(&bytes)? {
-        let message = message?;
+    let unreadable = || format!("{}: not an MCAP file", path.display());
+    for message in mcap::MessageStream::new(&bytes).with_context(unreadable)? {
+        let message = message.with_context(unreadable)?;
         let topic = &message.channel.topic;
         let value: serde_json::Value = serde_json::from_slice(&message.data)
             .with_context(|| format!("{}: {topic}: not JSON", path.display()))?;
@@ -126,18 +134,7 @@ pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
             states.entry(state.last_answered_seq).or_insert(state);
         }
     }
-    let config = match config {
-        Some(file) => RobotConfig::load(file)?,
-        None => {
-            let text = recorded_config.ok_or_else(|| {
-                anyhow!(
-                    "{} holds no config (record with `phototaxis run --record`, or pass --config RUN_DIR/config.toml)",
-                    path.display()
-                )
-            })?;
-            RobotConfig::parse(&text, path)?
-        }
-    };
+    let config = config_of(&bytes, path, config)?;
     if samples.is_empty() {
         bail!("{}: no sensor samples to replay", path.display());
     }

@@ -548,6 +548,9 @@ pub enum BridgeKind {
     Sim,
     /// `hw-bridge`: a real robot through its `ev3-agent`, over the robot link.
     Hw,
+    /// `sim-bridge` playing the frames of a recording (`bridge.recording`) instead of a
+    /// world: one recorded frame per step, whatever the set answers.
+    Replay,
 }
 
 impl fmt::Display for BridgeKind {
@@ -555,6 +558,7 @@ impl fmt::Display for BridgeKind {
         f.write_str(match self {
             BridgeKind::Sim => "sim",
             BridgeKind::Hw => "hw",
+            BridgeKind::Replay => "replay",
         })
     }
 }
@@ -574,6 +578,8 @@ pub struct BridgeConfig {
     pub place_timeout_s: u64,
     /// hw: reconnect attempts after a lost link start at 100 ms apart and back off to this.
     pub reconnect_max_ms: u64,
+    /// replay: the MCAP file (`phototaxis run --record`) whose frames are played.
+    pub recording: String,
 }
 
 impl Default for BridgeConfig {
@@ -585,6 +591,7 @@ impl Default for BridgeConfig {
             reply_timeout_ms: 5000,
             place_timeout_s: 900,
             reconnect_max_ms: 2000,
+            recording: String::new(),
         }
     }
 }
@@ -951,6 +958,12 @@ impl RobotConfig {
             check(value >= 1, field, value, "must be at least 1")?;
         }
         check(
+            bridge.kind != BridgeKind::Replay || !bridge.recording.is_empty(),
+            "bridge.recording",
+            "\"\"",
+            "must name the MCAP file to play when bridge.kind is \"replay\"",
+        )?;
+        check(
             (1..=1_000_000).contains(&self.ipc.spin_us),
             "ipc.spin_us",
             self.ipc.spin_us,
@@ -1039,6 +1052,20 @@ mod tests {
         assert!(msg.contains("bad.toml"), "{msg}");
         assert!(msg.contains("learner.epsilon"), "{msg}");
         assert!(msg.contains("1.5"), "{msg}");
+    }
+
+    #[test]
+    fn a_replay_bridge_needs_its_recording() {
+        let msg = RobotConfig::parse("[bridge]\nkind = \"replay\"\n", Path::new("r.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("bridge.recording"), "{msg}");
+        let config = RobotConfig::parse(
+            "[bridge]\nkind = \"replay\"\nrecording = \"run.mcap\"\n",
+            Path::new("r.toml"),
+        )
+        .unwrap();
+        assert_eq!(config.bridge.kind, BridgeKind::Replay);
     }
 
     #[test]

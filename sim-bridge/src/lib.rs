@@ -4,9 +4,12 @@
 //! noise, contacts. [`SimStepper`] is the bridge's step logic over it (place or drive, then
 //! sense), used by the `sim-bridge` process and by the in-process path. Every number comes
 //! from [`phototaxis_types::config::WorldConfig`]; the defaults are the reference model.
+//! [`Playback`] stands in for the world when the bridge plays a recording.
 
+pub mod playback;
 pub mod stepper;
 pub mod world;
 
+pub use playback::Playback;
 pub use stepper::SimStepper;
 pub use world::{Contact, Pose, World};

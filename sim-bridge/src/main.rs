@@ -1,5 +1,7 @@
 //! sim-bridge: the simulated robot as the bridge process. Publishes raw frames and executes
-//! motor commands, under the same service names as a hardware bridge.
+//! motor commands, under the same service names as a hardware bridge. With
+//! `bridge.kind = "replay"` it plays the frames of a recording instead of a world
+//! ([`Playback`]): the same loop, one recorded frame per step.
 //!
 //! Lockstep: frame n+1 is produced once the motor command and the watchdog's verdict for
 //! frame n are both here; when the verdict completes a run and the set has more
@@ -16,12 +18,62 @@ use std::time::Duration;
 use clap::Parser;
 use phototaxis_types::bridge::{log_step, wind_up, BridgeProcess, Held, Phase, Step};
 use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::config::{BridgeKind, RobotConfig};
 use phototaxis_types::config::{Clock, SeedStream};
+use phototaxis_types::exit;
 use phototaxis_types::measure::LoopTimer;
 use phototaxis_types::motor_log::MotorEvent;
+use phototaxis_types::names::Role;
 use phototaxis_types::payloads::RawFrame;
+use phototaxis_types::process::fail;
 use phototaxis_types::process::{wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
-use sim_bridge::SimStepper;
+use sim_bridge::{Playback, SimStepper};
+
+/// What the frames come from (one per process, so its size does not matter).
+#[allow(clippy::large_enum_variant)]
+enum Robot {
+    Sim(SimStepper),
+    Playback(Playback),
+}
+
+impl Robot {
+    fn seq(&self) -> u64 {
+        match self {
+            Robot::Sim(s) => s.seq(),
+            Robot::Playback(p) => p.seq(),
+        }
+    }
+
+    fn first_frame(&mut self, now: u64) -> Option<RawFrame> {
+        match self {
+            Robot::Sim(s) => Some(s.first_frame(now)),
+            Robot::Playback(p) => p.next_frame(now),
+        }
+    }
+
+    fn resume(&mut self, last: &RawFrame) -> Option<RawFrame> {
+        match self {
+            Robot::Sim(s) => Some(s.resume(last)),
+            Robot::Playback(p) => p.resume(last),
+        }
+    }
+
+    /// The frame after `step` (not [`Step::Complete`]); None when a recording has no more.
+    fn frame_after(&mut self, step: &Step, config: &RobotConfig, now: u64) -> Option<RawFrame> {
+        let sim = match self {
+            Robot::Sim(s) => s,
+            Robot::Playback(p) => return p.next_frame(now),
+        };
+        Some(match step {
+            Step::NextRun(run) => {
+                sim.start_run(*run, config.run.seed_for_run(SeedStream::World, *run), now)
+            }
+            Step::Place(v) | Step::Idle(Some(v)) => sim.next_frame(v, None, now),
+            Step::Drive(v, m) | Step::Halt(v, m) => sim.next_frame(v, Some(m), now),
+            Step::Idle(None) | Step::Complete => sim.idle_frame(now),
+        })
+    }
+}
 
 #[derive(Debug, Parser)]
 #[command(about = "phototaxis sim-bridge: the simulated light-seeking robot")]
@@ -46,7 +98,25 @@ fn main() {
     let seed = resumed.map_or(config.run.seed_for(SeedStream::World), |f| {
         config.run.seed_for_run(SeedStream::World, f.run) ^ f.seq.rotate_left(17)
     });
-    let mut stepper = SimStepper::new(config.world.clone(), seed);
+    let mut robot = match config.bridge.kind {
+        BridgeKind::Replay => {
+            let playback = Playback::open(std::path::Path::new(&config.bridge.recording))
+                .unwrap_or_else(|e| fail(Role::Bridge, exit::BAD_CONFIG, e));
+            tracing::info!(
+                frames = playback.len(),
+                recording = %config.bridge.recording,
+                "playing a recording"
+            );
+            Robot::Playback(playback)
+        }
+        BridgeKind::Sim | BridgeKind::Hw => Robot::Sim(SimStepper::new(config.world.clone(), seed)),
+    };
+    let played_out = |seq: u64| {
+        LoopEnd::Failed(format!(
+            "the recording {} has no frame after step {seq}: the set did not end its run where the recorded one did",
+            config.bridge.recording
+        ))
+    };
     let mut phase = Phase::WaitingForStart;
     let mut current: Option<RawFrame> = None;
     let mut last_sent_ns = 0;
@@ -55,7 +125,16 @@ fn main() {
     process.report_ready();
     if let Some(last) = resumed {
         phase = Phase::Running;
-        let frame = stepper.resume(&last);
+        let frame = robot.resume(&last).unwrap_or_else(|| {
+            fail(
+                Role::Bridge,
+                exit::BAD_CONFIG,
+                format!(
+                    "step {} of the set is not in the recording {}",
+                    last.seq, config.bridge.recording
+                ),
+            )
+        });
         current = Some(RawFrame {
             stamp_ns: monotonic_ns(),
             ..frame
@@ -90,14 +169,17 @@ fn main() {
         }
         if wake.stop && phase != Phase::Stopped {
             phase = Phase::Stopped;
-            tracing::info!(seq = stepper.seq(), "stop requested: motors stopped");
+            tracing::info!(seq = robot.seq(), "stop requested: motors stopped");
             return Next::End(LoopEnd::Finished);
         }
         let next = match phase {
             Phase::WaitingForStart if wake.start => {
                 phase = Phase::Running;
                 log.record(MotorEvent::Start, now, 0, None);
-                Some(stepper.first_frame(now))
+                match robot.first_frame(now) {
+                    Some(frame) => Some(frame),
+                    None => return Next::End(played_out(0)),
+                }
             }
             Phase::Running => {
                 let ready = match clock {
@@ -124,32 +206,23 @@ fn main() {
                     None
                 } else {
                     let step = held.next_step(now, config.run.runs);
-                    log_step(&mut log, &step, now, stepper.seq());
+                    log_step(&mut log, &step, now, robot.seq());
                     match step {
-                        Step::NextRun(run) => {
-                            tracing::debug!(run, "next run");
-                            Some(stepper.start_run(
-                                run,
-                                config.run.seed_for_run(SeedStream::World, run),
-                                now,
-                            ))
-                        }
                         Step::Complete => {
                             phase = Phase::Stopped;
-                            tracing::info!(seq = stepper.seq(), "run complete: motors stopped");
+                            tracing::info!(seq = robot.seq(), "run complete: motors stopped");
                             None
                         }
-                        Step::Place(v) => Some(stepper.next_frame(&v, None, now)),
-                        Step::Drive(v, m) | Step::Halt(v, m) => {
-                            Some(stepper.next_frame(&v, Some(&m), now))
-                        }
-                        Step::Idle(Some(v)) => {
-                            idle_periods += 1;
-                            Some(stepper.next_frame(&v, None, now))
-                        }
-                        Step::Idle(None) => {
-                            idle_periods += 1;
-                            Some(stepper.idle_frame(now))
+                        step => {
+                            match step {
+                                Step::NextRun(run) => tracing::debug!(run, "next run"),
+                                Step::Idle(_) => idle_periods += 1,
+                                _ => {}
+                            }
+                            match robot.frame_after(&step, config, now) {
+                                Some(frame) => Some(frame),
+                                None => return Next::End(played_out(robot.seq())),
+                            }
                         }
                     }
                 }
@@ -168,10 +241,10 @@ fn main() {
     });
     // Whatever ended the loop, the motors are stopped before the process goes.
     tracing::info!(
-        seq = stepper.seq(),
+        seq = robot.seq(),
         idle_periods,
         resends,
         "bridge ending: motors stopped"
     );
-    wind_up(&process, &mut log, &timer, &cli.service, stepper.seq(), end)
+    wind_up(&process, &mut log, &timer, &cli.service, robot.seq(), end)
 }

@@ -174,6 +174,15 @@ struct RunArgs {
     /// Record every data stream of the run, from its first frame, to this MCAP file.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
+    /// Play the frames of this recording into the set instead of a world or a robot, with the
+    /// config it holds (other options override it) and as many runs and episodes as it
+    /// finished.
+    #[arg(long, value_name = "FILE.mcap")]
+    replay: Option<PathBuf>,
+    /// Real-time replay: play the frames this many times faster than the recorded control
+    /// period (0.5: half as fast). A lockstep replay goes as fast as the set answers.
+    #[arg(long, requires = "replay")]
+    speed: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -232,13 +241,20 @@ struct PaperArgs {
     wait: Option<WaitMode>,
 }
 
-fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
-    let (mut config, origin) = match &args.config {
-        Some(path) => (
+fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
+    let (mut config, origin) = match (&args.replay, &args.config) {
+        (Some(recording), config) => (
+            phototaxis_services::replay::replay_set(recording, config.as_deref())?,
+            format!(
+                "of the recording {} with command-line overrides",
+                recording.display()
+            ),
+        ),
+        (None, Some(path)) => (
             RobotConfig::load(path)?,
             format!("file {} with command-line overrides", path.display()),
         ),
-        None => (
+        (None, None) => (
             RobotConfig::default(),
             "defaults with command-line overrides".to_string(),
         ),
@@ -270,6 +286,17 @@ fn resolve(args: &RunArgs) -> Result<RobotConfig, ConfigError> {
     if let Some(link) = &args.link {
         config.bridge.link = link.clone();
     }
+    if let Some(speed) = args.speed {
+        if !(speed.is_finite() && speed > 0.0) {
+            anyhow::bail!("--speed {speed}: must be a number above 0");
+        }
+        if config.run.clock != Clock::Realtime {
+            anyhow::bail!(
+                "--speed {speed}: paces a real-time replay (add --clock realtime); a lockstep replay goes as fast as the set answers"
+            );
+        }
+        config.run.period_ms = ((config.run.period_ms as f64 / speed).round() as u64).max(1);
+    }
     config
         .validate()
         .map_err(|error| ConfigError::Invalid { origin, error })?;
@@ -291,7 +318,7 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
     let mut config = match resolve(&args) {
         Ok(c) => c,
         Err(e) => {
-            eprintln!("phototaxis: error: {e}");
+            eprintln!("phototaxis: error: {e:#}");
             return exit::BAD_CONFIG;
         }
     };
@@ -326,6 +353,7 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
         match config.bridge.kind {
             BridgeKind::Sim => String::new(),
             BridgeKind::Hw => format!(", robot at {}", config.bridge.link),
+            BridgeKind::Replay => format!(", playing {}", config.bridge.recording),
         }
     );
     let (episodes, prefix) = (config.run.episodes, config.prefix());

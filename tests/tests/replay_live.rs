@@ -1,0 +1,125 @@
+//! Playing a recording into a live set (`phototaxis run --replay`): the recorded frames
+//! drive the set's real services instead of a world; at the recorded config a lockstep
+//! replay repeats the recorded run action for action, and a real-time replay plays the
+//! frames at the requested speed.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Duration;
+
+use phototaxis_system_tests::*;
+
+const BOUND: Duration = Duration::from_secs(120);
+
+/// The first action recorded for each step of an MCAP file.
+fn actions_of(path: &Path) -> BTreeMap<u64, u64> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut actions = BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let message = message.expect("a message");
+        if message.channel.topic.ends_with("/action") {
+            let v: serde_json::Value = serde_json::from_slice(&message.data).expect("JSON");
+            let seq = v["seq"].as_u64().expect("seq");
+            actions
+                .entry(seq)
+                .or_insert(v["action"].as_u64().expect("action"));
+        }
+    }
+    actions
+}
+
+fn run_to_end(robot: &str, args: &[&str]) -> LauncherGuard {
+    let mut set = LauncherGuard::run(robot, args);
+    let (status, stdout, stderr) = set.wait(BOUND);
+    assert!(status.success(), "{args:?}:\n{stdout}\n{stderr}");
+    assert_no_leftovers(robot);
+    set
+}
+
+#[test]
+fn a_recording_played_into_a_live_set_repeats_the_run_and_keeps_the_requested_pace() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (recorded, replayed) = (dir.path().join("run.mcap"), dir.path().join("replay.mcap"));
+    let (recorded_arg, replayed_arg) = (
+        recorded.display().to_string(),
+        replayed.display().to_string(),
+    );
+    let original = run_to_end(
+        &unique_robot("recorded"),
+        &["--episodes", "4", "--seed", "5", "--record", &recorded_arg],
+    );
+    let original_rows = read_episodes(&original.episodes_csv());
+
+    // Lockstep at the recorded config: the same episodes, and the live learner answers every
+    // recorded frame with the recorded action.
+    let replay = run_to_end(
+        &unique_robot("replay"),
+        &["--replay", &recorded_arg, "--record", &replayed_arg],
+    );
+    let rows = read_episodes(&replay.episodes_csv());
+    let steps = |rows: &[EpisodeRow]| -> Vec<(u32, u32, u32)> {
+        rows.iter()
+            .map(|r| (r.episode, r.steps, r.resets))
+            .collect()
+    };
+    assert_eq!(steps(&rows), steps(&original_rows));
+    let (want, got) = (actions_of(&recorded), actions_of(&replayed));
+    assert!(want.len() > 100, "{} actions recorded", want.len());
+    assert_eq!(got, want, "the replayed set chose other actions");
+
+    // Real time at 90 x the recorded 450 ms period: a frame every 5 ms, never faster.
+    let paced = run_to_end(
+        &unique_robot("paced"),
+        &[
+            "--replay",
+            &recorded_arg,
+            "--clock",
+            "realtime",
+            "--speed",
+            "90",
+        ],
+    );
+    let rows = read_episodes(&paced.episodes_csv());
+    assert_eq!(rows.len(), original_rows.len(), "{rows:?}");
+    for row in &rows {
+        // An episode's duration spans its steps' periods (first to last sample).
+        let floor_ms = 0.9 * 5.0 * (row.steps.saturating_sub(1)) as f64;
+        assert!(
+            row.duration_ms >= floor_ms,
+            "episode {} took {} ms for {} steps at 5 ms each",
+            row.episode,
+            row.duration_ms,
+            row.steps
+        );
+    }
+}
+
+#[test]
+fn a_bad_replay_says_what_is_wrong() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let missing = dir.path().join("missing.mcap");
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args(["run", "--replay"])
+        .arg(&missing)
+        .output()
+        .expect("run phototaxis");
+    assert_eq!(output.status.code(), Some(2), "{output:?}");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains(&missing.display().to_string()) && stderr.contains("No such file"),
+        "{stderr}"
+    );
+
+    let not_mcap = dir.path().join("notes.mcap");
+    std::fs::write(&not_mcap, "not a recording").expect("write");
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args(["run", "--replay"])
+        .arg(&not_mcap)
+        .output()
+        .expect("run phototaxis");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && stderr.contains("not an MCAP file"),
+        "{stderr}"
+    );
+}
