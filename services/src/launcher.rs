@@ -530,11 +530,14 @@ impl ServiceSet {
                 // are cleaned up.
                 self.ports().poll_taps();
                 let policy = supervisor.policy_for(role);
-                let restart = match policy {
-                    RestartPolicy::Never => false,
-                    RestartPolicy::OnFailure => !status.success(),
-                    RestartPolicy::Always => true,
-                };
+                // The exit contract: a bad config stays bad however often it is retried.
+                let hopeless = status.code() == Some(exit::BAD_CONFIG);
+                let restart = !hopeless
+                    && match policy {
+                        RestartPolicy::Never => false,
+                        RestartPolicy::OnFailure => !status.success(),
+                        RestartPolicy::Always => true,
+                    };
                 let resume_file = if restart {
                     let run_dir = self.run_dir.clone();
                     self.ports().write_resume(&run_dir, role)
@@ -546,6 +549,14 @@ impl ServiceSet {
                 p.pid = 0;
                 p.ready_ns = 0;
                 p.last_exit = status_code(status);
+                if hopeless {
+                    p.state = ProcessState::Stopped;
+                    bail!(
+                        "{role} ({}) {}: not restarted; the set was stopped",
+                        p.program(),
+                        describe_status(status)
+                    );
+                }
                 if !restart {
                     p.state = ProcessState::Stopped;
                     bail!(

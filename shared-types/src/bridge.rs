@@ -60,12 +60,36 @@ pub fn wind_up(
     seq: u64,
     end: LoopEnd,
 ) -> ! {
+    stop_and_report(process, log, timer, args, seq);
+    exit_after(Role::Bridge, end)
+}
+
+/// [`wind_up`] for a bridge that cannot go on however often it is restarted (e.g. a
+/// recording played to its end): it exits with [`crate::exit::BAD_CONFIG`].
+pub fn wind_up_for_good(
+    process: &ServiceProcess,
+    log: &mut MotorLog,
+    timer: &LoopTimer,
+    args: &ServiceArgs,
+    seq: u64,
+    message: String,
+) -> ! {
+    stop_and_report(process, log, timer, args, seq);
+    fail(Role::Bridge, crate::exit::BAD_CONFIG, message)
+}
+
+fn stop_and_report(
+    process: &ServiceProcess,
+    log: &mut MotorLog,
+    timer: &LoopTimer,
+    args: &ServiceArgs,
+    seq: u64,
+) {
     log.record(MotorEvent::Stop, monotonic_ns(), seq, None);
     if let Err(e) = timer.write(&args.run_dir()) {
         tracing::warn!("cannot write latency.csv: {e}");
     }
     process.report_stopping();
-    exit_after(Role::Bridge, end)
 }
 
 /// Where a bridge is in its set's life.

@@ -16,7 +16,9 @@
 use std::time::Duration;
 
 use clap::Parser;
-use phototaxis_types::bridge::{log_step, wind_up, BridgeProcess, Held, Phase, Step};
+use phototaxis_types::bridge::{
+    log_step, wind_up, wind_up_for_good, BridgeProcess, Held, Phase, Step,
+};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{BridgeKind, RobotConfig};
 use phototaxis_types::config::{Clock, SeedStream};
@@ -111,11 +113,14 @@ fn main() {
         }
         BridgeKind::Sim | BridgeKind::Hw => Robot::Sim(SimStepper::new(config.world.clone(), seed)),
     };
-    let played_out = |seq: u64| {
-        LoopEnd::Failed(format!(
+    // A recording played to its end before the set ended its run: no restart helps.
+    let mut played_out = None;
+    let mut play_out = |seq: u64| {
+        played_out = Some(format!(
             "the recording {} has no frame after step {seq}: the set did not end its run where the recorded one did",
             config.bridge.recording
-        ))
+        ));
+        Next::End(LoopEnd::Finished)
     };
     let mut phase = Phase::WaitingForStart;
     let mut current: Option<RawFrame> = None;
@@ -178,7 +183,7 @@ fn main() {
                 log.record(MotorEvent::Start, now, 0, None);
                 match robot.first_frame(now) {
                     Some(frame) => Some(frame),
-                    None => return Next::End(played_out(0)),
+                    None => return play_out(0),
                 }
             }
             Phase::Running => {
@@ -221,7 +226,7 @@ fn main() {
                             }
                             match robot.frame_after(&step, config, now) {
                                 Some(frame) => Some(frame),
-                                None => return Next::End(played_out(robot.seq())),
+                                None => return play_out(robot.seq()),
                             }
                         }
                     }
@@ -246,5 +251,15 @@ fn main() {
         resends,
         "bridge ending: motors stopped"
     );
+    if let Some(message) = played_out {
+        wind_up_for_good(
+            &process,
+            &mut log,
+            &timer,
+            &cli.service,
+            robot.seq(),
+            message,
+        )
+    }
     wind_up(&process, &mut log, &timer, &cli.service, robot.seq(), end)
 }

@@ -67,6 +67,20 @@ fn a_recording_played_into_a_live_set_repeats_the_run_and_keeps_the_requested_pa
     assert!(want.len() > 100, "{} actions recorded", want.len());
     assert_eq!(got, want, "the replayed set chose other actions");
 
+    // More episodes than the recording holds: the bridge plays it to its end, says so, and
+    // the set stops at once (no restart can help), keeping the episodes it finished.
+    let robot = unique_robot("overrun");
+    let mut overrun = LauncherGuard::run(&robot, &["--replay", &recorded_arg, "--episodes", "6"]);
+    let (status, stdout, stderr) = overrun.wait(BOUND);
+    assert!(!status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("has no frame after step") && stderr.contains("not restarted"),
+        "{stderr}"
+    );
+    assert_no_leftovers(&robot);
+    let rows = read_episodes(&overrun.episodes_csv());
+    assert_eq!(steps(&rows), steps(&original_rows));
+
     // Real time at 90 x the recorded 450 ms period: a frame every 5 ms, never faster.
     let paced = run_to_end(
         &unique_robot("paced"),
