@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use clap::Parser;
 use hw_bridge::link::{LinkError, RobotLink, Scan};
 use phototaxis_types::bridge::{
-    log_step, wind_up, BridgeInboxes, BridgeProcess, Held, Phase, Step,
+    log_complete, log_step, wind_up, Answer, BridgeInboxes, BridgeProcess, Held, Phase, Step,
 };
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{BridgeConfig, Clock};
@@ -190,9 +190,7 @@ impl<'a> Robot<'a> {
                 self.ask(log, seq, |link, t, k| link.drive(speed, ms, t, k))
                     .is_some()
             }
-            Step::Halt(..) | Step::Complete => {
-                self.ask(log, seq, |link, t, k| link.stop(t, k)).is_some()
-            }
+            Step::Halt(..) => self.ask(log, seq, |link, t, k| link.stop(t, k)).is_some(),
             Step::Idle(_) => true,
         }
     }
@@ -217,7 +215,7 @@ fn work_for(step: Step, current: &RawFrame, now_ns: u64) -> Work {
         Step::Place(v) => (from(v, FRAME_PLACED), now_ns),
         Step::Drive(v, m) => (from(v, 0), now_ns + u64::from(m.duration_ms) * 1_000_000),
         Step::Halt(v, _) | Step::Idle(Some(v)) => (from(v, FRAME_IDLE), now_ns),
-        Step::Idle(None) | Step::Complete => (
+        Step::Idle(None) => (
             FrameSpec {
                 flags: FRAME_IDLE,
                 episode: current.episode,
@@ -337,14 +335,16 @@ fn main() {
                 };
                 let ready = held.answered() || (clock == Clock::Realtime && ticked);
                 if ready {
-                    let step = held.next_step(now, config.run.runs);
-                    if step == Step::Complete {
-                        log_step(&mut log, &step, now, frame.seq);
-                        phase = Phase::Stopped;
-                        robot.ask(&mut log, frame.seq, |link, t, k| link.stop(t, k));
-                        tracing::info!(seq = frame.seq, "run complete: motors stopped");
-                        return Next::Wait;
-                    }
+                    let step = match held.next_step(now, config.run.runs) {
+                        Answer::Step(step) => step,
+                        Answer::Complete => {
+                            log_complete(&mut log, now, frame.seq);
+                            phase = Phase::Stopped;
+                            robot.ask(&mut log, frame.seq, |link, t, k| link.stop(t, k));
+                            tracing::info!(seq = frame.seq, "run complete: motors stopped");
+                            return Next::Wait;
+                        }
+                    };
                     work = Some(work_for(step, &frame, now));
                 } else if clock == Clock::Lockstep && (now - last_sent_ns > resend_ns || wake.start)
                 {
@@ -369,7 +369,7 @@ fn main() {
             if robot.carry_out(&step, &mut log, seq) {
                 // Logged once done (a drive the link lost is not logged as driven), at the
                 // time it was checked against its deadline.
-                log_step(&mut log, &step, now, seq);
+                log_step(&mut log, &step, now);
                 w.todo = None;
             } else if robot.abandoned {
                 return Next::End(LoopEnd::Finished);

@@ -113,13 +113,20 @@ pub struct Wake {
     pub safe_stop_began: bool,
 }
 
+/// Where the set's answer to the current frame leads.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Answer {
+    /// The last run is complete: motors stopped, no more frames.
+    Complete,
+    /// The robot carries out a step, then the next frame follows.
+    Step(Step),
+}
+
 /// What the set's answer to the current frame asks the robot to do next.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Step {
     /// The run is complete and the set has another: its first frame, robot placed.
     NextRun(u32),
-    /// The last run is complete: motors stopped, no more frames.
-    Complete,
     /// The episode ended: place the robot at the start, then the frame of `next_episode`.
     Place(EpisodeEvent),
     /// Drive the command, then the next frame.
@@ -241,27 +248,27 @@ impl Held {
 
     /// What comes next for the answer held (call once it is complete, or on a real-time
     /// tick), in a set of `runs` runs. The answer is used up.
-    pub fn next_step(&mut self, now_ns: u64, runs: u32) -> Step {
+    pub fn next_step(&mut self, now_ns: u64, runs: u32) -> Answer {
         let drivable = self.drivable(now_ns);
         let (verdict, _) = (self.verdict.take(), self.motor.take());
         let Some(v) = verdict else {
-            return Step::Idle(None);
+            return Answer::Step(Step::Idle(None));
         };
         if v.flags & EPISODE_RUN_COMPLETE != 0 {
             return if v.run + 1 < runs {
-                Step::NextRun(v.run + 1)
+                Answer::Step(Step::NextRun(v.run + 1))
             } else {
-                Step::Complete
+                Answer::Complete
             };
         }
         if Verdict::from_u32(v.verdict).is_some_and(Verdict::places_robot) {
-            return Step::Place(v);
+            return Answer::Step(Step::Place(v));
         }
-        match drivable {
+        Answer::Step(match drivable {
             Some(m) if m.is_stop() => Step::Halt(v, m),
             Some(m) => Step::Drive(v, m),
             None => Step::Idle(Some(v)),
-        }
+        })
     }
 
     /// Logs the start of a safe stop (the motors stop now) and says why.
@@ -276,11 +283,15 @@ impl Held {
 }
 
 /// The motor log's record of a step the bridge carries out.
-pub fn log_step(log: &mut MotorLog, step: &Step, now_ns: u64, last_seq: u64) {
+pub fn log_step(log: &mut MotorLog, step: &Step, now_ns: u64) {
     match step {
         Step::Drive(_, m) => log.record(MotorEvent::Drive, now_ns, m.seq, Some(m)),
         Step::Halt(_, m) => log.record(MotorEvent::Stop, now_ns, m.seq, Some(m)),
-        Step::Complete => log.record(MotorEvent::Stop, now_ns, last_seq, None),
         Step::NextRun(_) | Step::Place(_) | Step::Idle(_) => {}
     }
+}
+
+/// The motor log's record of the end of the last run: motors stopped after step `seq`.
+pub fn log_complete(log: &mut MotorLog, now_ns: u64, seq: u64) {
+    log.record(MotorEvent::Stop, now_ns, seq, None);
 }

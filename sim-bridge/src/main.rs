@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use clap::Parser;
 use phototaxis_types::bridge::{
-    log_step, wind_up, wind_up_for_good, BridgeProcess, Held, Phase, Step,
+    log_complete, log_step, wind_up, wind_up_for_good, Answer, BridgeProcess, Held, Phase, Step,
 };
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{BridgeKind, RobotConfig};
@@ -60,7 +60,7 @@ impl Robot {
         }
     }
 
-    /// The frame after `step` (not [`Step::Complete`]); None when a recording has no more.
+    /// The frame after `step`; None when a recording has no more.
     fn frame_after(&mut self, step: &Step, config: &RobotConfig, now: u64) -> Option<RawFrame> {
         let sim = match self {
             Robot::Sim(s) => s,
@@ -72,7 +72,7 @@ impl Robot {
             }
             Step::Place(v) | Step::Idle(Some(v)) => sim.next_frame(v, None, now),
             Step::Drive(v, m) | Step::Halt(v, m) => sim.next_frame(v, Some(m), now),
-            Step::Idle(None) | Step::Complete => sim.idle_frame(now),
+            Step::Idle(None) => sim.idle_frame(now),
         })
     }
 }
@@ -210,15 +210,15 @@ fn main() {
                     }
                     None
                 } else {
-                    let step = held.next_step(now, config.run.runs);
-                    log_step(&mut log, &step, now, robot.seq());
-                    match step {
-                        Step::Complete => {
+                    match held.next_step(now, config.run.runs) {
+                        Answer::Complete => {
+                            log_complete(&mut log, now, robot.seq());
                             phase = Phase::Stopped;
                             tracing::info!(seq = robot.seq(), "run complete: motors stopped");
                             None
                         }
-                        step => {
+                        Answer::Step(step) => {
+                            log_step(&mut log, &step, now);
                             match step {
                                 Step::NextRun(run) => tracing::debug!(run, "next run"),
                                 Step::Idle(_) => idle_periods += 1,

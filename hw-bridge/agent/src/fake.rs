@@ -111,6 +111,9 @@ struct KernelState {
     commands: Vec<String>,
     operator: Option<(Operator, u64)>,
     placements: u32,
+    /// `run-timed` commands so far, and how many there were at the last placement.
+    drives: usize,
+    drives_at_placement: usize,
     /// The light sensors' noise (a real sensor never repeats itself for long).
     noise: u64,
 }
@@ -202,6 +205,8 @@ impl FakeEv3 {
             commands: Vec::new(),
             operator: brick.operator_seed.map(|seed| (Operator::Idle, seed | 1)),
             placements: 0,
+            drives: 0,
+            drives_at_placement: 0,
             noise: brick.operator_seed.unwrap_or(0).rotate_left(32) | 1,
         }));
         // The readings are there before anyone can look.
@@ -409,12 +414,16 @@ fn operate(s: &mut KernelState, root: &Path, now: Instant) -> bool {
             let heading = 20f64.to_radians() * uniform(&mut seed);
             s.pose = (2.0 * uniform(&mut seed), 2.0 * uniform(&mut seed), heading);
             s.placements += 1;
+            s.drives_at_placement = s.drives;
             // The agent must see the bumper free (the robot off the wall) before the press.
             Operator::Placed { until: now + PRESS }
         }
         Operator::Placed { until } if now >= until => Operator::Pressing { until: now + PRESS },
         Operator::Pressing { until } if now >= until => Operator::Released { since: now },
         Operator::Released { .. } if !asked => Operator::Idle,
+        // Amber again after a drive: a new placement whose LEDs-off moment fell between two
+        // ticks (a placement always follows a drive); place the robot again.
+        Operator::Released { .. } if s.drives > s.drives_at_placement => Operator::Idle,
         // Still amber: the agent missed the press (it was busy); press again, as a person
         // would.
         Operator::Released { since } if now - since >= PRESS_AGAIN_AFTER => {
@@ -456,6 +465,7 @@ fn step(state: &Mutex<KernelState>, root: &Path, dt: f64) {
                     .unwrap_or_default()
                     .to_string();
                 s.commands.push(format!("{port} {command}"));
+                s.drives += usize::from(command == "run-timed");
                 let motor = &mut s.motors[i];
                 match command.as_str() {
                     "run-timed" => {
