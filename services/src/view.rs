@@ -14,7 +14,7 @@ use foxglove::schemas::{
     SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3,
 };
 use foxglove::{Channel, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
-use phototaxis_types::config::{RobotConfig, WaitMode, WaitSettings, WorldConfig};
+use phototaxis_types::config::{RobotConfig, WaitSettings, WorldConfig};
 use phototaxis_types::payloads::RawFrame;
 use phototaxis_types::process::{wait_loop, LoopEnd, Next, Ticks};
 
@@ -37,10 +37,15 @@ pub struct ViewArgs {
     pub config: Option<PathBuf>,
 }
 
-/// How often the scene is sent at most: a lockstep set makes tens of thousands of frames a
-/// second, and a viewer draws some tens.
+/// How often the view takes what arrived. It is never woken by a sample: its listeners stay
+/// notified, so the set's publishers skip the wake-up call for it (a view that woke per
+/// sample halved a lockstep set's speed on two cores), and a viewer draws some tens of
+/// frames a second. The inboxes hold 1024 samples, some 40 ms of the fastest lockstep set.
+const VIEW_EVERY: Duration = Duration::from_millis(10);
+/// How often the scene is sent at most.
 const SCENE_EVERY: Duration = Duration::from_millis(33);
-/// How often the view looks whether the robot still runs.
+/// How often the view looks whether the robot still runs (and sends the scene anyway, for a
+/// client that connects while the robot idles).
 const LIVENESS_EVERY: Duration = Duration::from_millis(200);
 /// The longest path kept of one episode (the step cap is far below it on defaults).
 const MAX_PATH_POINTS: usize = 5000;
@@ -292,13 +297,12 @@ pub fn view(args: &ViewArgs, on_ready: impl FnOnce(u16)) -> Result<RecordReport>
         scene_channel.log_with_meta(&scene.update(now), PartialMetadata::with_log_time(now));
     };
     let mut failure = None;
-    // Polls while samples come (keeps up with a lockstep set), blocks when the robot idles.
-    let wait = WaitSettings {
-        mode: WaitMode::Adaptive,
-        spin: Duration::from_micros(200),
-    };
-    let wakeables = channels.wakeables();
-    let end = wait_loop(&wakeables, Ticks::Every(LIVENESS_EVERY), wait, |ticked| {
+    let mut looked = Instant::now();
+    let end = wait_loop(&[], Ticks::Every(VIEW_EVERY), WaitSettings::BLOCK, |_| {
+        let ticked = looked.elapsed() >= LIVENESS_EVERY;
+        if ticked {
+            looked = Instant::now();
+        }
         let forwarded = channels.forward(&mut sink, |frame| {
             scene.see(frame);
             changed = true;
