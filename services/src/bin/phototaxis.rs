@@ -177,7 +177,7 @@ struct RunArgs {
     /// Play the frames of this recording into the set instead of a world or a robot, with the
     /// config it holds (other options override it) and as many runs and episodes as it
     /// finished.
-    #[arg(long, value_name = "FILE.mcap")]
+    #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["bridge", "link"])]
     replay: Option<PathBuf>,
     /// Real-time replay: play the frames this many times faster than the recorded control
     /// period (0.5: half as fast). A lockstep replay goes as fast as the set answers.
