@@ -76,7 +76,8 @@ fn config_of(bytes: &[u8], path: &Path, config: Option<&Path>) -> Result<RobotCo
 pub fn replay_set(path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut config = config_of(&bytes, path, config)?;
-    let (mut finished_runs, mut first_run_episodes) = (0u32, 0u32);
+    // Per run: its finished episodes, and whether the run was finished.
+    let mut runs: std::collections::BTreeMap<u64, (u32, bool)> = Default::default();
     let unreadable = || format!("{}: not an MCAP file", path.display());
     for message in mcap::MessageStream::new(&bytes).with_context(unreadable)? {
         let message = message.with_context(unreadable)?;
@@ -85,22 +86,28 @@ pub fn replay_set(path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
         }
         let value: serde_json::Value = serde_json::from_slice(&message.data)
             .with_context(|| format!("{}: {}: not JSON", path.display(), message.channel.topic))?;
-        if u64_of(&value, "run")? == 0 {
-            first_run_episodes += 1;
-        }
-        if u64_of(&value, "run_complete")? != 0 {
-            finished_runs += 1;
-        }
+        let run = runs.entry(u64_of(&value, "run")?).or_default();
+        run.0 += 1;
+        run.1 |= u64_of(&value, "run_complete")? != 0;
     }
-    if finished_runs == 0 {
-        if first_run_episodes == 0 {
-            bail!("{}: no finished episode to replay", path.display());
-        }
-        config.run.runs = 1;
-        config.run.episodes = first_run_episodes;
-    } else {
-        config.run.runs = finished_runs;
+    let finished: Vec<u32> = runs
+        .values()
+        .take_while(|(_, finished)| *finished)
+        .map(|(episodes, _)| *episodes)
+        .collect();
+    let (count, episodes) = match (finished.first(), runs.get(&0)) {
+        (Some(&episodes), _) => (finished.len() as u32, episodes),
+        (None, Some(&(episodes, _))) => (1, episodes),
+        (None, None) => bail!("{}: no finished episode to replay", path.display()),
+    };
+    if let Some(other) = finished.iter().find(|&&e| e != episodes) {
+        bail!(
+            "{}: its runs finished {episodes} and {other} episodes; a set runs the same number in each",
+            path.display()
+        );
     }
+    config.run.runs = count;
+    config.run.episodes = episodes;
     let absolute =
         std::path::absolute(path).with_context(|| format!("cannot resolve {}", path.display()))?;
     config.bridge.kind = phototaxis_types::config::BridgeKind::Replay;

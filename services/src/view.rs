@@ -1,5 +1,6 @@
-//! `phototaxis view`: a running robot's streams, live, over the Foxglove WebSocket protocol,
-//! so the Foxglove app (or any client of `foxglove.websocket.v1`) shows them as they come.
+//! `phototaxis view`: a running robot's streams, live, over the Foxglove WebSocket protocol
+//! (the foxglove SDK's server: subprotocols `foxglove.sdk.v1` and `v1.1`), so the Foxglove
+//! app shows them as they come.
 //! Every stream the recorder writes is a channel here too, with the same topics, JSON
 //! messages and JSON Schemas (`/R/frame`, `/R/sample`, ...); `/R/scene` adds the arena as a
 //! `foxglove.SceneUpdate`: walls, lamp, the robot's pose and its path in the current episode.
@@ -311,8 +312,10 @@ pub fn view(args: &ViewArgs, on_ready: impl FnOnce(u16)) -> Result<RecordReport>
             failure = Some(e);
             return Next::End(LoopEnd::Finished);
         }
-        // A client that connects later gets the scene within a tick.
-        if (changed && scene_sent.elapsed() >= SCENE_EVERY) || ticked {
+        // A client that connects later gets the scene within a tick; nobody watching, no
+        // scene is drawn.
+        let due = (changed && scene_sent.elapsed() >= SCENE_EVERY) || ticked;
+        if due && scene_channel.has_sinks() {
             send_scene(&scene);
             scene_sent = Instant::now();
             changed = false;
@@ -322,7 +325,9 @@ pub fn view(args: &ViewArgs, on_ready: impl FnOnce(u16)) -> Result<RecordReport>
         }
         Next::Wait
     });
-    send_scene(&scene);
+    if scene_channel.has_sinks() {
+        send_scene(&scene);
+    }
     server.stop().wait_blocking();
     if let Some(e) = failure {
         return Err(e);

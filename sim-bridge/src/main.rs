@@ -31,6 +31,9 @@ use phototaxis_types::process::fail;
 use phototaxis_types::process::{wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 use sim_bridge::{Playback, SimStepper};
 
+/// How long a real-time replay out of frames waits for the verdict that ends its run.
+const PLAYED_OUT_GRACE_NS: u64 = 2_000_000_000;
+
 /// What the frames come from (one per process, so its size does not matter).
 #[allow(clippy::large_enum_variant)]
 enum Robot {
@@ -113,9 +116,15 @@ fn main() {
         }
         BridgeKind::Sim | BridgeKind::Hw => Robot::Sim(SimStepper::new(config.world.clone(), seed)),
     };
-    // A recording played to its end before the set ended its run: no restart helps.
+    // A recording played to its end before the set ended its run: no restart helps. In real
+    // time the last frame's verdict may come after the next tick; it is waited for a while.
     let mut played_out = None;
-    let mut play_out = |seq: u64| {
+    let mut out_of_frames_since: Option<u64> = None;
+    let mut play_out = |seq: u64, now: u64| {
+        let since = *out_of_frames_since.get_or_insert(now);
+        if clock == Clock::Realtime && now - since < PLAYED_OUT_GRACE_NS {
+            return Next::Wait;
+        }
         played_out = Some(format!(
             "the recording {} has no frame after step {seq}: the set did not end its run where the recorded one did",
             config.bridge.recording
@@ -183,7 +192,7 @@ fn main() {
                 log.record(MotorEvent::Start, now, 0, None);
                 match robot.first_frame(now) {
                     Some(frame) => Some(frame),
-                    None => return play_out(0),
+                    None => return play_out(0, now),
                 }
             }
             Phase::Running => {
@@ -226,7 +235,7 @@ fn main() {
                             }
                             match robot.frame_after(&step, config, now) {
                                 Some(frame) => Some(frame),
-                                None => return play_out(robot.seq()),
+                                None => return play_out(robot.seq(), now),
                             }
                         }
                     }

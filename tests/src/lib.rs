@@ -336,7 +336,7 @@ impl<T: phototaxis_types::payloads::Message + Send> StreamRecorder<T> {
         let thread = std::thread::spawn(move || {
             let node = ipc::RobotIpc::open_tool(&robot, &names::default_prefix(&robot), "recorder")
                 .expect("recorder node");
-            let mut tap = node.tap::<T>().expect("recorder tap");
+            let mut tap = node.recording_tap::<T>().expect("recorder tap");
             let _ = ready_tx.send(());
             let mut seen = Vec::new();
             loop {

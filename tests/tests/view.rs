@@ -178,7 +178,8 @@ fn a_foxglove_client_receives_the_samples_the_set_published() {
     set.signal(nix::sys::signal::Signal::SIGINT);
     let status = wait_exit(&mut view.0, "phototaxis view");
     assert!(status.success(), "phototaxis view: {status}");
-    let last_words: Vec<String> = view_lines.try_iter().collect();
+    // Until the view's output ends (it has exited).
+    let last_words: Vec<String> = view_lines.iter().collect();
     assert!(
         last_words.iter().any(|l| l.contains("ended")),
         "{last_words:?}"

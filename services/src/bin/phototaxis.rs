@@ -245,10 +245,17 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
     let (mut config, origin) = match (&args.replay, &args.config) {
         (Some(recording), config) => (
             phototaxis_services::replay::replay_set(recording, config.as_deref())?,
-            format!(
-                "of the recording {} with command-line overrides",
-                recording.display()
-            ),
+            match config {
+                Some(file) => format!(
+                    "file {} for the recording {} with command-line overrides",
+                    file.display(),
+                    recording.display()
+                ),
+                None => format!(
+                    "of the recording {} with command-line overrides",
+                    recording.display()
+                ),
+            },
         ),
         (None, Some(path)) => (
             RobotConfig::load(path)?,
@@ -295,7 +302,15 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
                 "--speed {speed}: paces a real-time replay (add --clock realtime); a lockstep replay goes as fast as the set answers"
             );
         }
-        config.run.period_ms = ((config.run.period_ms as f64 / speed).round() as u64).max(1);
+        let period_ms = (config.run.period_ms as f64 / speed).round();
+        if period_ms < 1.0 {
+            anyhow::bail!(
+                "--speed {speed}: the recorded {} ms period would be {period_ms} ms; the shortest period is 1 ms (--speed {} at most)",
+                config.run.period_ms,
+                config.run.period_ms as f64 / 0.5
+            );
+        }
+        config.run.period_ms = period_ms as u64;
     }
     config
         .validate()
@@ -986,7 +1001,10 @@ fn main() {
             match served {
                 Ok(report) => {
                     let sent: u64 = report.values().map(|c| c.written).sum();
-                    println!("{} ended: {sent} messages sent to clients", args.robot);
+                    println!(
+                        "view of {} ended: {sent} messages sent to clients",
+                        args.robot
+                    );
                     exit::OK
                 }
                 Err(e) => error(format!("view: {e:#}")),
