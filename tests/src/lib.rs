@@ -321,6 +321,28 @@ pub fn phototaxis_ok(args: &[&str]) -> String {
     stdout
 }
 
+/// `phototaxis kill --robot ROBOT ROLE`; returns the pid it killed.
+pub fn kill_via_cli(robot: &str, role: Role) -> u32 {
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args(["kill", "--robot", robot, role.as_str()])
+        .output()
+        .expect("run phototaxis kill");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(
+        output.status.success(),
+        "phototaxis kill {role} failed: {}\n{stdout}{}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let pid = stdout
+        .split("(pid ")
+        .nth(1)
+        .and_then(|rest| rest.split(')').next())
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("no pid in {stdout:?}"));
+    pid
+}
+
 /// Collects every message of one stream of `robot` in a thread of its own that polls every
 /// half millisecond, so that messages of short-lived publishers are not missed.
 pub struct StreamRecorder<T: phototaxis_types::payloads::Message + Send> {

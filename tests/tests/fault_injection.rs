@@ -18,27 +18,6 @@ const PERIOD_MS: u64 = 20;
 const SAMPLE_DEADLINE_MS: u64 = 3 * PERIOD_MS;
 const BOUND: Duration = Duration::from_secs(20);
 
-fn kill_via_cli(robot: &str, role: Role) -> u32 {
-    let output = std::process::Command::new(bin("phototaxis"))
-        .args(["kill", "--robot", robot, role.as_str()])
-        .output()
-        .expect("run phototaxis kill");
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(
-        output.status.success(),
-        "phototaxis kill {role} failed: {}\n{stdout}{}",
-        output.status,
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let pid = stdout
-        .split("(pid ")
-        .nth(1)
-        .and_then(|rest| rest.split(')').next())
-        .and_then(|p| p.parse().ok())
-        .unwrap_or_else(|| panic!("no pid in {stdout:?}"));
-    pid
-}
-
 /// Kills `role` of a running real-time set driven by `bridge` and checks what must follow.
 fn kill_and_recover(role: Role, bridge: Bridge) {
     let robot = unique_robot(&format!("kill-{}", role.as_str()));

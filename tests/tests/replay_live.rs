@@ -8,6 +8,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use phototaxis_system_tests::*;
+use phototaxis_types::Role;
 
 const BOUND: Duration = Duration::from_secs(120);
 
@@ -106,6 +107,105 @@ fn a_recording_played_into_a_live_set_repeats_the_run_and_keeps_the_requested_pa
             row.steps
         );
     }
+}
+
+/// The light readings of each step's frame in an MCAP file, as bits.
+fn frames_of(path: &Path) -> BTreeMap<u64, [u64; 3]> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut frames = BTreeMap::new();
+    for message in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
+        let message = message.expect("a message");
+        if message.channel.topic.ends_with("/frame") {
+            let v: serde_json::Value = serde_json::from_slice(&message.data).expect("JSON");
+            let light: Vec<u64> = v["light"]
+                .as_array()
+                .expect("light")
+                .iter()
+                .map(|x| x.as_f64().expect("a reading").to_bits())
+                .collect();
+            frames
+                .entry(v["seq"].as_u64().expect("seq"))
+                .or_insert([light[0], light[1], light[2]]);
+        }
+    }
+    frames
+}
+
+#[test]
+fn a_killed_replay_bridge_goes_on_where_it_was() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let recorded = dir.path().join("run.mcap");
+    let recorded_arg = recorded.display().to_string();
+    let original = run_to_end(
+        &unique_robot("killrec"),
+        &["--episodes", "4", "--seed", "6", "--record", &recorded_arg],
+    );
+    let original_rows = read_episodes(&original.episodes_csv());
+    let recorded_frames = frames_of(&recorded);
+    let last_seq = *recorded_frames.keys().last().expect("frames");
+
+    // Real time, a frame every 10 ms; the bridge is killed once 50 frames are out.
+    let robot = unique_robot("killrep");
+    let mut set = LauncherGuard::run(
+        &robot,
+        &[
+            "--replay",
+            &recorded_arg,
+            "--clock",
+            "realtime",
+            "--speed",
+            "45",
+        ],
+    );
+    set.wait_up(BOUND);
+    let mut obs = Observer::new(&robot);
+    assert!(
+        obs.wait_for(BOUND, |o| o.frame_log.len() >= 50),
+        "{robot}: {} frames before the kill",
+        obs.frame_log.len()
+    );
+    let pid = kill_via_cli(&robot, Role::Bridge);
+    let played = obs.wait_for(BOUND, |o| {
+        o.frame_log.last().is_some_and(|f| f.seq == last_seq)
+    });
+    let frames = std::mem::take(&mut obs.frame_log);
+    drop(obs);
+    let seen: Vec<u64> = frames.iter().map(|f| f.seq).collect();
+    assert!(
+        played,
+        "the replay did not reach step {last_seq} after the bridge (pid {pid}) was killed: {seen:?}"
+    );
+    let (status, stdout, stderr) = set.wait(BOUND);
+    assert!(status.success(), "{stdout}\n{stderr}");
+    assert!(stdout.contains("1 restarts"), "{stdout}");
+    assert_no_leftovers(&robot);
+
+    // Every recorded frame from there on went out, in order, as recorded (a respawned bridge publishes its
+    // predecessor's last frame again), and the watchdog judged the same episodes.
+    // (The observer joined after the set was up: it may have missed the first frames.)
+    let mut steps = seen.clone();
+    steps.dedup();
+    let first = steps[0];
+    assert_eq!(steps, (first..=last_seq).collect::<Vec<_>>(), "{seen:?}");
+    for frame in &frames {
+        assert_eq!(
+            frame.light.map(f64::to_bits),
+            recorded_frames[&frame.seq],
+            "step {}",
+            frame.seq
+        );
+    }
+    let rows = read_episodes(&set.episodes_csv());
+    let episodes = |rows: &[EpisodeRow]| -> Vec<(u32, u32, u32)> {
+        rows.iter()
+            .map(|r| (r.episode, r.steps, r.resets))
+            .collect()
+    };
+    assert_eq!(episodes(&rows), episodes(&original_rows));
+    assert!(
+        rows.iter().map(|r| r.safe_stops).sum::<u32>() >= 1,
+        "the kill made no safe stop: {rows:?}"
+    );
 }
 
 #[test]
