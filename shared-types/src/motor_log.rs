@@ -104,15 +104,34 @@ impl MotorLog {
         let mut cursor = std::io::Cursor::new(&mut line[..]);
         let _ = writeln!(
             cursor,
-            "{},{time_ns},{seq},{stamp},{deadline},{duration},{:.4},{:.4},{flags}",
+            "{},{time_ns},{seq},{stamp},{deadline},{duration},{},{},{flags}",
             event.as_str(),
-            speed[0],
-            speed[1]
+            FourDecimals(speed[0]),
+            FourDecimals(speed[1])
         );
         let len = cursor.position() as usize;
         if let Err(e) = self.file.write_all(&line[..len]) {
             tracing::warn!("cannot write the motor log: {e}");
         }
+    }
+}
+
+/// A number with four decimals, as `{:.4}` writes it, from integers: `{:.4}` takes the float
+/// formatter's exact big-number path for most speeds (`core::fmt::write` was 10.3 % of the
+/// bridge's samples under `perf record` in block mode, 5.0 % with this); a halfway case may
+/// round the other way, which no reader minds.
+struct FourDecimals(f64);
+
+impl std::fmt::Display for FourDecimals {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let x = self.0;
+        // Up to here x * 10^4 is an exact integer count; anything larger is no wheel speed.
+        if !x.is_finite() || x.abs() >= 1e11 {
+            return write!(f, "{x:.4}");
+        }
+        let scaled = (x.abs() * 1e4).round() as u64;
+        let sign = if x < 0.0 && scaled != 0 { "-" } else { "" };
+        write!(f, "{sign}{}.{:04}", scaled / 10_000, scaled % 10_000)
     }
 }
 
@@ -151,4 +170,40 @@ pub fn read(run_dir: &Path) -> Result<Vec<MotorLogEntry>, String> {
         });
     }
     Ok(entries)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::FourDecimals;
+
+    #[test]
+    fn four_decimals_are_what_the_float_formatter_writes() {
+        for x in [
+            0.0,
+            12.5,
+            -12.5,
+            400.0,
+            -400.0,
+            0.00004,
+            1.0 / 3.0,
+            -2.0 / 3.0,
+            99.99994,
+        ] {
+            assert_eq!(FourDecimals(x).to_string(), format!("{x:.4}"), "{x}");
+        }
+        // Anything else: the same number to within half the last decimal.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        for _ in 0..10_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let x = (state >> 11) as f64 / (1u64 << 53) as f64 * 2000.0 - 1000.0;
+            let written: f64 = FourDecimals(x).to_string().parse().unwrap();
+            assert!(
+                (written - x).abs() <= 0.5e-4 + 1e-9,
+                "{x} written {written}"
+            );
+        }
+        assert_eq!(FourDecimals(f64::NAN).to_string(), "NaN");
+    }
 }
