@@ -50,7 +50,8 @@ enum Command {
     /// it in the Foxglove app) until Ctrl-C or the end of its run.
     View(phototaxis_services::view::ViewArgs),
     /// Feed a recording's sensor samples to a fresh learner and check that it reproduces the
-    /// recorded actions and learner states bit for bit.
+    /// recorded actions and learner states bit for bit. (To play its frames into a live set,
+    /// faster or slower than real time: `phototaxis run --replay FILE.mcap [--speed X]`.)
     Replay {
         /// An MCAP file from `phototaxis run --record`.
         recording: PathBuf,
