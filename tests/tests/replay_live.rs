@@ -29,6 +29,13 @@ fn actions_of(path: &Path) -> BTreeMap<u64, u64> {
     actions
 }
 
+/// Each episode's steps and resets: what the watchdog judged of the frames.
+fn steps(rows: &[EpisodeRow]) -> Vec<(u32, u32, u32)> {
+    rows.iter()
+        .map(|r| (r.episode, r.steps, r.resets))
+        .collect()
+}
+
 fn run_to_end(robot: &str, args: &[&str]) -> LauncherGuard {
     let mut set = LauncherGuard::run(robot, args);
     let (status, stdout, stderr) = set.wait(BOUND);
@@ -58,11 +65,6 @@ fn a_recording_played_into_a_live_set_repeats_the_run_and_keeps_the_requested_pa
         &["--replay", &recorded_arg, "--record", &replayed_arg],
     );
     let rows = read_episodes(&replay.episodes_csv());
-    let steps = |rows: &[EpisodeRow]| -> Vec<(u32, u32, u32)> {
-        rows.iter()
-            .map(|r| (r.episode, r.steps, r.resets))
-            .collect()
-    };
     assert_eq!(steps(&rows), steps(&original_rows));
     let (want, got) = (actions_of(&recorded), actions_of(&replayed));
     assert!(want.len() > 100, "{} actions recorded", want.len());
@@ -183,10 +185,14 @@ fn a_killed_replay_bridge_goes_on_where_it_was() {
     // Every recorded frame from there on went out, in order, as recorded (a respawned bridge publishes its
     // predecessor's last frame again), and the watchdog judged the same episodes.
     // (The observer joined after the set was up: it may have missed the first frames.)
-    let mut steps = seen.clone();
-    steps.dedup();
-    let first = steps[0];
-    assert_eq!(steps, (first..=last_seq).collect::<Vec<_>>(), "{seen:?}");
+    let mut published = seen.clone();
+    published.dedup();
+    let first = published[0];
+    assert_eq!(
+        published,
+        (first..=last_seq).collect::<Vec<_>>(),
+        "{seen:?}"
+    );
     for frame in &frames {
         assert_eq!(
             frame.light.map(f64::to_bits),
@@ -196,12 +202,7 @@ fn a_killed_replay_bridge_goes_on_where_it_was() {
         );
     }
     let rows = read_episodes(&set.episodes_csv());
-    let episodes = |rows: &[EpisodeRow]| -> Vec<(u32, u32, u32)> {
-        rows.iter()
-            .map(|r| (r.episode, r.steps, r.resets))
-            .collect()
-    };
-    assert_eq!(episodes(&rows), episodes(&original_rows));
+    assert_eq!(steps(&rows), steps(&original_rows));
     assert!(
         rows.iter().map(|r| r.safe_stops).sum::<u32>() >= 1,
         "the kill made no safe stop: {rows:?}"
