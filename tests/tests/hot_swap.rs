@@ -218,6 +218,16 @@ fn kill_9_of_the_learner_never_leaves_an_unreadable_checkpoint() {
     let mut obs = Observer::new(&robot);
     let path = checkpoint::path(set.out.path());
     let mut rng = rand::rngs::StdRng::seed_from_u64(17);
+    // A learner killed before its first step has written no checkpoint yet: nothing to read
+    // is not an unreadable file, so the kills start once there is one.
+    assert!(
+        wait_until(BOUND, || matches!(
+            checkpoint::load(&path, &robot),
+            Ok(Some(_))
+        )),
+        "no checkpoint written: {:?}",
+        checkpoint::load(&path, &robot)
+    );
     for i in 0..20 {
         assert!(obs.wait_for(BOUND, |o| o
             .process(Role::Learner)
