@@ -12,19 +12,25 @@ use phototaxis_types::Role;
 
 const BOUND: Duration = Duration::from_secs(120);
 
+/// The JSON messages of the channels whose topic ends with `suffix`, in file order.
+fn messages_of(path: &Path, suffix: &str) -> Vec<serde_json::Value> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    mcap::MessageStream::new(&bytes)
+        .expect("an MCAP file")
+        .map(|message| message.expect("a message"))
+        .filter(|message| message.channel.topic.ends_with(suffix))
+        .map(|message| serde_json::from_slice(&message.data).expect("JSON"))
+        .collect()
+}
+
 /// The first action recorded for each step of an MCAP file.
 fn actions_of(path: &Path) -> BTreeMap<u64, u64> {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut actions = BTreeMap::new();
-    for message in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
-        let message = message.expect("a message");
-        if message.channel.topic.ends_with("/action") {
-            let v: serde_json::Value = serde_json::from_slice(&message.data).expect("JSON");
-            let seq = v["seq"].as_u64().expect("seq");
-            actions
-                .entry(seq)
-                .or_insert(v["action"].as_u64().expect("action"));
-        }
+    for v in messages_of(path, "/action") {
+        let seq = v["seq"].as_u64().expect("seq");
+        actions
+            .entry(seq)
+            .or_insert(v["action"].as_u64().expect("action"));
     }
     actions
 }
@@ -113,22 +119,17 @@ fn a_recording_played_into_a_live_set_repeats_the_run_and_keeps_the_requested_pa
 
 /// The light readings of each step's frame in an MCAP file, as bits.
 fn frames_of(path: &Path) -> BTreeMap<u64, [u64; 3]> {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut frames = BTreeMap::new();
-    for message in mcap::MessageStream::new(&bytes).expect("an MCAP file") {
-        let message = message.expect("a message");
-        if message.channel.topic.ends_with("/frame") {
-            let v: serde_json::Value = serde_json::from_slice(&message.data).expect("JSON");
-            let light: Vec<u64> = v["light"]
-                .as_array()
-                .expect("light")
-                .iter()
-                .map(|x| x.as_f64().expect("a reading").to_bits())
-                .collect();
-            frames
-                .entry(v["seq"].as_u64().expect("seq"))
-                .or_insert([light[0], light[1], light[2]]);
-        }
+    for v in messages_of(path, "/frame") {
+        let light: Vec<u64> = v["light"]
+            .as_array()
+            .expect("light")
+            .iter()
+            .map(|x| x.as_f64().expect("a reading").to_bits())
+            .collect();
+        frames
+            .entry(v["seq"].as_u64().expect("seq"))
+            .or_insert([light[0], light[1], light[2]]);
     }
     frames
 }
