@@ -154,12 +154,15 @@ impl RobotLink {
         Ok(reply)
     }
 
+    /// The robot's readings; with `settle`, once its last drive has ended (the agent waits
+    /// at most a second past the drive's time for that).
     pub fn scan(
         &mut self,
+        settle: bool,
         timeout: Duration,
         keep_waiting: &mut dyn FnMut() -> bool,
     ) -> Result<Scan, LinkError> {
-        match self.ask(|seq| Request::Scan { seq }, timeout, keep_waiting)? {
+        match self.ask(|seq| Request::Scan { seq, settle }, timeout, keep_waiting)? {
             Reply::Frame {
                 light,
                 touch_front,

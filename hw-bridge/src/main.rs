@@ -4,7 +4,8 @@
 //!
 //! Lockstep (robot-paced): frame n+1 is scanned once the set has answered frame n and the
 //! robot has carried the answer out: placed by the operator (the paper's manual reset), or
-//! driven for the command's duration. Real time: an answer is carried out when it is
+//! driven for the command's duration (the scan waits for the drive's end on the robot).
+//! Real time: an answer is carried out when it is
 //! complete (a drive starts at once), and a frame is scanned and published every period.
 //! A command past its deadline, for another frame or under a safe stop is never driven; a
 //! safe stop stops the motors at once. Every drive and stop goes to the motor log.
@@ -389,7 +390,10 @@ fn main() {
         if !due {
             return Next::Wait;
         }
-        let Some(scan) = robot.ask(&mut log, seq, |link, t, k| link.scan(t, k)) else {
+        // Robot-paced, a frame is the outcome of the whole drive, however late the link or
+        // the motor driver started it; in real time the period decides when to look.
+        let settle = clock == Clock::Lockstep;
+        let Some(scan) = robot.ask(&mut log, seq, |link, t, k| link.scan(settle, t, k)) else {
             return match robot.abandoned {
                 true => Next::End(LoopEnd::Finished),
                 false => Next::Wait,

@@ -185,6 +185,19 @@ fn kill_and_recover(role: Role, bridge: Bridge) {
         drove.is_empty(),
         "{role}: motors driven while the set was broken: {drove:?}"
     );
+    // The stop is lifted as soon as the set is whole again: the watchdog looks for the
+    // replacement on every check while a process is missing (it once waited for its 5 s
+    // full list, so this failed for about half the kills).
+    let driving_again = log
+        .iter()
+        .find(|e| e.event == MotorEvent::Drive && e.time_ns > ready_again_ns)
+        .unwrap_or_else(|| panic!("{role}: never driven after the respawn: {log:?}"));
+    let lift_ms = (driving_again.time_ns - ready_again_ns) as f64 / 1e6;
+    eprintln!("{role}: respawned and ready -> driving again {lift_ms:.1} ms");
+    assert!(
+        lift_ms < 2500.0,
+        "{role}: driven again only {lift_ms:.0} ms after the respawned process was ready"
+    );
     if role != Role::Bridge && role != Role::Watchdog {
         let stop = log
             .iter()

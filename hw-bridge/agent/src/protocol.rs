@@ -7,8 +7,10 @@ use std::fmt;
 /// bridge → agent.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Request {
-    /// Take the three light readings (a scan manoeuvre with one sensor) and the touch state.
-    Scan { seq: u64 },
+    /// Take the three light readings (a scan manoeuvre with one sensor) and the touch state;
+    /// with `settle`, once the last drive has ended (robot-paced runs, so a frame is the
+    /// outcome of the whole drive, whatever the link's and the motor driver's latency).
+    Scan { seq: u64, settle: bool },
     /// Drive both wheels at these speeds (cm/s, forward positive) for `ms` milliseconds; the
     /// motors stop by themselves after that (ev3dev `run-timed`).
     Drive {
@@ -137,9 +139,20 @@ impl Request {
         let parts: Vec<&str> = line.split(' ').collect();
         let seq = |parts: &[&str]| field::<u64>(parts, 1, line, "seq");
         match parts[0] {
-            "SCAN" => {
-                expect_fields(&parts, 2, line).and_then(|_| Ok(Request::Scan { seq: seq(&parts)? }))
+            "SCAN" if parts.get(2) == Some(&"settle") => {
+                expect_fields(&parts, 3, line).and_then(|_| {
+                    Ok(Request::Scan {
+                        seq: seq(&parts)?,
+                        settle: true,
+                    })
+                })
             }
+            "SCAN" => expect_fields(&parts, 2, line).and_then(|_| {
+                Ok(Request::Scan {
+                    seq: seq(&parts)?,
+                    settle: false,
+                })
+            }),
             "STOP" => {
                 expect_fields(&parts, 2, line).and_then(|_| Ok(Request::Stop { seq: seq(&parts)? }))
             }
@@ -172,7 +185,7 @@ impl Request {
 
     pub fn seq(&self) -> u64 {
         match *self {
-            Request::Scan { seq }
+            Request::Scan { seq, .. }
             | Request::Stop { seq }
             | Request::Ping { seq }
             | Request::Place { seq } => seq,
@@ -184,7 +197,10 @@ impl Request {
 impl fmt::Display for Request {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Request::Scan { seq } => write!(f, "SCAN {seq}"),
+            Request::Scan { seq, settle } => match settle {
+                true => write!(f, "SCAN {seq} settle"),
+                false => write!(f, "SCAN {seq}"),
+            },
             Request::Stop { seq } => write!(f, "STOP {seq}"),
             Request::Ping { seq } => write!(f, "PING {seq}"),
             Request::Place { seq } => write!(f, "PLACE {seq}"),
@@ -276,7 +292,14 @@ mod tests {
     #[test]
     fn every_message_round_trips_through_its_line() {
         let requests = [
-            Request::Scan { seq: 3 },
+            Request::Scan {
+                seq: 3,
+                settle: false,
+            },
+            Request::Scan {
+                seq: 12,
+                settle: true,
+            },
             Request::Stop { seq: 4 },
             Request::Ping { seq: 5 },
             Request::Place { seq: 11 },
@@ -318,6 +341,8 @@ mod tests {
         assert!(e.0.contains("not finite"), "{e}");
         let e = Request::parse("SCAN").unwrap_err();
         assert!(e.0.contains("takes 1 fields"), "{e}");
+        let e = Request::parse("SCAN 1 later").unwrap_err();
+        assert!(e.0.contains("takes 1 fields, got 2"), "{e}");
         let e = Request::parse("JUMP 1").unwrap_err();
         assert!(e.0.contains("unknown request \"JUMP\""), "{e}");
         let e = Reply::parse("ERR 1 melted it is").unwrap_err();

@@ -4,6 +4,7 @@
 //! devices are then looked up again by address before the next request (at most every
 //! [`REFIND_EVERY`]), so a replugged sensor is picked up under its new number.
 
+use std::cell::Cell;
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
 use std::path::PathBuf;
@@ -97,7 +98,12 @@ pub struct Robot {
     /// The link being served, looked at during a placement: a bridge that went away no
     /// longer waits for the operator, and the next one should not wait for it either.
     link: Option<TcpStream>,
+    /// When the last drive's `run-timed` ends, for a scan that waits for it.
+    drive_ends: Cell<Option<Instant>>,
 }
+
+/// How long after its time a drive may still run before a settling scan calls it stuck.
+const SETTLE_GRACE: Duration = Duration::from_secs(1);
 
 impl Robot {
     /// Finds every configured device; a missing or wrong one is reported by the first
@@ -109,6 +115,7 @@ impl Robot {
             devices,
             last_find: Instant::now(),
             link: None,
+            drive_ends: Cell::new(None),
         }
     }
 
@@ -130,8 +137,13 @@ impl Robot {
         let result = match &self.devices {
             Err(e) => Err(e.clone()),
             Ok(d) => match *request {
-                Request::Scan { seq } => {
-                    self.scan(d)
+                Request::Scan { seq, settle } => {
+                    let settled = match settle {
+                        true => self.settle(d),
+                        false => Ok(()),
+                    };
+                    settled
+                        .and_then(|_| self.scan(d))
                         .map(|(light, touch_front, touch_rear)| Reply::Frame {
                             seq,
                             light,
@@ -147,11 +159,13 @@ impl Robot {
                 } => self
                     .drive(d, left_cm_s, right_cm_s, ms)
                     .map(|_| Reply::Done { seq }),
-                Request::Stop { seq } => d
-                    .left
-                    .stop()
-                    .and_then(|_| d.right.stop())
-                    .map(|_| Reply::Done { seq }),
+                Request::Stop { seq } => {
+                    self.drive_ends.set(None);
+                    d.left
+                        .stop()
+                        .and_then(|_| d.right.stop())
+                        .map(|_| Reply::Done { seq })
+                }
                 Request::Ping { seq } => Ok(Reply::Pong { seq }),
                 Request::Place { seq } => self.place(d).map(|_| Reply::Done { seq }),
             },
@@ -175,6 +189,7 @@ impl Robot {
     /// Stops both motors (when the link ends or a request failed), also when the set of
     /// devices could not be opened: whichever motor is found at its port is stopped.
     pub fn stop(&self) {
+        self.drive_ends.set(None);
         match &self.devices {
             Ok(d) => d.stop(),
             Err(_) => {
@@ -200,8 +215,33 @@ impl Robot {
     ) -> Result<(), DeviceError> {
         d.left.check_not_stalled()?;
         d.right.check_not_stalled()?;
+        self.drive_ends
+            .set(Some(Instant::now() + Duration::from_millis(ms.into())));
         d.left.run_timed(self.speed_sp(left_cm_s), ms)?;
         d.right.run_timed(self.speed_sp(right_cm_s), ms)
+    }
+
+    /// Waits until the last drive has ended: its time is up and neither motor runs.
+    fn settle(&self, d: &Devices) -> Result<(), DeviceError> {
+        let Some(end) = self.drive_ends.take() else {
+            return Ok(());
+        };
+        std::thread::sleep(end.saturating_duration_since(Instant::now()));
+        while d.left.is_running()? || d.right.is_running()? {
+            if Instant::now() > end + SETTLE_GRACE {
+                return Err(DeviceError {
+                    kind: ErrorKind::Stalled,
+                    message: format!(
+                        "{} / {}: drive still running {} ms after its end",
+                        d.left.port,
+                        d.right.port,
+                        SETTLE_GRACE.as_millis()
+                    ),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Ok(())
     }
 
     /// Turns on the spot for the scan and waits until the turn is done.
@@ -231,6 +271,8 @@ impl Robot {
             }
             std::thread::sleep(Duration::from_millis(2));
         }
+        // The turn was waited for here: a settling scan has nothing left to wait for.
+        self.drive_ends.set(None);
         Ok(())
     }
 

@@ -76,7 +76,10 @@ fn wait_until(what: &str, mut condition: impl FnMut() -> bool) {
 fn a_scan_turns_left_and_right_and_reads_three_lights_and_a_drive_runs_timed() {
     for driver in ["lego-ev3-color", "lego-nxt-light"] {
         let (_dir, fake, mut link, agent) = start(driver);
-        let reply = link.ask(Request::Scan { seq: 1 });
+        let reply = link.ask(Request::Scan {
+            seq: 1,
+            settle: false,
+        });
         let Reply::Frame {
             seq,
             light,
@@ -130,11 +133,17 @@ fn a_scan_turns_left_and_right_and_reads_three_lights_and_a_drive_runs_timed() {
 #[test]
 fn an_unplugged_sensor_is_an_error_with_the_motors_stopped_and_is_found_again_when_replugged() {
     let (_dir, fake, mut link, agent) = start("lego-ev3-color");
-    let reply = link.ask(Request::Scan { seq: 0 });
+    let reply = link.ask(Request::Scan {
+        seq: 0,
+        settle: false,
+    });
     assert!(matches!(reply, Reply::Frame { seq: 0, .. }), "{reply:?}");
     let turns = fake.commands().len();
     fake.unplug("in1");
-    let Reply::Error { kind, message, .. } = link.ask(Request::Scan { seq: 1 }) else {
+    let Reply::Error { kind, message, .. } = link.ask(Request::Scan {
+        seq: 1,
+        settle: false,
+    }) else {
         panic!("no error");
     };
     assert_eq!(kind, ErrorKind::Unplugged, "{message}");
@@ -144,7 +153,10 @@ fn an_unplugged_sensor_is_an_error_with_the_motors_stopped_and_is_found_again_wh
     });
     fake.replug("in1");
     std::thread::sleep(REFIND_EVERY);
-    let reply = link.ask(Request::Scan { seq: 2 });
+    let reply = link.ask(Request::Scan {
+        seq: 2,
+        settle: false,
+    });
     assert!(matches!(reply, Reply::Frame { seq: 2, .. }), "{reply:?}");
     drop(link);
     agent.join().unwrap();
@@ -178,7 +190,10 @@ fn a_stalled_motor_and_a_wrong_device_give_clear_errors_and_stop_the_motors() {
     fake.set_stalled("outB", false);
     fake.set_driver("in1", "lego-ev3-touch");
     std::thread::sleep(REFIND_EVERY);
-    let Reply::Error { kind, message, .. } = link.ask(Request::Scan { seq: 3 }) else {
+    let Reply::Error { kind, message, .. } = link.ask(Request::Scan {
+        seq: 3,
+        settle: false,
+    }) else {
         panic!("no error")
     };
     assert_eq!(kind, ErrorKind::WrongDevice, "{message}");
@@ -339,7 +354,10 @@ fn three_light_sensors_read_left_forward_right_without_turning_and_a_wall_presse
         touch_front,
         touch_rear,
         ..
-    } = robot.handle(&Request::Scan { seq: 2 })
+    } = robot.handle(&Request::Scan {
+        seq: 2,
+        settle: false,
+    })
     else {
         panic!("no frame")
     };
@@ -359,7 +377,10 @@ fn three_light_sensors_read_left_forward_right_without_turning_and_a_wall_presse
     });
     wait_until("the drive started", || fake.any_motor_running());
     wait_until("the drive ended", || !fake.any_motor_running());
-    let Reply::Frame { touch_front, .. } = robot.handle(&Request::Scan { seq: 4 }) else {
+    let Reply::Frame { touch_front, .. } = robot.handle(&Request::Scan {
+        seq: 4,
+        settle: false,
+    }) else {
         panic!("no frame")
     };
     assert!(touch_front, "pose {:?}", fake.pose());
@@ -378,5 +399,59 @@ fn a_bridge_that_leaves_during_a_placement_is_not_waited_for() {
         left.elapsed() < Duration::from_secs(5),
         "the agent waited {:?} for an operator after the bridge left",
         left.elapsed()
+    );
+}
+
+#[test]
+fn a_settling_scan_is_taken_once_the_drive_has_ended() {
+    let dir = tempfile::tempdir().unwrap();
+    let brick = FakeBrick {
+        three_lights: true,
+        ..FakeBrick::new("lego-nxt-light")
+    };
+    let fake = FakeEv3::with(dir.path(), &brick).unwrap();
+    let mut robot = Robot::new(RobotConfig {
+        root: dir.path().to_path_buf(),
+        light: vec!["in1".into(), "in2".into(), "in3".into()],
+        touch_front: Some("in4".into()),
+        touch_rear: None,
+        counts_per_cm: COUNTS_PER_CM,
+        ..RobotConfig::default()
+    });
+    let asked = Instant::now();
+    robot.handle(&Request::Drive {
+        seq: 1,
+        left_cm_s: 10.0,
+        right_cm_s: 10.0,
+        ms: 300,
+    });
+    let reply = robot.handle(&Request::Scan {
+        seq: 2,
+        settle: true,
+    });
+    let waited = asked.elapsed();
+    assert!(matches!(reply, Reply::Frame { seq: 2, .. }), "{reply}");
+    assert!(
+        waited >= Duration::from_millis(300),
+        "answered {waited:?} into a 300 ms drive"
+    );
+    assert!(
+        !fake.any_motor_running(),
+        "the motors still ran at the scan"
+    );
+    // The whole drive was done by then: 3 cm at 10 cm/s for 300 ms (the fake kernel ticks
+    // every millisecond, so a tick or two either way).
+    let (x, _, _) = fake.pose();
+    assert!((x - 3.0).abs() < 0.5, "driven {x:.2} cm of 3");
+    // Without a drive to wait for, a settling scan answers at once.
+    let asked = Instant::now();
+    robot.handle(&Request::Scan {
+        seq: 3,
+        settle: true,
+    });
+    assert!(
+        asked.elapsed() < Duration::from_millis(250),
+        "{:?}",
+        asked.elapsed()
     );
 }

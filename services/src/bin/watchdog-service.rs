@@ -98,10 +98,15 @@ impl Liveness {
     fn check(&mut self) -> Option<Role> {
         let due = self.listed.is_none_or(|t| t.elapsed() >= FULL_LIST_EVERY);
         let ended = self.alive.iter().any(|(_, pid)| !is_alive(*pid));
-        let missing = self.alive.len() < Role::SERVICE_SET.len() - 1;
-        if due || ended || missing {
+        // While one is missing, every check lists: its replacement is seen as soon as it is
+        // up (the launcher's node is listed too, so counting nodes would not tell).
+        if due || ended || self.first_missing().is_some() {
             self.list();
         }
+        self.first_missing()
+    }
+
+    fn first_missing(&self) -> Option<Role> {
         Role::SERVICE_SET
             .into_iter()
             .filter(|role| *role != Role::Watchdog)
