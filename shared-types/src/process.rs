@@ -310,7 +310,9 @@ fn end_of(
     use iceoryx2::waitset::WaitSetRunResult;
     match result {
         Ok(WaitSetRunResult::TerminationRequest) => Some(LoopEnd::Terminated),
-        Ok(WaitSetRunResult::Interrupt) => Some(LoopEnd::Interrupted),
+        // Any signal interrupts the wait, also the SIGCONT that resumes a stopped process
+        // (Ctrl-Z and `fg`, a debugger): only SIGINT and SIGTERM end the loop.
+        Ok(WaitSetRunResult::Interrupt) => requested_end(),
         Ok(_) => None,
         Err(e) => Some(LoopEnd::Failed(format!("WaitSet failed: {e:?}"))),
     }

@@ -336,3 +336,56 @@ fn chaos_run_of_fifty_kills_keeps_every_invariant() {
     eprintln!("{stdout}");
     assert_no_leftovers(&robot);
 }
+
+#[test]
+fn a_stopped_and_resumed_process_goes_on_without_a_restart() {
+    use nix::sys::signal::kill;
+    use nix::unistd::Pid;
+    let robot = unique_robot("stop-cont");
+    let set = LauncherGuard::realtime(&robot, PERIOD_MS);
+    set.wait_up(BOUND);
+    let mut obs = Observer::new(&robot);
+    let up = obs.wait_for(BOUND, |o| o.all_running() && o.samples.latest().is_some());
+    assert!(up, "set did not come up: {:?}", obs.status.latest());
+    // What Ctrl-Z and `fg` (or a debugger) do to a process: it waits, stopped, far past
+    // every deadline, then goes on. Its interrupted wait must not end it.
+    let mut paused = vec![(None, set.pid())];
+    paused.extend(Role::SERVICE_SET.map(|role| {
+        let pid = obs.process(role).expect("a status").pid;
+        (Some(role), pid)
+    }));
+    for (role, pid) in paused {
+        let what = role.map_or("launcher", Role::as_str);
+        kill(Pid::from_raw(pid as i32), Signal::SIGSTOP).expect("SIGSTOP");
+        std::thread::sleep(Duration::from_millis(300));
+        kill(Pid::from_raw(pid as i32), Signal::SIGCONT).expect("SIGCONT");
+        let resumed_ns = monotonic_ns();
+        let updates = obs.state_log.last().map_or(0, |s| s.updates);
+        let goes_on = obs.wait_for(BOUND, |o| {
+            o.samples.latest().is_some_and(|s| s.stamp_ns > resumed_ns)
+                && o.state_log
+                    .last()
+                    .is_some_and(|s| s.updates >= updates + 10)
+        });
+        assert!(
+            goes_on,
+            "the set did not go on after {what} was stopped and resumed: {:?}",
+            obs.status.latest()
+        );
+        assert!(is_alive(pid), "{what} (pid {pid}) ended after SIGCONT");
+        for role in Role::SERVICE_SET {
+            let p = obs.process(role).expect("a status");
+            assert_eq!(
+                p.restarts, 0,
+                "{role} restarted after {what} was stopped and resumed: {p:?}"
+            );
+        }
+    }
+    drop(obs);
+    let set = set.interrupt(BOUND);
+    let log = motor_log::read(set.out.path()).expect("motor log");
+    assert!(
+        log.iter().all(|e| !e.drove_on_expired_command()),
+        "a command was driven past its deadline"
+    );
+}
