@@ -303,6 +303,8 @@ struct Measured {
     cpu: Vec<(String, f64)>,
     rss_kib: Vec<(String, u64)>,
     steps_per_s: Option<f64>,
+    /// CPU time (user + system) per step of each process, over its whole life.
+    cpu_us_per_step: Vec<(String, f64)>,
 }
 
 impl Measured {
@@ -392,6 +394,7 @@ fn ring(
             .collect(),
         rss_kib: Vec::new(),
         steps_per_s: None,
+        cpu_us_per_step: Vec::new(),
     })
 }
 
@@ -473,6 +476,11 @@ fn set_run(
         rows,
         cpu,
         steps_per_s: (window.is_none() && seconds > 0.0).then(|| steps as f64 / seconds),
+        cpu_us_per_step: usage
+            .iter()
+            .filter(|_| steps > 0)
+            .map(|u| (u.role.clone(), 1e6 * (u.user_s + u.system_s) / steps as f64))
+            .collect(),
     })
 }
 
@@ -602,6 +610,16 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
             m.steps_per_s.unwrap_or(0.0),
             fmt_cpu(&m.cpu)
         );
+        let per_step: Vec<String> = m
+            .cpu_us_per_step
+            .iter()
+            .map(|(n, us)| format!("{n} {us:.1}"))
+            .collect();
+        println!(
+            "{:<34} us of CPU per step: {}",
+            format!("{wait} cost"),
+            per_step.join(", ")
+        );
         push_csv("lockstep", &m);
         sets.push((wait, m));
     }
@@ -706,9 +724,25 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     if let Some(m) = set(WaitMode::Block) {
         let rate = m.steps_per_s.unwrap_or(0.0);
         let worst = m.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
+        // A blocking set's CPU grows with its speed, so the cost of a step says how busy it
+        // would be at the target's rate (start and stop of the set included, so a little high).
+        let (busiest, us) = m
+            .cpu_us_per_step
+            .iter()
+            .fold((String::new(), 0.0), |a, (r, us)| {
+                if *us > a.1 {
+                    (r.clone(), *us)
+                } else {
+                    a
+                }
+            });
         target(
             rate >= 7000.0 && worst < 25.0,
-            format!("block: {rate:.0} steps/s, busiest service {worst:.0}% of a core (target >= 7000 and < 25%)"),
+            format!(
+                "block: {rate:.0} steps/s, busiest service {worst:.0}% of a core (target >= 7000 and < 25%); \
+                 its CPU per step: {us:.1} us ({busiest}), {:.0}% of a core at 7000 steps/s",
+                us * 7000.0 / 1e4
+            ),
         );
     }
     let idle_worst = idle.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
@@ -750,19 +784,22 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         ),
     );
 
-    let mut usage_csv = String::from("run,process,cpu_percent,peak_rss_kib\n");
+    let mut usage_csv = String::from("run,process,cpu_percent,peak_rss_kib,cpu_us_per_step\n");
     for (_, m) in &sets {
         for (role, cpu) in &m.cpu {
+            let of_role =
+                |list: &[(String, f64)]| list.iter().find(|(r, _)| r == role).map(|(_, v)| *v);
             let rss = m
                 .rss_kib
                 .iter()
                 .find(|(r, _)| r == role)
                 .map_or(0, |(_, k)| *k);
-            usage_csv += &format!("{},{role},{cpu:.2},{rss}\n", m.name);
+            let per_step = of_role(&m.cpu_us_per_step).unwrap_or(f64::NAN);
+            usage_csv += &format!("{},{role},{cpu:.2},{rss},{per_step:.2}\n", m.name);
         }
     }
     for (role, cpu) in &idle.cpu {
-        usage_csv += &format!("{},{role},{cpu:.2},0\n", idle.name);
+        usage_csv += &format!("{},{role},{cpu:.2},0,\n", idle.name);
     }
     let mut throughput_csv = String::from("path,wait,steps_per_s\n");
     for (wait, m) in &sets {

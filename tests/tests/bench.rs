@@ -87,6 +87,17 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
     assert!(targets
         .lines()
         .all(|l| l.starts_with("[met] ") || l.starts_with("[missed] ")));
+    // The lockstep sets' cost per step: positive and finite for every process.
+    let usage = std::fs::read_to_string(out.path().join("usage.csv")).unwrap();
+    let lockstep: Vec<&str> = usage
+        .lines()
+        .filter(|l| l.starts_with("lockstep-"))
+        .collect();
+    assert_eq!(lockstep.len(), 15, "{usage}");
+    for line in lockstep {
+        let per_step: f64 = line.rsplit(',').next().unwrap().parse().unwrap();
+        assert!(per_step.is_finite() && per_step > 0.0, "{line}");
+    }
     let throughput = std::fs::read_to_string(out.path().join("throughput.csv")).unwrap();
     assert_eq!(throughput.lines().count(), 5, "{throughput}");
     // The rings' and sets' shared memory is gone (their names carry the bench's pid).
