@@ -7,7 +7,7 @@
 
 use crate::clock::monotonic_ns;
 use crate::ipc::Outbox;
-use crate::ipc::{Inbox, IpcError, Wakeable};
+use crate::ipc::{Inbox, IpcError, Lazy, Wakeable};
 use crate::measure::LoopTimer;
 use crate::motor_log::{MotorEvent, MotorLog};
 use crate::names::Role;
@@ -142,7 +142,10 @@ pub enum Step {
 #[derive(Debug)]
 pub struct BridgeInboxes {
     motors: Inbox<MotorCommand>,
-    verdicts: Inbox<EpisodeEvent>,
+    /// The watchdog's verdict is one hop from the sensor, the command two: it is nearly
+    /// always here when the command wakes the bridge, which then wakes once per step. It
+    /// wakes the bridge itself only while the command is held without it.
+    verdicts: Lazy<EpisodeEvent>,
     safety: Inbox<SafetyState>,
     control: Inbox<ControlCommand>,
 }
@@ -152,7 +155,7 @@ impl BridgeInboxes {
     pub fn open(process: &ServiceProcess) -> Self {
         Self {
             motors: process.ipc(process.ipc.inbox()),
-            verdicts: process.ipc(process.ipc.inbox()),
+            verdicts: Lazy::new(process.ipc(process.ipc.inbox())),
             safety: process.ipc(process.ipc.inbox()),
             control: process.ipc(process.ipc.inbox()),
         }
@@ -204,6 +207,8 @@ impl BridgeInboxes {
                 held.verdict = Some(*v);
             }
         })?;
+        self.verdicts
+            .set_wanted(held.motor.is_some() && held.verdict.is_none());
         Ok(wake)
     }
 }

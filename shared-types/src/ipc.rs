@@ -278,6 +278,63 @@ pub trait Wakeable {
     fn has_pending(&self) -> bool;
     /// Consumes the listener's wake-ups (a system call when it holds any).
     fn consume_wakeups(&self) -> Result<(), IpcError>;
+    /// False while a sample here alone should not wake the loop ([`Lazy`]).
+    fn wanted(&self) -> bool {
+        true
+    }
+    /// True when [`Wakeable::wanted`] can be false: the loop keeps a wait without it.
+    fn is_lazy(&self) -> bool {
+        false
+    }
+}
+
+/// An inbox that wakes its loop only while it is wanted, for a stream whose samples usually
+/// come before the one the loop really waits for: they are taken when that one wakes it.
+/// While unwanted its wake-ups are left unconsumed, so its senders skip the notifier's
+/// system call as well.
+#[derive(Debug)]
+pub struct Lazy<T: Message> {
+    inbox: Inbox<T>,
+    wanted: std::cell::Cell<bool>,
+}
+
+impl<T: Message> Lazy<T> {
+    /// Wanted until [`Lazy::set_wanted`] says otherwise.
+    pub fn new(inbox: Inbox<T>) -> Self {
+        Self {
+            inbox,
+            wanted: std::cell::Cell::new(true),
+        }
+    }
+
+    pub fn set_wanted(&self, wanted: bool) {
+        self.wanted.set(wanted);
+    }
+}
+
+impl<T: Message> std::ops::Deref for Lazy<T> {
+    type Target = Inbox<T>;
+    fn deref(&self) -> &Inbox<T> {
+        &self.inbox
+    }
+}
+
+impl<T: Message> Wakeable for Lazy<T> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        self.inbox.listener()
+    }
+    fn has_pending(&self) -> bool {
+        self.inbox.has_pending()
+    }
+    fn consume_wakeups(&self) -> Result<(), IpcError> {
+        self.inbox.consume_wakeups()
+    }
+    fn wanted(&self) -> bool {
+        self.wanted.get()
+    }
+    fn is_lazy(&self) -> bool {
+        true
+    }
 }
 
 impl<T: Message> Wakeable for Inbox<T> {

@@ -203,66 +203,73 @@ const TIMER_SLACK: Duration = Duration::from_millis(1);
 
 /// Waits on `inboxes` the way `wait` says until a sample arrives or a tick is due, then
 /// calls `on_wake(ticked)`. The body drains its inboxes itself; the loop consumes their
-/// wake-ups. Ends on SIGTERM, SIGINT or when the body says so.
+/// wake-ups. An inbox that is not [`Wakeable::wanted`] does not wake the loop (the body
+/// still drains it whenever it runs). Ends on SIGTERM, SIGINT or when the body says so.
 pub fn wait_loop(
     inboxes: &[&dyn Wakeable],
     ticks: Ticks,
     wait: WaitSettings,
     mut on_wake: impl FnMut(bool) -> Next,
 ) -> LoopEnd {
-    let interval = ticks.interval();
-    let waitset = match WaitSetBuilder::new().create::<ipc::Service>() {
-        Ok(w) => w,
-        Err(e) => return LoopEnd::Failed(format!("cannot create WaitSet: {e:?}")),
+    let create = || {
+        WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| LoopEnd::Failed(format!("cannot create WaitSet: {e:?}")))
     };
-    let mut guards = Vec::with_capacity(inboxes.len());
-    for inbox in inboxes {
-        match waitset.attach_notification(inbox.listener()) {
-            Ok(g) => guards.push(g),
-            Err(e) => return LoopEnd::Failed(format!("cannot attach listener: {e:?}")),
-        }
-    }
-    if wait.mode == WaitMode::Block {
-        let tick = match interval.map(|d| waitset.attach_interval(d)).transpose() {
-            Ok(t) => t,
-            Err(e) => return LoopEnd::Failed(format!("cannot attach interval: {e:?}")),
-        };
-        loop {
-            let mut ticked = false;
-            let mut consumed = Ok(());
-            let result = waitset.wait_and_process_once(|id| {
-                ticked |= tick.as_ref().is_some_and(|t| id.has_event_from(t));
-                for (inbox, guard) in inboxes.iter().zip(&guards) {
-                    if id.has_event_from(guard) && consumed.is_ok() {
-                        consumed = inbox.consume_wakeups();
+    // Two WaitSets when an inbox is lazy: one with every listener, one without the lazy ones
+    // (a listener left notified would end every wait at once).
+    let (every, eager) = match (create(), create()) {
+        (Ok(a), Ok(b)) => (a, b),
+        (Err(e), _) | (_, Err(e)) => return e,
+    };
+    let attach = |waitset, lazy_too: bool| {
+        let mut guards = Vec::with_capacity(inboxes.len());
+        for (index, inbox) in inboxes.iter().enumerate() {
+            if lazy_too || !inbox.is_lazy() {
+                match iceoryx2::waitset::WaitSet::attach_notification(waitset, inbox.listener()) {
+                    Ok(g) => guards.push((index, g)),
+                    Err(e) => {
+                        return Err(LoopEnd::Failed(format!("cannot attach listener: {e:?}")))
                     }
                 }
-                CallbackProgression::Continue
-            });
-            if let Some(end) = end_of(result) {
-                return end;
-            }
-            if let Err(e) = consumed {
-                return LoopEnd::Failed(e.to_string());
-            }
-            if let Next::End(end) = on_wake(ticked) {
-                return end;
             }
         }
-    }
-    // Polling: ticks are kept here, on the monotonic clock.
+        Ok(guards)
+    };
+    let every_guards = match attach(&every, true) {
+        Ok(g) => g,
+        Err(e) => return e,
+    };
+    let any_lazy = inboxes.iter().any(|inbox| inbox.is_lazy());
+    let eager_guards = match any_lazy.then(|| attach(&eager, false)).transpose() {
+        Ok(g) => g.unwrap_or_default(),
+        Err(e) => return e,
+    };
+    // Ticks are kept here, on the monotonic clock, in every mode.
+    let interval = ticks.interval();
     let on_time = matches!(ticks, Ticks::OnTime(_));
     let mut next_tick = interval.map(|d| Instant::now() + d);
+    // True when a tick is due at `now`, and then the next one is set.
+    let take_tick = |next_tick: &mut Option<Instant>, now: Instant| {
+        let ticked = next_tick.is_some_and(|t| now >= t);
+        if let (true, Some(d), Some(t)) = (ticked, interval, next_tick.as_mut()) {
+            // A late tick is not made up for with a burst.
+            *t = (*t + d).max(now);
+        }
+        ticked
+    };
     let mut last_sample = Instant::now();
     loop {
         let now = Instant::now();
-        let ticked = next_tick.is_some_and(|t| now >= t);
-        let pending = inboxes.iter().any(|inbox| inbox.has_pending());
-        if ticked || pending {
-            if let (true, Some(d), Some(t)) = (ticked, interval, next_tick.as_mut()) {
-                // A late tick is not made up for with a burst.
-                *t = (*t + d).max(now);
-            }
+        // Blocking: the listeners say when a sample came. Polling: the subscribers are looked
+        // at, and a listener stays notified, so senders skip the notifier's system call.
+        let pending = wait.mode != WaitMode::Block
+            && inboxes
+                .iter()
+                .any(|inbox| inbox.wanted() && inbox.has_pending());
+        let until_tick = next_tick.map(|t| t.saturating_duration_since(now));
+        if pending || until_tick == Some(Duration::ZERO) {
+            let ticked = take_tick(&mut next_tick, now);
             // Only samples make the next one likely soon; a tick does not.
             if pending {
                 last_sample = now;
@@ -275,30 +282,87 @@ pub fn wait_loop(
         if let Some(end) = requested_end() {
             return end;
         }
-        let until_tick = next_tick.map(|t| t.saturating_duration_since(now));
         let tick_near = on_time && until_tick.is_some_and(|d| d <= wait.spin + TIMER_SLACK);
-        if wait.mode == WaitMode::Adaptive && now - last_sample >= wait.spin && !tick_near {
-            // Wake-ups are consumed before the last look, so a sample sent after that look
-            // finds the listener idle and notifies it.
-            if let Err(e) = inboxes.iter().try_for_each(|inbox| inbox.consume_wakeups()) {
+        let block = match wait.mode {
+            WaitMode::Block => true,
+            WaitMode::Adaptive => now - last_sample >= wait.spin && !tick_near,
+            WaitMode::Yield => false,
+        };
+        if !block {
+            std::thread::yield_now();
+            continue;
+        }
+        let everything = inboxes.iter().all(|inbox| inbox.wanted());
+        let (waitset, guards) = match everything {
+            true => (&every, &every_guards),
+            false => (&eager, &eager_guards),
+        };
+        // Wake-ups are consumed before the last look, so a sample sent after that look finds
+        // the listener idle and notifies it. Blocking, only those that may be left over: the
+        // lazy ones (every wait consumes what woke it).
+        let stale = |inbox: &&&dyn Wakeable| match wait.mode {
+            WaitMode::Block => inbox.is_lazy() && everything,
+            _ => inbox.wanted(),
+        };
+        let mut looked = inboxes.iter().filter(stale).peekable();
+        if looked.peek().is_some() {
+            if let Err(e) = inboxes
+                .iter()
+                .filter(stale)
+                .try_for_each(|inbox| inbox.consume_wakeups())
+            {
                 return LoopEnd::Failed(e.to_string());
             }
-            if inboxes.iter().any(|inbox| inbox.has_pending()) {
+            if looked.any(|inbox| inbox.has_pending()) {
+                // Polling, the next look takes it.
+                if wait.mode == WaitMode::Block {
+                    let ticked = take_tick(&mut next_tick, Instant::now());
+                    if let Next::End(end) = on_wake(ticked) {
+                        return end;
+                    }
+                }
                 continue;
             }
-            let timeout = match until_tick {
-                None => Duration::MAX,
-                // Wake early enough to poll up to the tick.
-                Some(d) if on_time => d.saturating_sub(wait.spin + TIMER_SLACK),
-                Some(d) => d,
-            };
-            let result = waitset
-                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
+        }
+        let timeout = match until_tick {
+            None => Duration::MAX,
+            // Polling, wake early enough to poll up to the tick.
+            Some(d) if on_time && wait.mode != WaitMode::Block => {
+                d.saturating_sub(wait.spin + TIMER_SLACK)
+            }
+            Some(d) => d,
+        };
+        let mut consumed = Ok(());
+        if guards.is_empty() && timeout != Duration::MAX {
+            // Nothing to wait on but the clock (a loop of ticks only).
+            std::thread::sleep(timeout);
+        } else {
+            let result = waitset.wait_and_process_once_with_timeout(
+                |id| {
+                    // Blocking, what woke the loop is consumed now; polling, before it blocks.
+                    if wait.mode == WaitMode::Block {
+                        for (index, guard) in guards {
+                            if id.has_event_from(guard) && consumed.is_ok() {
+                                consumed = inboxes[*index].consume_wakeups();
+                            }
+                        }
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            );
             if let Some(end) = end_of(result) {
                 return end;
             }
-        } else {
-            std::thread::yield_now();
+        }
+        if let Err(e) = consumed {
+            return LoopEnd::Failed(e.to_string());
+        }
+        if wait.mode == WaitMode::Block {
+            let ticked = take_tick(&mut next_tick, Instant::now());
+            if let Next::End(end) = on_wake(ticked) {
+                return end;
+            }
         }
     }
 }
@@ -382,4 +446,105 @@ pub fn exe_name(pid: u32) -> Option<String> {
     std::fs::read_link(format!("/proc/{pid}/exe"))
         .ok()
         .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::payloads::{ControlCommand, SensorSample};
+    use std::sync::mpsc;
+
+    fn command(seq: u64) -> ControlCommand {
+        ControlCommand {
+            seq,
+            stamp_ns: 0,
+            argument: 0,
+            kind: 0,
+            reserved: 0,
+        }
+    }
+
+    /// A blocking loop over an eager inbox (control) and a lazy one (samples): what the
+    /// loop's body saw at each wake, while another thread sends as `plan` says.
+    fn wakes_for(prefix: &str, lazy_wanted: bool, plan: &[&str]) -> Vec<(usize, usize)> {
+        let robot = "lazytest";
+        let ipc = RobotIpc::open(robot, prefix, Role::Bridge).expect("node");
+        let control = ipc.inbox::<ControlCommand>().expect("control inbox");
+        let samples = crate::ipc::Lazy::new(ipc.inbox::<SensorSample>().expect("sample inbox"));
+        samples.set_wanted(lazy_wanted);
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let (go_tx, go_rx) = mpsc::channel::<()>();
+        let (done_tx, done_rx) = mpsc::channel::<()>();
+        let (prefix_owned, plan): (String, Vec<String>) =
+            (prefix.into(), plan.iter().map(|s| s.to_string()).collect());
+        let sender = std::thread::spawn(move || {
+            let ipc = RobotIpc::open(robot, &prefix_owned, Role::Launcher).expect("node");
+            let commands = ipc.outbox::<ControlCommand>().expect("control outbox");
+            let sample_out = ipc.outbox::<SensorSample>().expect("sample outbox");
+            ready_tx.send(()).unwrap();
+            for (seq, what) in plan.iter().enumerate() {
+                // The loop's body answers each wake; the plan goes on once it has.
+                let _ = go_rx.recv_timeout(Duration::from_millis(200));
+                match what.as_str() {
+                    "sample" => sample_out.send(SensorSample::healthy(seq as u64, [60.0; 3])),
+                    _ => commands.send(command(seq as u64)),
+                }
+                .expect("send");
+            }
+            // A publisher's samples go with it: it stays until they were taken.
+            let _ = done_rx.recv_timeout(Duration::from_secs(30));
+        });
+        ready_rx.recv().unwrap();
+        let _ = go_tx.send(());
+        let (mut seen, mut wakes) = ((0, 0), Vec::new());
+        let end = wait_loop(
+            &[&control, &samples],
+            Ticks::Every(Duration::from_secs(10)),
+            WaitSettings::BLOCK,
+            |_| {
+                seen.0 += control.drain(|_| {}).unwrap();
+                seen.1 += samples.drain(|_| {}).unwrap();
+                wakes.push(seen);
+                let _ = go_tx.send(());
+                if seen.0 + seen.1 == 3 {
+                    Next::End(LoopEnd::Finished)
+                } else {
+                    Next::Wait
+                }
+            },
+        );
+        let _ = done_tx.send(());
+        sender.join().unwrap();
+        assert_eq!(end, LoopEnd::Finished);
+        drop((control, samples, ipc));
+        crate::ipc::remove_leftover_files(prefix);
+        wakes
+    }
+
+    #[test]
+    fn a_lazy_inbox_wakes_the_loop_only_while_it_is_wanted() {
+        let prefix = format!("px_test_lazy_{}_", std::process::id());
+        // Unwanted: the samples wait for the control command that wakes the loop.
+        let wakes = wakes_for(
+            &format!("{prefix}a"),
+            false,
+            &["sample", "sample", "control"],
+        );
+        assert_eq!(wakes.last(), Some(&(1, 2)), "{wakes:?}");
+        assert!(
+            wakes.iter().all(|w| w.0 == 1),
+            "woken by a sample: {wakes:?}"
+        );
+        // Wanted: each sample wakes it.
+        let wakes = wakes_for(
+            &format!("{prefix}b"),
+            true,
+            &["sample", "control", "sample"],
+        );
+        assert_eq!(wakes.last(), Some(&(1, 2)), "{wakes:?}");
+        assert!(
+            wakes.contains(&(0, 1)),
+            "not woken by the first sample: {wakes:?}"
+        );
+    }
 }

@@ -202,8 +202,36 @@ fn a_killed_replay_bridge_goes_on_where_it_was() {
             frame.seq
         );
     }
+    // The same episodes, ended by the same recorded frames. In real time a frame still in
+    // the sensor's inbox when its bridge is killed goes with the dead publisher (and one the
+    // sensor was too late for is replaced by the next), so an episode may count a few
+    // steps fewer than the recording, never more.
     let rows = read_episodes(&set.episodes_csv());
-    assert_eq!(steps(&rows), steps(&original_rows));
+    let resets = |rows: &[EpisodeRow]| {
+        rows.iter()
+            .map(|r| (r.episode, r.resets))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(resets(&rows), resets(&original_rows), "{rows:?}");
+    let lost: u32 = rows
+        .iter()
+        .zip(&original_rows)
+        .map(|(replayed, recorded)| {
+            assert!(
+                replayed.steps <= recorded.steps,
+                "more steps than recorded: {:?} vs {:?}",
+                steps(&rows),
+                steps(&original_rows)
+            );
+            recorded.steps - replayed.steps
+        })
+        .sum();
+    assert!(
+        lost <= 8,
+        "{lost} recorded steps not judged: {:?} vs {:?}",
+        steps(&rows),
+        steps(&original_rows)
+    );
     assert!(
         rows.iter().map(|r| r.safe_stops).sum::<u32>() >= 1,
         "the kill made no safe stop: {rows:?}"
