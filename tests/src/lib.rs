@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
+use phototaxis_services::inspect::ToolSession;
 use phototaxis_types::ipc;
 use phototaxis_types::names;
 
@@ -225,7 +226,7 @@ pub struct Observer {
     /// Every learner state and frame seen, in order of arrival.
     pub state_log: Vec<LearnerState>,
     pub frame_log: Vec<RawFrame>,
-    _ipc: ipc::RobotIpc,
+    _session: ToolSession,
 }
 
 impl std::fmt::Debug for Observer {
@@ -238,19 +239,28 @@ impl std::fmt::Debug for Observer {
 
 impl Observer {
     pub fn new(robot: &str) -> Self {
-        let node = ipc::RobotIpc::open_tool(robot, &names::default_prefix(robot), "test")
-            .expect("observer node");
-        Self {
-            status: node.tap().expect("status tap"),
-            samples: node.tap().expect("sample tap"),
+        // A tool's session: dropped after the set ended (which then left what this node
+        // held), it removes the robot's files as the launcher would have.
+        let session = ToolSession::open(robot, "test").expect("observer node");
+        let node = session.ipc();
+        let (status, samples, frames, learner_states, handovers) = (
+            node.tap().expect("status tap"),
+            node.tap().expect("sample tap"),
             // Every frame and learner state is kept, also while a test is busy elsewhere.
-            frames: node.recording_tap().expect("frame tap"),
-            learner_states: node.recording_tap().expect("learner-state tap"),
-            handovers: node.tap().expect("handover tap"),
+            node.recording_tap().expect("frame tap"),
+            node.recording_tap().expect("learner-state tap"),
+            node.tap().expect("handover tap"),
+        );
+        Self {
+            status,
+            samples,
+            frames,
+            learner_states,
+            handovers,
             handover_log: Vec::new(),
             state_log: Vec::new(),
             frame_log: Vec::new(),
-            _ipc: node,
+            _session: session,
         }
     }
 
@@ -356,9 +366,8 @@ impl<T: phototaxis_types::payloads::Message + Send> StreamRecorder<T> {
         let (flag, robot) = (stop.clone(), robot.to_owned());
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let thread = std::thread::spawn(move || {
-            let node = ipc::RobotIpc::open_tool(&robot, &names::default_prefix(&robot), "recorder")
-                .expect("recorder node");
-            let mut tap = node.recording_tap::<T>().expect("recorder tap");
+            let session = ToolSession::open(&robot, "recorder").expect("recorder node");
+            let mut tap = session.ipc().recording_tap::<T>().expect("recorder tap");
             let _ = ready_tx.send(());
             let mut seen = Vec::new();
             loop {

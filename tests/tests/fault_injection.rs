@@ -165,15 +165,10 @@ fn kill_and_recover(role: Role, bridge: Bridge) {
         "{role}: ready stamp {ready_again_ns} is not after the kill"
     );
     drop(obs);
-    let set = set.interrupt(BOUND);
+    let (set, log) = stop_and_read_motor_log(set);
 
     // The motor log: stopped after the kill, never driven between the sample deadline (plus
     // one period) and the moment the respawned process was ready.
-    let log = motor_log::read(set.out.path()).expect("motor log");
-    assert!(
-        log.iter().all(|e| !e.drove_on_expired_command()),
-        "a command was driven past its deadline"
-    );
     let quiet_from = kill_ns + (SAMPLE_DEADLINE_MS + PERIOD_MS) * 1_000_000;
     let drove: Vec<_> = log
         .iter()
@@ -382,10 +377,16 @@ fn a_stopped_and_resumed_process_goes_on_without_a_restart() {
         }
     }
     drop(obs);
+    stop_and_read_motor_log(set);
+}
+
+/// Stops the set; its motor log, which must show no drive on an expired command.
+fn stop_and_read_motor_log(set: LauncherGuard) -> (LauncherGuard, Vec<motor_log::MotorLogEntry>) {
     let set = set.interrupt(BOUND);
     let log = motor_log::read(set.out.path()).expect("motor log");
     assert!(
         log.iter().all(|e| !e.drove_on_expired_command()),
         "a command was driven past its deadline"
     );
+    (set, log)
 }

@@ -322,15 +322,15 @@ fn a_placement_waits_for_the_operator_and_times_out_without_one() {
     assert_eq!(std::fs::read_to_string(&led).unwrap().trim(), "0");
 }
 
-#[test]
-fn three_light_sensors_read_left_forward_right_without_turning_and_a_wall_presses_the_bumper() {
+/// A fake brick with three light sensors and a front bumper, and the agent's robot on it.
+fn three_light_robot() -> (tempfile::TempDir, FakeEv3, Robot) {
     let dir = tempfile::tempdir().unwrap();
     let brick = FakeBrick {
         three_lights: true,
         ..FakeBrick::new("lego-nxt-light")
     };
     let fake = FakeEv3::with(dir.path(), &brick).unwrap();
-    let mut robot = Robot::new(RobotConfig {
+    let robot = Robot::new(RobotConfig {
         root: dir.path().to_path_buf(),
         light: vec!["in1".into(), "in2".into(), "in3".into()],
         touch_front: Some("in4".into()),
@@ -338,6 +338,12 @@ fn three_light_sensors_read_left_forward_right_without_turning_and_a_wall_presse
         counts_per_cm: COUNTS_PER_CM,
         ..RobotConfig::default()
     });
+    (dir, fake, robot)
+}
+
+#[test]
+fn three_light_sensors_read_left_forward_right_without_turning_and_a_wall_presses_the_bumper() {
+    let (_dir, fake, mut robot) = three_light_robot();
     // Turned 40 degrees to the right of the lamp: the left sensor sees more than the right.
     let spin_ms = (40f64.to_radians() * 15.28 / 2.0 / 10.0 * 1000.0) as u32;
     robot.handle(&Request::Drive {
@@ -404,20 +410,7 @@ fn a_bridge_that_leaves_during_a_placement_is_not_waited_for() {
 
 #[test]
 fn a_settling_scan_is_taken_once_the_drive_has_ended() {
-    let dir = tempfile::tempdir().unwrap();
-    let brick = FakeBrick {
-        three_lights: true,
-        ..FakeBrick::new("lego-nxt-light")
-    };
-    let fake = FakeEv3::with(dir.path(), &brick).unwrap();
-    let mut robot = Robot::new(RobotConfig {
-        root: dir.path().to_path_buf(),
-        light: vec!["in1".into(), "in2".into(), "in3".into()],
-        touch_front: Some("in4".into()),
-        touch_rear: None,
-        counts_per_cm: COUNTS_PER_CM,
-        ..RobotConfig::default()
-    });
+    let (_dir, fake, mut robot) = three_light_robot();
     let asked = Instant::now();
     robot.handle(&Request::Drive {
         seq: 1,
