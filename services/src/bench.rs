@@ -535,6 +535,22 @@ fn fmt_row(name: &str, r: &LatencyRow) -> String {
     )
 }
 
+/// The process with the largest figure in a per-process list (`("", zero)` when empty).
+fn largest<'a, V: PartialOrd + Copy + 'a>(
+    list: impl IntoIterator<Item = &'a (String, V)>,
+    zero: V,
+) -> (&'a str, V) {
+    list.into_iter().fold(
+        ("", zero),
+        |a, (name, v)| if *v > a.1 { (name, *v) } else { a },
+    )
+}
+
+/// The figure of `role` in a per-process list.
+fn of_role<V: Copy>(list: &[(String, V)], role: &str) -> Option<V> {
+    list.iter().find(|(r, _)| r == role).map(|(_, v)| *v)
+}
+
 fn fmt_cpu(cpu: &[(String, f64)]) -> String {
     cpu.iter()
         .map(|(n, c)| format!("{n} {c:.0}%"))
@@ -726,16 +742,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         let worst = m.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
         // A blocking set's CPU grows with its speed, so the cost of a step says how busy it
         // would be at the target's rate (start and stop of the set included, so a little high).
-        let (busiest, us) = m
-            .cpu_us_per_step
-            .iter()
-            .fold((String::new(), 0.0), |a, (r, us)| {
-                if *us > a.1 {
-                    (r.clone(), *us)
-                } else {
-                    a
-                }
-            });
+        let (busiest, us) = largest(&m.cpu_us_per_step, 0.0);
         target(
             rate >= 7000.0 && worst < 25.0,
             format!(
@@ -765,16 +772,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         learner_p50 <= 200.0,
         format!("learner decide + update: median {learner_p50:.0} ns (target <= 200 ns)"),
     );
-    let peak =
-        sets.iter()
-            .flat_map(|(_, m)| m.rss_kib.iter())
-            .fold((String::new(), 0u64), |a, (n, k)| {
-                if *k > a.1 {
-                    (n.clone(), *k)
-                } else {
-                    a
-                }
-            });
+    let peak = largest(sets.iter().flat_map(|(_, m)| m.rss_kib.iter()), 0);
     target(
         peak.1 <= 16 * 1024,
         format!(
@@ -787,14 +785,8 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     let mut usage_csv = String::from("run,process,cpu_percent,peak_rss_kib,cpu_us_per_step\n");
     for (_, m) in &sets {
         for (role, cpu) in &m.cpu {
-            let of_role =
-                |list: &[(String, f64)]| list.iter().find(|(r, _)| r == role).map(|(_, v)| *v);
-            let rss = m
-                .rss_kib
-                .iter()
-                .find(|(r, _)| r == role)
-                .map_or(0, |(_, k)| *k);
-            let per_step = of_role(&m.cpu_us_per_step).unwrap_or(f64::NAN);
+            let rss = of_role(&m.rss_kib, role).unwrap_or(0);
+            let per_step = of_role(&m.cpu_us_per_step, role).unwrap_or(f64::NAN);
             usage_csv += &format!("{},{role},{cpu:.2},{rss},{per_step:.2}\n", m.name);
         }
     }

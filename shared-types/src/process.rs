@@ -216,9 +216,10 @@ pub fn wait_loop(
             .create::<ipc::Service>()
             .map_err(|e| LoopEnd::Failed(format!("cannot create WaitSet: {e:?}")))
     };
-    // Two WaitSets when an inbox is lazy: one with every listener, one without the lazy ones
-    // (a listener left notified would end every wait at once).
-    let (every, eager) = match (create(), create()) {
+    // A second WaitSet when an inbox is lazy: without the lazy ones (a listener left
+    // notified would end every wait at once).
+    let any_lazy = inboxes.iter().any(|inbox| inbox.is_lazy());
+    let (every, eager) = match (create(), any_lazy.then(create).transpose()) {
         (Ok(a), Ok(b)) => (a, b),
         (Err(e), _) | (_, Err(e)) => return e,
     };
@@ -240,8 +241,7 @@ pub fn wait_loop(
         Ok(g) => g,
         Err(e) => return e,
     };
-    let any_lazy = inboxes.iter().any(|inbox| inbox.is_lazy());
-    let eager_guards = match any_lazy.then(|| attach(&eager, false)).transpose() {
+    let eager_guards = match eager.as_ref().map(|w| attach(w, false)).transpose() {
         Ok(g) => g.unwrap_or_default(),
         Err(e) => return e,
     };
@@ -293,9 +293,10 @@ pub fn wait_loop(
             continue;
         }
         let everything = inboxes.iter().all(|inbox| inbox.wanted());
-        let (waitset, guards) = match everything {
-            true => (&every, &every_guards),
-            false => (&eager, &eager_guards),
+        // Only a lazy inbox can be unwanted, so then there is the eager WaitSet.
+        let (waitset, guards) = match (everything, &eager) {
+            (false, Some(eager)) => (eager, &eager_guards),
+            _ => (&every, &every_guards),
         };
         // Wake-ups are consumed before the last look, so a sample sent after that look finds
         // the listener idle and notifies it. Blocking, only those that may be left over: the

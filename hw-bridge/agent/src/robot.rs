@@ -138,10 +138,7 @@ impl Robot {
             Err(e) => Err(e.clone()),
             Ok(d) => match *request {
                 Request::Scan { seq, settle } => {
-                    let settled = match settle {
-                        true => self.settle(d),
-                        false => Ok(()),
-                    };
+                    let settled = if settle { self.settle(d) } else { Ok(()) };
                     settled
                         .and_then(|_| self.scan(d))
                         .map(|(light, touch_front, touch_rear)| Reply::Frame {
