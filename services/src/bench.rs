@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::config::{RobotConfig, SeedStream, WaitMode, WaitSettings};
+use phototaxis_types::config::{RobotConfig, SeedStream, WaitMode, WaitSettings, Wake};
 use phototaxis_types::exit;
 use phototaxis_types::ipc::RobotIpc;
 use phototaxis_types::measure::{self, Distribution, LatencyRow, Usage};
@@ -66,6 +66,9 @@ pub struct RingNode {
     pub dir: PathBuf,
     #[arg(long, default_value_t = 200)]
     pub spin_us: u64,
+    /// What wakes a blocked iceoryx2 node.
+    #[arg(long, value_enum, default_value_t = Wake::Event)]
+    pub wake: Wake,
 }
 
 /// A frame whose `seq` is `u64::MAX` tells the ring to end.
@@ -179,6 +182,7 @@ impl RingNode {
         let wait = WaitSettings {
             mode: self.wait,
             spin: Duration::from_micros(self.spin_us),
+            wake: self.wake,
         };
         let mut failure = None;
         let end = wait_loop(&[&inbox], Ticks::Every(KICK), wait, |_| {

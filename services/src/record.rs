@@ -356,6 +356,7 @@ pub fn record(args: &RecordArgs) -> Result<RecordReport> {
     let wait = WaitSettings {
         mode: WaitMode::Adaptive,
         spin: Duration::from_micros(200),
+        wake: phototaxis_types::config::IpcConfig::default().wake,
     };
     let wakeables = channels.wakeables();
     let end = wait_loop(&wakeables, Ticks::Every(LIVENESS_EVERY), wait, |ticked| {

@@ -488,17 +488,42 @@ impl fmt::Display for WaitMode {
     }
 }
 
-/// How one process waits: its mode and, for [`WaitMode::Adaptive`], how long it polls.
+/// What wakes a blocked process when a sample is sent to it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Wake {
+    /// iceoryx2's event services: the process sleeps in a WaitSet on its inboxes'
+    /// listeners, a sender notifies (a Unix datagram to each listener that may sleep).
+    Event,
+    /// A futex on each stream's send count (in shared memory beside the stream): the
+    /// process sleeps in one `futex_waitv` on its inboxes' counts, a sender wakes them only
+    /// when a receiver sleeps on one (Linux 5.16 or later).
+    Futex,
+}
+
+impl fmt::Display for Wake {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Wake::Event => "event",
+            Wake::Futex => "futex",
+        })
+    }
+}
+
+/// How one process waits: its mode, for [`WaitMode::Adaptive`] how long it polls, and what
+/// wakes it when it blocks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WaitSettings {
     pub mode: WaitMode,
     pub spin: std::time::Duration,
+    pub wake: Wake,
 }
 
 impl WaitSettings {
     pub const BLOCK: WaitSettings = WaitSettings {
         mode: WaitMode::Block,
         spin: std::time::Duration::ZERO,
+        wake: Wake::Event,
     };
 }
 
@@ -513,6 +538,8 @@ pub struct IpcConfig {
     pub wait_overrides: std::collections::BTreeMap<String, WaitMode>,
     /// Adaptive mode: how long a process polls after its last sample before it blocks.
     pub spin_us: u64,
+    /// What wakes a blocked process (block and adaptive modes).
+    pub wake: Wake,
 }
 
 impl Default for IpcConfig {
@@ -522,6 +549,7 @@ impl Default for IpcConfig {
             wait: WaitMode::Adaptive,
             wait_overrides: Default::default(),
             spin_us: 200,
+            wake: Wake::Futex,
         }
     }
 }
@@ -535,6 +563,7 @@ impl IpcConfig {
                 .copied()
                 .unwrap_or(self.wait),
             spin: std::time::Duration::from_micros(self.spin_us),
+            wake: self.wake,
         }
     }
 }

@@ -3,7 +3,9 @@
 //! Every stream is a publish-subscribe service (the data) plus an event service of the same
 //! name (the wake-up): a sender publishes, then notifies; a receiver's process blocks in a
 //! WaitSet on the listener, or polls the subscriber (see [`crate::config::WaitMode`]), and
-//! drains the subscriber when there is something. Sizes of every stream are set
+//! drains the subscriber when there is something. Polling asks a [`SendCount`] beside each
+//! stream whether anything was sent since the last drain (one load from shared memory)
+//! instead of asking iceoryx2's subscriber (most of a polling loop's work). Sizes of every stream are set
 //! here, once, so that all processes open each service with the same settings.
 //!
 //! Hot path (per step): [`Outbox::send`] and [`Inbox::drain`] allocate nothing.
@@ -15,9 +17,11 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use std::path::Path as StdPath;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 use crate::names::{self, Role, Stream};
 use crate::payloads::Message;
+use crate::send_count::SendCount;
 
 /// An iceoryx2 operation failed; the message says which and on what.
 #[derive(Debug, thiserror::Error)]
@@ -27,7 +31,7 @@ pub struct IpcError {
     pub detail: String,
 }
 
-fn ipc_error(what: impl Into<String>, detail: impl core::fmt::Debug) -> IpcError {
+pub(crate) fn ipc_error(what: impl Into<String>, detail: impl core::fmt::Debug) -> IpcError {
     IpcError {
         what: what.into(),
         detail: format!("{detail:?}"),
@@ -84,6 +88,7 @@ pub fn iceoryx_config(prefix: &str) -> Result<Config, IpcError> {
 #[derive(Debug)]
 pub struct RobotIpc {
     robot: String,
+    prefix: String,
     node: Node<ipc::Service>,
 }
 
@@ -110,6 +115,7 @@ impl RobotIpc {
             .map_err(|e| ipc_error(format!("cannot create node {node_name:?}"), e))?;
         Ok(Self {
             robot: robot.to_owned(),
+            prefix: prefix.to_owned(),
             node,
         })
     }
@@ -195,6 +201,7 @@ impl RobotIpc {
         Ok(Outbox {
             publisher,
             notifier,
+            sent: self.send_count(T::STREAM)?,
         })
     }
 
@@ -232,10 +239,20 @@ impl RobotIpc {
             .listener_builder()
             .create()
             .map_err(|e| ipc_error(what(), e))?;
+        let sent = self.send_count(T::STREAM)?;
+        // Seen one less than sent: the first look drains (samples sent before this inbox
+        // existed may be waiting).
+        let seen = AtomicU32::new(sent.read().wrapping_sub(1));
         Ok(Inbox {
             subscriber,
             listener,
+            sent,
+            seen,
         })
+    }
+
+    fn send_count(&self, stream: Stream) -> Result<SendCount, IpcError> {
+        SendCount::open(&names::send_count_name(&self.prefix, &self.robot, stream))
     }
 }
 
@@ -244,6 +261,7 @@ impl RobotIpc {
 pub struct Outbox<T: Message> {
     publisher: Publisher<ipc::Service, T, ()>,
     notifier: Notifier<ipc::Service>,
+    sent: SendCount,
 }
 
 impl<T: Message> Outbox<T> {
@@ -251,6 +269,8 @@ impl<T: Message> Outbox<T> {
         self.publisher
             .send_copy(value)
             .map_err(|e| ipc_error(format!("send on {}", T::STREAM.as_str()), e))?;
+        // Counted after the sample is out, so a receiver that sees the count finds it.
+        self.sent.add_one();
         self.notifier
             .notify()
             .map_err(|e| ipc_error(format!("notify on {}", T::STREAM.as_str()), e))?;
@@ -263,6 +283,9 @@ impl<T: Message> Outbox<T> {
 pub struct Inbox<T: Message> {
     subscriber: Subscriber<ipc::Service, T, ()>,
     listener: Listener<ipc::Service>,
+    sent: SendCount,
+    /// The stream's send count when this inbox last began to drain.
+    seen: AtomicU32,
 }
 
 /// What a wait loop watches: a listener to block on and a cheap check for waiting samples
@@ -278,6 +301,9 @@ pub trait Wakeable {
     fn has_pending(&self) -> bool;
     /// Consumes the listener's wake-ups (a system call when it holds any).
     fn consume_wakeups(&self) -> Result<(), IpcError>;
+    /// The stream's send count and the value this inbox read before its last drain: a
+    /// futex wait sleeps until they differ.
+    fn send_count(&self) -> (&SendCount, u32);
     /// False while a sample here alone should not wake the loop ([`Lazy`]).
     fn wanted(&self) -> bool {
         true
@@ -329,6 +355,9 @@ impl<T: Message> Wakeable for Lazy<T> {
     fn consume_wakeups(&self) -> Result<(), IpcError> {
         self.inbox.consume_wakeups()
     }
+    fn send_count(&self) -> (&SendCount, u32) {
+        self.inbox.send_count()
+    }
     fn wanted(&self) -> bool {
         self.wanted.get()
     }
@@ -343,7 +372,7 @@ impl<T: Message> Wakeable for Inbox<T> {
     }
 
     fn has_pending(&self) -> bool {
-        self.subscriber.has_samples().unwrap_or(true)
+        self.sent.read() != self.seen.load(Ordering::Relaxed)
     }
 
     fn consume_wakeups(&self) -> Result<(), IpcError> {
@@ -351,6 +380,10 @@ impl<T: Message> Wakeable for Inbox<T> {
             .try_wait(|_| {})
             .map(|_| ())
             .map_err(|e| ipc_error(format!("wake-up on {}", T::STREAM.as_str()), e))
+    }
+
+    fn send_count(&self) -> (&SendCount, u32) {
+        (&self.sent, self.seen.load(Ordering::Relaxed))
     }
 }
 
@@ -367,6 +400,8 @@ impl Inbox<crate::payloads::ControlCommand> {
 impl<T: Message> Inbox<T> {
     /// Hands every received sample, oldest first, to `on_sample`; returns how many there were.
     pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> Result<usize, IpcError> {
+        // Read before receiving: a sample sent meanwhile changes the count again.
+        self.seen.store(self.sent.read(), Ordering::Relaxed);
         let mut count = 0;
         while let Some(sample) = self
             .subscriber

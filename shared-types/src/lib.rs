@@ -24,5 +24,6 @@ pub mod names;
 pub mod payloads;
 pub mod process;
 pub mod resume;
+pub mod send_count;
 
 pub use names::{Role, Stream};

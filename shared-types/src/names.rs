@@ -160,6 +160,12 @@ pub fn service_name(robot: &str, stream: Stream) -> String {
     format!("phototaxis/{robot}/{}", stream.as_str())
 }
 
+/// The shared-memory object (`shm_open` name) that counts the samples sent on `stream` of
+/// `robot`: it starts with the robot's file prefix, so it goes with the robot's other files.
+pub fn send_count_name(prefix: &str, robot: &str, stream: Stream) -> String {
+    format!("/{prefix}{robot}_{}.sent", stream.as_str())
+}
+
 /// The iceoryx2 node name of `role` for `robot`.
 pub fn node_name(robot: &str, role: Role) -> String {
     format!("phototaxis/{robot}/{}", role.as_str())

@@ -7,11 +7,12 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::{ipc, CallbackProgression, WaitSetBuilder};
 
 use crate::clock::monotonic_ns;
-use crate::config::{RobotConfig, WaitMode, WaitSettings};
+use crate::config::{RobotConfig, WaitMode, WaitSettings, Wake};
 use crate::exit;
 use crate::ipc::{IpcError, Outbox, RobotIpc, Wakeable};
 use crate::names::Role;
 use crate::payloads::{Lifecycle, LifecycleState, StartMode};
+use crate::send_count::Woken;
 
 /// The command line every service process takes.
 #[derive(Debug, Clone, clap::Args)]
@@ -211,15 +212,19 @@ pub fn wait_loop(
     wait: WaitSettings,
     mut on_wake: impl FnMut(bool) -> Next,
 ) -> LoopEnd {
+    let futex = wait.wake == Wake::Futex;
     let create = || {
         WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(|e| LoopEnd::Failed(format!("cannot create WaitSet: {e:?}")))
     };
-    // A second WaitSet when an inbox is lazy: without the lazy ones (a listener left
-    // notified would end every wait at once).
+    // Woken by events: a WaitSet, and a second one when an inbox is lazy, without the lazy
+    // ones (a listener left notified would end every wait at once).
     let any_lazy = inboxes.iter().any(|inbox| inbox.is_lazy());
-    let (every, eager) = match (create(), any_lazy.then(create).transpose()) {
+    let (every, eager) = match (
+        (!futex).then(create).transpose(),
+        (!futex && any_lazy).then(create).transpose(),
+    ) {
         (Ok(a), Ok(b)) => (a, b),
         (Err(e), _) | (_, Err(e)) => return e,
     };
@@ -237,14 +242,16 @@ pub fn wait_loop(
         }
         Ok(guards)
     };
-    let every_guards = match attach(&every, true) {
-        Ok(g) => g,
+    let every_guards = match every.as_ref().map(|w| attach(w, true)).transpose() {
+        Ok(g) => g.unwrap_or_default(),
         Err(e) => return e,
     };
     let eager_guards = match eager.as_ref().map(|w| attach(w, false)).transpose() {
         Ok(g) => g.unwrap_or_default(),
         Err(e) => return e,
     };
+    // Woken by futexes: the counts of the wanted inboxes, gathered anew before each sleep.
+    let mut watched = Vec::with_capacity(inboxes.len());
     // Ticks are kept here, on the monotonic clock, in every mode.
     let interval = ticks.interval();
     let on_time = matches!(ticks, Ticks::OnTime(_));
@@ -261,9 +268,10 @@ pub fn wait_loop(
     let mut last_sample = Instant::now();
     loop {
         let now = Instant::now();
-        // Blocking: the listeners say when a sample came. Polling: the subscribers are looked
-        // at, and a listener stays notified, so senders skip the notifier's system call.
-        let pending = wait.mode != WaitMode::Block
+        // Blocking on events: the listeners say when a sample came. Otherwise the send counts
+        // are looked at, and a listener stays notified, so senders skip the notifier's
+        // system call.
+        let pending = (wait.mode != WaitMode::Block || futex)
             && inboxes
                 .iter()
                 .any(|inbox| inbox.wanted() && inbox.has_pending());
@@ -292,11 +300,40 @@ pub fn wait_loop(
             std::thread::yield_now();
             continue;
         }
+        let timeout = match until_tick {
+            None => None,
+            // Polling, wake early enough to poll up to the tick.
+            Some(d) if on_time && wait.mode != WaitMode::Block => {
+                Some(d.saturating_sub(wait.spin + TIMER_SLACK))
+            }
+            Some(d) => Some(d),
+        };
+        if futex {
+            watched.clear();
+            watched.extend(
+                inboxes
+                    .iter()
+                    .filter(|inbox| inbox.wanted())
+                    .map(|inbox| inbox.send_count()),
+            );
+            // What changed (or the tick) is taken at the top of the loop.
+            match crate::send_count::wait_for_change(&watched, timeout) {
+                Ok(Woken::Interrupted) => {
+                    if let Some(end) = requested_end() {
+                        return end;
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => return LoopEnd::Failed(e.to_string()),
+            }
+            continue;
+        }
+        let every = every.as_ref().expect("a WaitSet when woken by events");
         let everything = inboxes.iter().all(|inbox| inbox.wanted());
         // Only a lazy inbox can be unwanted, so then there is the eager WaitSet.
         let (waitset, guards) = match (everything, &eager) {
             (false, Some(eager)) => (eager, &eager_guards),
-            _ => (&every, &every_guards),
+            _ => (every, &every_guards),
         };
         // Wake-ups are consumed before the last look, so a sample sent after that look finds
         // the listener idle and notifies it. Blocking, only those that may be left over: the
@@ -325,14 +362,7 @@ pub fn wait_loop(
                 continue;
             }
         }
-        let timeout = match until_tick {
-            None => Duration::MAX,
-            // Polling, wake early enough to poll up to the tick.
-            Some(d) if on_time && wait.mode != WaitMode::Block => {
-                d.saturating_sub(wait.spin + TIMER_SLACK)
-            }
-            Some(d) => d,
-        };
+        let timeout = timeout.unwrap_or(Duration::MAX);
         let mut consumed = Ok(());
         if guards.is_empty() && timeout != Duration::MAX {
             // Nothing to wait on but the clock (a loop of ticks only).
