@@ -69,6 +69,9 @@ pub struct RingNode {
     /// What wakes a blocked iceoryx2 node.
     #[arg(long, value_enum, default_value_t = Wake::Event)]
     pub wake: Wake,
+    /// The one CPU this node runs on (default: any).
+    #[arg(long)]
+    pub cpu: Option<usize>,
 }
 
 /// A frame whose `seq` is `u64::MAX` tells the ring to end.
@@ -153,6 +156,7 @@ impl RingNode {
     /// Runs this node; node 0 writes `<dir>/latency.csv`, every node its usage file.
     pub fn run(&self) -> Result<()> {
         let started = Instant::now();
+        phototaxis_types::process::run_on_cpus(self.cpu.as_slice()).map_err(anyhow::Error::msg)?;
         let mut logic = RingLogic {
             index: self.index,
             loops: self.loops,
@@ -345,10 +349,10 @@ fn ring(
     me: &Path,
     out: &Path,
     transport: Transport,
-    wait: WaitMode,
+    waiting: Waiting,
     loops: u64,
 ) -> Result<Measured> {
-    let name = format!("{}-{}", transport.as_str(), wait);
+    let name = waiting.ring_name(transport);
     let dir = out.join("ring").join(&name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
@@ -362,7 +366,7 @@ fn ring(
                 "--transport",
                 transport.as_str(),
                 "--wait",
-                &wait.to_string(),
+                &waiting.wait.to_string(),
             ])
             .args([
                 "--index",
@@ -371,6 +375,8 @@ fn ring(
                 &RING_NODES.to_string(),
             ])
             .args(["--loops", &loops.to_string(), "--tag", &tag])
+            .args(["--wake", &waiting.wake.to_string()])
+            .args(waiting.cpu.map(|cpu| format!("--cpu={cpu}")))
             .arg("--dir")
             .arg(&dir)
             .stdout(Stdio::null())
@@ -400,6 +406,79 @@ fn ring(
         steps_per_s: None,
         cpu_us_per_step: Vec::new(),
     })
+}
+
+/// How a measured ring or set waits: its mode, what wakes it, and the one CPU it is kept on
+/// (if any).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Waiting {
+    wait: WaitMode,
+    wake: Wake,
+    cpu: Option<usize>,
+}
+
+impl Waiting {
+    const fn new(wait: WaitMode, wake: Wake) -> Self {
+        Self {
+            wait,
+            wake,
+            cpu: None,
+        }
+    }
+
+    fn on(self, cpu: usize) -> Self {
+        Self {
+            cpu: Some(cpu),
+            ..self
+        }
+    }
+
+    /// `block/futex`, `block/futex@cpu1`; polling never waits on a wake-up, so `yield` alone.
+    fn label(&self) -> String {
+        let mut label = match self.wait {
+            WaitMode::Yield => self.wait.to_string(),
+            _ => format!("{}/{}", self.wait, self.wake),
+        };
+        if let Some(cpu) = self.cpu {
+            label += &format!("@cpu{cpu}");
+        }
+        label
+    }
+
+    /// `iceoryx2-block` (woken by iceoryx2's events: the baseline), `iceoryx2+futex-block`,
+    /// `iceoryx2+futex-block@cpu1`.
+    fn ring_name(&self, transport: Transport) -> String {
+        let mut name = match (transport, self.wake) {
+            (Transport::Iceoryx2, Wake::Futex) => format!("iceoryx2+futex-{}", self.wait),
+            _ => format!("{}-{}", transport.as_str(), self.wait),
+        };
+        if let Some(cpu) = self.cpu {
+            name += &format!("@cpu{cpu}");
+        }
+        name
+    }
+
+    /// The `phototaxis run` options.
+    fn run_args(&self) -> Vec<String> {
+        let mut args = vec![
+            "--wait".to_string(),
+            self.wait.to_string(),
+            "--wake".to_string(),
+            self.wake.to_string(),
+        ];
+        args.extend(self.cpu.map(|cpu| format!("--cpus={cpu}")));
+        args
+    }
+}
+
+/// The highest CPU this process may run on: where the bench keeps a set or ring on one CPU.
+fn last_cpu() -> usize {
+    use nix::sched::{sched_getaffinity, CpuSet};
+    let allowed = sched_getaffinity(nix::unistd::Pid::from_raw(0)).ok();
+    (0..CpuSet::count())
+        .rev()
+        .find(|&cpu| allowed.is_some_and(|a| a.is_set(cpu).unwrap_or(false)))
+        .unwrap_or(0)
 }
 
 /// A set run by `phototaxis run` with `args`; real-time runs are measured for `window` (CPU
@@ -590,19 +669,27 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     );
     println!("{header}");
     let mut rings = Vec::new();
-    for (transport, wait) in [
-        (Transport::Iceoryx2, WaitMode::Block),
-        (Transport::Iceoryx2, WaitMode::Yield),
-        (Transport::Iceoryx2, WaitMode::Adaptive),
-        (Transport::Unix, WaitMode::Block),
-        (Transport::Unix, WaitMode::Yield),
+    let one_cpu = last_cpu();
+    let block = |wake| Waiting::new(WaitMode::Block, wake);
+    let adaptive = |wake| Waiting::new(WaitMode::Adaptive, wake);
+    let polling = Waiting::new(WaitMode::Yield, Wake::Event);
+    // Polling never waits on a wake-up: the yield rings need no futex twin.
+    for (transport, waiting) in [
+        (Transport::Iceoryx2, block(Wake::Event)),
+        (Transport::Iceoryx2, polling),
+        (Transport::Iceoryx2, adaptive(Wake::Event)),
+        (Transport::Iceoryx2, block(Wake::Futex)),
+        (Transport::Iceoryx2, block(Wake::Futex).on(one_cpu)),
+        (Transport::Iceoryx2, adaptive(Wake::Futex)),
+        (Transport::Unix, block(Wake::Event)),
+        (Transport::Unix, polling),
     ] {
-        let m = ring(me, &out, transport, wait, args.loops)?;
+        let m = ring(me, &out, transport, waiting, args.loops)?;
         if let Some(r) = m.p("loop") {
             println!("{}   cpu: {}", fmt_row(&m.name, r), fmt_cpu(&m.cpu));
         }
         push_csv("ring", &m);
-        rings.push((transport, wait, m));
+        rings.push((transport, waiting, m));
     }
 
     println!(
@@ -611,22 +698,26 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     );
     println!("{header}");
     let mut sets = Vec::new();
-    for wait in [WaitMode::Block, WaitMode::Yield, WaitMode::Adaptive] {
-        let name = format!("lockstep-{wait}");
-        let runs = args.runs.to_string();
-        let m = set_run(
-            me,
-            &out,
-            &name,
-            &["--runs", &runs, "--wait", &wait.to_string()],
-            None,
-        )?;
+    for waiting in [
+        block(Wake::Event),
+        block(Wake::Futex),
+        block(Wake::Futex).on(one_cpu),
+        Waiting::new(WaitMode::Yield, Wake::Futex),
+        adaptive(Wake::Event),
+        adaptive(Wake::Futex),
+    ] {
+        let label = waiting.label();
+        let name = format!("lockstep-{}", label.replace(['/', '@'], "-"));
+        let mut run_args = vec!["--runs".to_string(), args.runs.to_string()];
+        run_args.extend(waiting.run_args());
+        let run_args: Vec<&str> = run_args.iter().map(String::as_str).collect();
+        let m = set_run(me, &out, &name, &run_args, None)?;
         for r in &m.rows {
-            println!("{}", fmt_row(&format!("{wait} {}", r.metric), r));
+            println!("{}", fmt_row(&format!("{label} {}", r.metric), r));
         }
         println!(
             "{:<34} {:.0} steps/s; cpu: {}",
-            format!("{wait} throughput"),
+            format!("{label} throughput"),
             m.steps_per_s.unwrap_or(0.0),
             fmt_cpu(&m.cpu)
         );
@@ -637,11 +728,11 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
             .collect();
         println!(
             "{:<34} us of CPU per step: {}",
-            format!("{wait} cost"),
+            format!("{label} cost"),
             per_step.join(", ")
         );
         push_csv("lockstep", &m);
-        sets.push((wait, m));
+        sets.push((waiting, m));
     }
     let (library_steps, library_rate) = library_steps_per_s(args.runs.max(50));
     println!(
@@ -704,32 +795,43 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     push_csv("idle", &idle);
 
     // Judged by ratios and limits from this run only.
-    let ring_p50 = |wait: WaitMode| {
+    let ring_p50 = |waiting: Waiting| {
         rings
             .iter()
-            .find(|(t, w, _)| *t == Transport::Iceoryx2 && *w == wait)
+            .find(|(t, w, _)| *t == Transport::Iceoryx2 && *w == waiting)
             .and_then(|(_, _, m)| m.p("loop"))
             .map_or(f64::NAN, |r| r.p50_us)
     };
-    let set = |wait: WaitMode| sets.iter().find(|(w, _)| *w == wait).map(|(_, m)| m);
     let mut targets = Vec::new();
     let mut target = |met: bool, text: String| {
         targets.push(format!("[{}] {text}", if met { "met" } else { "missed" }));
     };
-    for wait in [WaitMode::Block, WaitMode::Yield, WaitMode::Adaptive] {
-        let loop_p50 = set(wait)
-            .and_then(|m| m.p("sense->act"))
-            .map_or(f64::NAN, |r| r.p50_us);
-        let ratio = loop_p50 / ring_p50(wait);
+    // The baseline is the ring woken by iceoryx2's own events on any CPU; a futex-woken or
+    // pinned set is also set beside the ring that waits the same way.
+    for (waiting, m) in &sets {
+        let loop_p50 = m.p("sense->act").map_or(f64::NAN, |r| r.p50_us);
+        let baseline = ring_p50(Waiting::new(waiting.wait, Wake::Event));
+        let ratio = loop_p50 / baseline;
+        let same_way = match (waiting.wait, waiting.wake) {
+            (WaitMode::Yield, _) | (_, Wake::Event) => String::new(),
+            _ => format!(
+                "; {:.2} x the {} ring",
+                loop_p50 / ring_p50(*waiting),
+                waiting.ring_name(Transport::Iceoryx2)
+            ),
+        };
         target(
             ratio <= 1.3,
-            format!("{wait}: set loop p50 {loop_p50:.1} us = {ratio:.2} x the iceoryx2 ring's {:.1} us (target <= 1.3 x)", ring_p50(wait)),
+            format!(
+                "{}: set loop p50 {loop_p50:.1} us = {ratio:.2} x the iceoryx2 ring's {baseline:.1} us (target <= 1.3 x){same_way}",
+                waiting.label()
+            ),
         );
     }
     let best = sets
         .iter()
-        .filter_map(|(w, m)| m.steps_per_s.map(|s| (*w, s)))
-        .fold((WaitMode::Block, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+        .filter_map(|(w, m)| m.steps_per_s.map(|s| (w.label(), s)))
+        .fold((String::new(), 0.0), |a, b| if b.1 > a.1 { b } else { a });
     target(
         best.1 >= 100_000.0,
         format!(
@@ -741,7 +843,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         library_rate >= 1_000_000.0,
         format!("library path: {library_rate:.0} steps/s (target >= 1000000)"),
     );
-    if let Some(m) = set(WaitMode::Block) {
+    for (waiting, m) in sets.iter().filter(|(w, _)| w.wait == WaitMode::Block) {
         let rate = m.steps_per_s.unwrap_or(0.0);
         let worst = m.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
         // A blocking set's CPU grows with its speed, so the cost of a step says how busy it
@@ -750,8 +852,9 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         target(
             rate >= 7000.0 && worst < 25.0,
             format!(
-                "block: {rate:.0} steps/s, busiest service {worst:.0}% of a core (target >= 7000 and < 25%); \
+                "{}: {rate:.0} steps/s, busiest service {worst:.0}% of a core (target >= 7000 and < 25%); \
                  its CPU per step: {us:.1} us ({busiest}), {:.0}% of a core at 7000 steps/s",
+                waiting.label(),
                 us * 7000.0 / 1e4
             ),
         );
@@ -797,11 +900,17 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     for (role, cpu) in &idle.cpu {
         usage_csv += &format!("{},{role},{cpu:.2},0,\n", idle.name);
     }
-    let mut throughput_csv = String::from("path,wait,steps_per_s\n");
-    for (wait, m) in &sets {
-        throughput_csv += &format!("process-set,{wait},{:.0}\n", m.steps_per_s.unwrap_or(0.0));
+    let mut throughput_csv = String::from("path,wait,wake,cpu,steps_per_s\n");
+    for (waiting, m) in &sets {
+        throughput_csv += &format!(
+            "process-set,{},{},{},{:.0}\n",
+            waiting.wait,
+            waiting.wake,
+            waiting.cpu.map_or("any".to_string(), |c| c.to_string()),
+            m.steps_per_s.unwrap_or(0.0)
+        );
     }
-    throughput_csv += &format!("library,none,{library_rate:.0}\n");
+    throughput_csv += &format!("library,none,none,none,{library_rate:.0}\n");
     let learner_csv = format!(
         "metric,median_ns,p99_ns\nlearner_decide_update,{learner_p50:.1},{learner_p99:.1}\n"
     );

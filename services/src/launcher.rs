@@ -78,11 +78,17 @@ fn spawn(
     if let Some(file) = resume_file {
         command.arg("--resume").arg(file);
     }
+    let launcher = nix::unistd::getpid();
     #[allow(unsafe_code)]
-    // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+    // SAFETY: prctl and getppid are async-signal-safe and touch no memory of the parent.
     unsafe {
-        command.pre_exec(|| {
-            nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from)
+        command.pre_exec(move || {
+            nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from)?;
+            // A launcher that died before the line above sends no signal: go now.
+            if nix::unistd::getppid() != launcher {
+                return Err(std::io::Error::other("the launcher has ended"));
+            }
+            Ok(())
         });
     }
     let child = command

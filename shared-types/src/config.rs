@@ -540,6 +540,10 @@ pub struct IpcConfig {
     pub spin_us: u64,
     /// What wakes a blocked process (block and adaptive modes).
     pub wake: Wake,
+    /// The CPUs the robot's processes run on (the launcher and every process it starts);
+    /// empty: any. A blocking set runs several times faster on one CPU of a VM, where
+    /// waking a process on an idle virtual CPU costs more than the step itself.
+    pub cpus: Vec<usize>,
 }
 
 impl Default for IpcConfig {
@@ -550,6 +554,7 @@ impl Default for IpcConfig {
             wait_overrides: Default::default(),
             spin_us: 200,
             wake: Wake::Futex,
+            cpus: Vec::new(),
         }
     }
 }
@@ -991,6 +996,15 @@ impl RobotConfig {
             "bridge.recording",
             "\"\"",
             "must name the MCAP file to play when bridge.kind is \"replay\"",
+        )?;
+        let mut cpus = self.ipc.cpus.clone();
+        cpus.sort_unstable();
+        cpus.dedup();
+        check(
+            cpus.len() == self.ipc.cpus.len(),
+            "ipc.cpus",
+            format!("{:?}", self.ipc.cpus),
+            "names a CPU twice",
         )?;
         check(
             (1..=1_000_000).contains(&self.ipc.spin_us),

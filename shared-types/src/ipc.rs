@@ -240,9 +240,15 @@ impl RobotIpc {
             .create()
             .map_err(|e| ipc_error(what(), e))?;
         let sent = self.send_count(T::STREAM)?;
-        // Seen one less than sent: the first look drains (samples sent before this inbox
-        // existed may be waiting).
-        let seen = AtomicU32::new(sent.read().wrapping_sub(1));
+        // Samples sent before this inbox existed (its history) count as not yet seen. The
+        // count is read first: a sample sent after it changes it.
+        let count = sent.read();
+        let waiting = subscriber.has_samples().unwrap_or(true);
+        let seen = AtomicU32::new(if waiting {
+            count.wrapping_sub(1)
+        } else {
+            count
+        });
         Ok(Inbox {
             subscriber,
             listener,

@@ -424,6 +424,33 @@ pub fn requested_end() -> Option<LoopEnd> {
     }
 }
 
+/// Keeps this thread, and every process it starts from now on, on `cpus` (`ipc.cpus`;
+/// empty: no change). The error names a CPU this process may not use.
+pub fn run_on_cpus(cpus: &[usize]) -> Result<(), String> {
+    use nix::sched::{sched_getaffinity, sched_setaffinity, CpuSet};
+    use nix::unistd::Pid;
+    if cpus.is_empty() {
+        return Ok(());
+    }
+    let allowed = sched_getaffinity(Pid::from_raw(0))
+        .map_err(|e| format!("cannot read this process's CPUs: {e}"))?;
+    let usable: Vec<usize> = (0..CpuSet::count())
+        .filter(|&cpu| allowed.is_set(cpu).unwrap_or(false))
+        .collect();
+    let mut set = CpuSet::new();
+    for &cpu in cpus {
+        if !usable.contains(&cpu) {
+            return Err(format!(
+                "ipc.cpus: CPU {cpu} is not one this process may run on (those are {usable:?})"
+            ));
+        }
+        set.set(cpu)
+            .map_err(|e| format!("ipc.cpus: CPU {cpu}: {e}"))?;
+    }
+    sched_setaffinity(Pid::from_raw(0), &set)
+        .map_err(|e| format!("ipc.cpus: cannot run on CPUs {cpus:?}: {e}"))
+}
+
 /// Exits the process according to how its loop ended.
 pub fn exit_after(role: Role, end: LoopEnd) -> ! {
     match end {
@@ -497,7 +524,12 @@ mod tests {
 
     /// A blocking loop over an eager inbox (control) and a lazy one (samples): what the
     /// loop's body saw at each wake, while another thread sends as `plan` says.
-    fn wakes_for(prefix: &str, lazy_wanted: bool, plan: &[&str]) -> Vec<(usize, usize)> {
+    fn wakes_for(
+        prefix: &str,
+        wake: Wake,
+        lazy_wanted: bool,
+        plan: &[&str],
+    ) -> Vec<(usize, usize)> {
         let robot = "lazytest";
         let ipc = RobotIpc::open(robot, prefix, Role::Bridge).expect("node");
         let control = ipc.inbox::<ControlCommand>().expect("control inbox");
@@ -531,7 +563,10 @@ mod tests {
         let end = wait_loop(
             &[&control, &samples],
             Ticks::Every(Duration::from_secs(10)),
-            WaitSettings::BLOCK,
+            WaitSettings {
+                wake,
+                ..WaitSettings::BLOCK
+            },
             |_| {
                 seen.0 += control.drain(|_| {}).unwrap();
                 seen.1 += samples.drain(|_| {}).unwrap();
@@ -554,28 +589,32 @@ mod tests {
 
     #[test]
     fn a_lazy_inbox_wakes_the_loop_only_while_it_is_wanted() {
-        let prefix = format!("px_test_lazy_{}_", std::process::id());
-        // Unwanted: the samples wait for the control command that wakes the loop.
-        let wakes = wakes_for(
-            &format!("{prefix}a"),
-            false,
-            &["sample", "sample", "control"],
-        );
-        assert_eq!(wakes.last(), Some(&(1, 2)), "{wakes:?}");
-        assert!(
-            wakes.iter().all(|w| w.0 == 1),
-            "woken by a sample: {wakes:?}"
-        );
-        // Wanted: each sample wakes it.
-        let wakes = wakes_for(
-            &format!("{prefix}b"),
-            true,
-            &["sample", "control", "sample"],
-        );
-        assert_eq!(wakes.last(), Some(&(1, 2)), "{wakes:?}");
-        assert!(
-            wakes.contains(&(0, 1)),
-            "not woken by the first sample: {wakes:?}"
-        );
+        for wake in [Wake::Event, Wake::Futex] {
+            let prefix = format!("px_test_lazy_{}_{wake}", std::process::id());
+            // Unwanted: the samples wait for the control command that wakes the loop.
+            let wakes = wakes_for(
+                &format!("{prefix}a"),
+                wake,
+                false,
+                &["sample", "sample", "control"],
+            );
+            assert_eq!(wakes.last(), Some(&(1, 2)), "{wake}: {wakes:?}");
+            assert!(
+                wakes.iter().all(|w| w.0 == 1),
+                "{wake}: woken by a sample: {wakes:?}"
+            );
+            // Wanted: each sample wakes it.
+            let wakes = wakes_for(
+                &format!("{prefix}b"),
+                wake,
+                true,
+                &["sample", "control", "sample"],
+            );
+            assert_eq!(wakes.last(), Some(&(1, 2)), "{wake}: {wakes:?}");
+            assert!(
+                wakes.contains(&(0, 1)),
+                "{wake}: not woken by the first sample: {wakes:?}"
+            );
+        }
     }
 }

@@ -199,3 +199,81 @@ pub fn wait_for_change(
         _ => Err(ipc_error("futex wait", error)),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Instant;
+
+    /// A count of its own (the names carry the test's pid), removed afterwards.
+    struct Scratch(String);
+    impl Scratch {
+        fn new(what: &str) -> Self {
+            Self(format!("/px_test_count_{}_{what}", std::process::id()))
+        }
+        fn open(&self) -> SendCount {
+            SendCount::open(&self.0).expect("send count")
+        }
+    }
+    impl Drop for Scratch {
+        fn drop(&mut self) {
+            let _ = nix::sys::mman::shm_unlink(self.0.as_str());
+        }
+    }
+
+    #[test]
+    fn senders_and_receivers_share_the_count() {
+        let scratch = Scratch::new("share");
+        let (sender, receiver) = (scratch.open(), scratch.open());
+        let before = receiver.read();
+        sender.add_one();
+        sender.add_one();
+        assert_eq!(receiver.read(), before.wrapping_add(2));
+    }
+
+    #[test]
+    fn a_wait_ends_at_once_on_a_changed_count_and_after_its_timeout_on_an_unchanged_one() {
+        let scratch = Scratch::new("timeout");
+        let count = scratch.open();
+        let now = count.read();
+        let changed = wait_for_change(&[(&count, now.wrapping_sub(1))], None).unwrap();
+        assert_eq!(changed, Woken::Changed);
+        let started = Instant::now();
+        let woken = wait_for_change(&[(&count, now)], Some(Duration::from_millis(30))).unwrap();
+        assert_eq!(woken, Woken::TimedOut);
+        assert!(started.elapsed() >= Duration::from_millis(30));
+        assert_eq!(count.shared().sleepers.load(Ordering::SeqCst), 0);
+    }
+
+    #[test]
+    fn a_sample_sent_on_any_watched_count_wakes_the_sleeper() {
+        let (a, b) = (Scratch::new("wake-a"), Scratch::new("wake-b"));
+        let (quiet, busy) = (a.open(), b.open());
+        let sender = b.open();
+        let seen = (quiet.read(), busy.read());
+        let started = Instant::now();
+        let thread = std::thread::spawn(move || {
+            // Until the sleeper is asleep (bounded: a wait that misses it fails below).
+            let deadline = Instant::now() + Duration::from_secs(10);
+            while sender.shared().sleepers.load(Ordering::SeqCst) == 0 && Instant::now() < deadline
+            {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            sender.add_one();
+        });
+        let woken = wait_for_change(
+            &[(&quiet, seen.0), (&busy, seen.1)],
+            Some(Duration::from_secs(30)),
+        )
+        .unwrap();
+        thread.join().unwrap();
+        assert_eq!(woken, Woken::Changed);
+        assert!(
+            started.elapsed() < Duration::from_secs(20),
+            "{:?}",
+            started.elapsed()
+        );
+        assert_eq!(busy.read(), seen.1.wrapping_add(1));
+        assert_eq!(busy.shared().sleepers.load(Ordering::SeqCst), 0);
+    }
+}

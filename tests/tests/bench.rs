@@ -23,10 +23,24 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         "--out",
         &dir,
     ]);
+    // The bench keeps one ring and one set on its highest CPU.
+    let pinned = |dir: &str, name: &str| {
+        std::fs::read_dir(out.path().join(dir))
+            .unwrap()
+            .flatten()
+            .filter(|e| e.path().is_dir())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .find(|n| n.starts_with(name))
+            .unwrap_or_else(|| panic!("no {dir}/{name}*"))
+    };
+    let pinned_ring = pinned("ring", "iceoryx2+futex-block@cpu");
     let rings = [
+        pinned_ring.as_str(),
         "iceoryx2-block",
         "iceoryx2-yield",
         "iceoryx2-adaptive",
+        "iceoryx2+futex-block",
+        "iceoryx2+futex-adaptive",
         "unix-datagram-block",
         "unix-datagram-yield",
     ];
@@ -41,7 +55,15 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         );
         assert!(stdout.contains(ring), "{ring} not printed:\n{stdout}");
     }
-    for wait in ["block", "yield", "adaptive"] {
+    let pinned_set = pinned("set", "lockstep-block-futex-cpu");
+    for wait in [
+        "block-event",
+        "block-futex",
+        &pinned_set["lockstep-".len()..],
+        "yield",
+        "adaptive-event",
+        "adaptive-futex",
+    ] {
         let set = out.path().join("set").join(format!("lockstep-{wait}"));
         let rows = read_latency_csv(&set.join("latency.csv")).unwrap();
         let metrics: Vec<&str> = rows.iter().map(|r| r.metric.as_str()).collect();
@@ -83,7 +105,7 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         assert!(rows.iter().all(|r| r.metric != "step"), "{name}: {rows:?}");
     }
     let targets = std::fs::read_to_string(out.path().join("targets.txt")).unwrap();
-    assert_eq!(targets.lines().count(), 11, "{targets}");
+    assert_eq!(targets.lines().count(), 16, "{targets}");
     assert!(targets
         .lines()
         .all(|l| l.starts_with("[met] ") || l.starts_with("[missed] ")));
@@ -93,13 +115,13 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         .lines()
         .filter(|l| l.starts_with("lockstep-"))
         .collect();
-    assert_eq!(lockstep.len(), 15, "{usage}");
+    assert_eq!(lockstep.len(), 30, "{usage}");
     for line in lockstep {
         let per_step: f64 = line.rsplit(',').next().unwrap().parse().unwrap();
         assert!(per_step.is_finite() && per_step > 0.0, "{line}");
     }
     let throughput = std::fs::read_to_string(out.path().join("throughput.csv")).unwrap();
-    assert_eq!(throughput.lines().count(), 5, "{throughput}");
+    assert_eq!(throughput.lines().count(), 8, "{throughput}");
     // The rings' and sets' shared memory is gone (their names carry the bench's pid).
     let left: Vec<_> = ipc::leftover_files("px_bench")
         .into_iter()

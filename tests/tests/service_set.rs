@@ -78,39 +78,96 @@ fn steps_to_goal_fall_across_seeds_through_the_processes() {
 #[test]
 fn runs_back_to_back_in_one_set_equal_fresh_sets_in_every_wait_mode() {
     let (seed, runs, episodes) = (11u64, 3u32, 5u32);
-    for wait in ["block", "yield", "adaptive"] {
-        let robot = unique_robot(&format!("runs-{wait}"));
-        let mut set = LauncherGuard::run(
-            &robot,
-            &[
-                "--seed",
-                &seed.to_string(),
-                "--runs",
-                &runs.to_string(),
-                "--episodes",
-                &episodes.to_string(),
-                "--wait",
-                wait,
-            ],
-        );
+    for waiting in [
+        "--wait=block --wake=event",
+        "--wait=block --wake=futex",
+        "--wait=block --wake=futex --cpus=0",
+        "--wait=yield",
+        "--wait=adaptive --wake=event",
+        "--wait=adaptive --wake=futex",
+    ] {
+        let robot = unique_robot("runs");
+        let mut args = vec![
+            "--seed".to_string(),
+            seed.to_string(),
+            "--runs".to_string(),
+            runs.to_string(),
+            "--episodes".to_string(),
+            episodes.to_string(),
+        ];
+        args.extend(waiting.split(' ').map(String::from));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let mut set = LauncherGuard::run(&robot, &args);
         let (status, stdout, stderr) = set.wait(RUN_TIMEOUT);
         assert!(
             status.success(),
-            "{wait}: {status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
+            "{waiting}: {status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
         );
         assert_no_leftovers(&robot);
         let all = read_episodes(&set.episodes_csv());
-        assert_eq!(all.len(), (runs * episodes) as usize, "{wait}: {all:?}");
+        assert_eq!(all.len(), (runs * episodes) as usize, "{waiting}: {all:?}");
         for run in 0..runs {
             let of_run: Vec<EpisodeRow> = all.iter().filter(|r| r.run == run).copied().collect();
             // Run i of the set is exactly a fresh set (here: the library path) seeded seed + i.
             assert_eq!(
                 rows(&of_run),
                 expected_episodes(seed + run as u64, episodes),
-                "{wait}: run {run}"
+                "{waiting}: run {run}"
             );
         }
     }
+}
+
+/// The CPUs `pid` may run on, as /proc shows them (e.g. `0`, `0-1`).
+fn cpus_allowed(pid: u32) -> Option<String> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .map(|v| v.trim().to_string())
+}
+
+#[test]
+fn a_set_kept_on_one_cpu_runs_every_process_there_and_an_unusable_cpu_is_refused() {
+    let robot = unique_robot("cpus");
+    let mut set = LauncherGuard::realtime_with(&robot, 20, &["--cpus=0".to_string()]);
+    let launcher = set.pid();
+    let prefix = names::default_prefix(&robot);
+    let up = wait_until(Duration::from_secs(60), || {
+        children_of(launcher).len() == 5 && alive_nodes(&robot, &prefix).is_ok_and(|n| n.len() == 6)
+    });
+    let children = children_of(launcher);
+    assert!(up, "set did not come up: children {children:?}");
+    for pid in children.iter().chain([&launcher]) {
+        assert_eq!(
+            cpus_allowed(*pid).as_deref(),
+            Some("0"),
+            "{pid} ({:?})",
+            exe_name(*pid)
+        );
+    }
+    set.signal(Signal::SIGINT);
+    let (status, stdout, stderr) = set.wait(Duration::from_secs(60));
+    assert_eq!(status.code(), Some(130), "{stdout}\n{stderr}");
+    assert_no_leftovers(&robot);
+
+    let robot = unique_robot("cpus-bad");
+    let out = tempfile::tempdir().unwrap();
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args(["run", "--robot", &robot, "--cpus", "1023", "--out"])
+        .arg(out.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("ipc.cpus") && stderr.contains("CPU 1023"),
+        "{stderr}"
+    );
+    assert!(
+        !out.path().join("episodes.csv").exists(),
+        "nothing is started or written"
+    );
 }
 
 #[test]

@@ -11,7 +11,7 @@ use phototaxis_services::chaos::{self, Chaos};
 use phototaxis_services::inspect::{self, state_name};
 use phototaxis_services::launcher;
 use phototaxis_types::config::{
-    BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, WeightInit,
+    BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, Wake, WeightInit,
 };
 use phototaxis_types::ipc::{robot_nodes, RobotIpc};
 use phototaxis_types::payloads::SetStatus;
@@ -158,6 +158,12 @@ struct RunArgs {
     /// How the set's processes wait for samples (default: the config's `ipc.wait`).
     #[arg(long, value_enum)]
     wait: Option<WaitMode>,
+    /// What wakes a blocked process (default: the config's `ipc.wake`).
+    #[arg(long, value_enum)]
+    wake: Option<Wake>,
+    /// The CPUs the set runs on, e.g. `1` or `0,1` (default: the config's `ipc.cpus`).
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    cpus: Option<Vec<usize>>,
     /// Which bridge drives the robot: the simulated world or a real robot through its
     /// ev3-agent (default: the config's `bridge.kind`).
     #[arg(long, value_enum)]
@@ -288,6 +294,12 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
     if let Some(wait) = args.wait {
         config.ipc.wait = wait;
     }
+    if let Some(wake) = args.wake {
+        config.ipc.wake = wake;
+    }
+    if let Some(cpus) = &args.cpus {
+        config.ipc.cpus = cpus.clone();
+    }
     if let Some(bridge) = args.bridge {
         config.bridge.kind = bridge;
     }
@@ -338,6 +350,11 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
             return exit::BAD_CONFIG;
         }
     };
+    // Before anything is written or started: every process of the set inherits it.
+    if let Err(e) = phototaxis_types::process::run_on_cpus(&config.ipc.cpus) {
+        eprintln!("phototaxis: error: {e}");
+        return exit::BAD_CONFIG;
+    }
     let chaos = chaos.map(|(kills, max_gap_ms)| {
         // Every kill is a restart: the limits must let the planned kills through, and the
         // backoff meant for crash loops would only stretch the run.
