@@ -1,12 +1,13 @@
 //! The one place that builds the iceoryx2 config and opens a robot's streams.
 //!
 //! Every stream is a publish-subscribe service (the data) plus an event service of the same
-//! name (the wake-up): a sender publishes, then notifies; a receiver's process blocks in a
-//! WaitSet on the listener, or polls the subscriber (see [`crate::config::WaitMode`]), and
-//! drains the subscriber when there is something. Polling asks a [`SendCount`] beside each
-//! stream whether anything was sent since the last drain (one load from shared memory)
-//! instead of asking iceoryx2's subscriber (most of a polling loop's work). Sizes of every stream are set
-//! here, once, so that all processes open each service with the same settings.
+//! name and a [`SendCount`] beside it (the wake-ups): a sender publishes, adds one to the
+//! count (waking receivers asleep on it) and notifies the event service. A receiver's process
+//! polls the counts (one load from shared memory each, instead of asking iceoryx2's
+//! subscriber), blocks in one futex wait on them or in a WaitSet on the listeners (see
+//! [`crate::config::WaitMode`] and [`crate::config::Wake`]), and drains the subscriber when
+//! there is something. Sizes of every stream are set here, once, so that all processes open
+//! each service with the same settings.
 //!
 //! Hot path (per step): [`Outbox::send`] and [`Inbox::drain`] allocate nothing.
 
@@ -294,13 +295,13 @@ pub struct Inbox<T: Message> {
     seen: AtomicU32,
 }
 
-/// What a wait loop watches: a listener to block on and a cheap check for waiting samples
-/// to poll.
+/// What a wait loop watches: a listener or a send count to block on, and the send count to
+/// poll.
 ///
-/// A listener's wake-ups are consumed only by a loop about to block or just woken
-/// ([`Wakeable::consume_wakeups`]). While a receiver polls, its listener stays notified, and
-/// iceoryx2 then skips the notifier's system call: senders wake only a receiver that may be
-/// blocked.
+/// A listener's wake-ups are consumed only by a loop about to block on it or just woken
+/// ([`Wakeable::consume_wakeups`]). While a receiver polls (or sleeps on futexes), its
+/// listener stays notified, and iceoryx2 then skips the notifier's system call: senders wake
+/// only a receiver that may be blocked.
 pub trait Wakeable {
     fn listener(&self) -> &Listener<ipc::Service>;
     /// True when a sample waits (or the check failed: the next drain reports why).
