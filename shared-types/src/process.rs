@@ -316,6 +316,11 @@ pub fn wait_loop(
                     .filter(|inbox| inbox.wanted())
                     .map(|inbox| inbox.send_count()),
             );
+            if let (true, Some(timeout)) = (watched.is_empty(), timeout) {
+                // Nothing to wait on but the clock (a loop of ticks only).
+                std::thread::sleep(timeout);
+                continue;
+            }
             // What changed (or the tick) is taken at the top of the loop.
             match crate::send_count::wait_for_change(&watched, timeout) {
                 Ok(Woken::Interrupted) => {
