@@ -900,6 +900,37 @@ impl Drop for ServiceSet {
     }
 }
 
+/// The folder, inside a run folder, where the results of earlier runs in it are kept.
+pub const EARLIER_RUNS: &str = "earlier-runs";
+
+/// Moves what an earlier run wrote to `out_dir` (its config, episodes, motor log, latencies
+/// and usage) to `out_dir/earlier-runs/<ms since 1970>/`, so a new run into the same folder
+/// loses nothing; returns that folder, or `None` when there was nothing to keep.
+fn keep_earlier_run(out_dir: &Path) -> Result<Option<PathBuf>> {
+    let results = [
+        out_dir.join("config.toml"),
+        out_dir.join("episodes.csv"),
+        phototaxis_types::motor_log::path(out_dir),
+        phototaxis_types::measure::latency_path(out_dir),
+        phototaxis_types::measure::usage_dir(out_dir),
+    ];
+    let present: Vec<&PathBuf> = results.iter().filter(|p| p.exists()).collect();
+    if present.is_empty() {
+        return Ok(None);
+    }
+    let ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis());
+    let kept = out_dir.join(EARLIER_RUNS).join(ms.to_string());
+    std::fs::create_dir_all(&kept).with_context(|| format!("cannot create {}", kept.display()))?;
+    for path in present {
+        let name = path.file_name().expect("a file name");
+        std::fs::rename(path, kept.join(name))
+            .with_context(|| format!("cannot move {} to {}", path.display(), kept.display()))?;
+    }
+    Ok(Some(kept))
+}
+
 /// Runs one robot's set until its episodes are done or it is interrupted; with `chaos`,
 /// kills processes on the way (see [`crate::chaos`]).
 pub fn run(
@@ -925,20 +956,18 @@ pub fn run(
     }
     std::fs::create_dir_all(out_dir)
         .with_context(|| format!("cannot create {}", out_dir.display()))?;
+    if let Some(kept) = keep_earlier_run(out_dir)? {
+        tracing::info!("kept the earlier run's results in {}", kept.display());
+        if !quiet {
+            println!("kept the earlier run's results in {}", kept.display());
+        }
+    }
     let config_file = out_dir.join("config.toml");
     std::fs::write(&config_file, config.to_toml())
         .with_context(|| format!("cannot write {}", config_file.display()))?;
     let episodes_csv = out_dir.join("episodes.csv");
     let mut log = EpisodeLog::create(&episodes_csv)?;
-    let motor_log = phototaxis_types::motor_log::path(out_dir);
-    if motor_log.exists() {
-        std::fs::remove_file(&motor_log)
-            .with_context(|| format!("cannot replace {}", motor_log.display()))?;
-    }
     let _ = std::fs::remove_dir_all(out_dir.join("resume"));
-    // What an earlier run in this folder measured is not this run's.
-    let _ = std::fs::remove_dir_all(phototaxis_types::measure::usage_dir(out_dir));
-    let _ = std::fs::remove_file(phototaxis_types::measure::latency_path(out_dir));
     // A checkpoint of an earlier run in this folder is kept, under another name.
     let checkpoint = crate::checkpoint::path(out_dir);
     if checkpoint.exists() {

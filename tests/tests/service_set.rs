@@ -261,6 +261,58 @@ fn two_robots_at_once_do_not_see_each_others_samples() {
 }
 
 #[test]
+fn a_second_run_into_the_same_folder_keeps_the_first_runs_results() {
+    let robot = unique_robot("rerun");
+    let out = tempfile::tempdir().unwrap();
+    let run = |episodes: &str| {
+        let output = std::process::Command::new(bin("phototaxis"))
+            .args(["run", "--robot", &robot, "--episodes", episodes, "--out"])
+            .arg(out.path())
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+        assert!(
+            output.status.success(),
+            "{stdout}\n{}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        stdout
+    };
+    let read = |path: std::path::PathBuf| {
+        std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    };
+    run("2");
+    let first = [
+        "episodes.csv",
+        "motor-log.csv",
+        "latency.csv",
+        "config.toml",
+    ]
+    .map(|name| (name, read(out.path().join(name))));
+    let stdout = run("3");
+    assert_eq!(read_episodes(&out.path().join("episodes.csv")).len(), 3);
+    let earlier: Vec<_> = std::fs::read_dir(out.path().join("earlier-runs"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(earlier.len(), 1, "{earlier:?}");
+    assert!(
+        stdout.contains(&earlier[0].display().to_string()),
+        "says where: {stdout}"
+    );
+    for (name, bytes) in &first {
+        assert_eq!(&read(earlier[0].join(name)), bytes, "{name} kept as it was");
+    }
+    assert_eq!(
+        std::fs::read_dir(earlier[0].join("usage")).unwrap().count(),
+        5,
+        "the first run's usage files"
+    );
+    assert_no_leftovers(&robot);
+}
+
+#[test]
 fn bad_config_names_file_field_and_value_and_keeps_earlier_results() {
     let robot = unique_robot("badcfg");
     let dir = tempfile::tempdir().unwrap();
