@@ -435,27 +435,26 @@ impl Waiting {
 
     /// `block/futex`, `block/futex@cpu1`; polling never waits on a wake-up, so `yield` alone.
     fn label(&self) -> String {
-        let mut label = match self.wait {
+        let label = match self.wait {
             WaitMode::Yield => self.wait.to_string(),
             _ => format!("{}/{}", self.wait, self.wake),
         };
-        if let Some(cpu) = self.cpu {
-            label += &format!("@cpu{cpu}");
-        }
-        label
+        label + &self.cpu_suffix()
     }
 
     /// `iceoryx2-block` (woken by iceoryx2's events: the baseline), `iceoryx2+futex-block`,
     /// `iceoryx2+futex-block@cpu1`.
     fn ring_name(&self, transport: Transport) -> String {
-        let mut name = match (transport, self.wake) {
+        let name = match (transport, self.wake) {
             (Transport::Iceoryx2, Wake::Futex) => format!("iceoryx2+futex-{}", self.wait),
             _ => format!("{}-{}", transport.as_str(), self.wait),
         };
-        if let Some(cpu) = self.cpu {
-            name += &format!("@cpu{cpu}");
-        }
-        name
+        name + &self.cpu_suffix()
+    }
+
+    /// `@cpu<N>` when kept on one CPU, else nothing.
+    fn cpu_suffix(&self) -> String {
+        self.cpu.map_or(String::new(), |cpu| format!("@cpu{cpu}"))
     }
 
     /// The `phototaxis run` options.

@@ -62,11 +62,16 @@ pub fn load(path: &Path, robot: &str) -> Result<Option<LearnerState>, String> {
     Ok(Some(file.state))
 }
 
+/// Milliseconds since 1970: the stamp that names what is set aside, so nothing is replaced.
+pub fn unix_ms() -> u128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis())
+}
+
 /// Moves a checkpoint aside as `<name>.<why>-<unix ms>.toml`; returns the new path.
 pub fn set_aside(path: &Path, why: &str) -> std::io::Result<PathBuf> {
-    let ms = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis());
+    let ms = unix_ms();
     let stem = path
         .file_stem()
         .map_or("checkpoint".into(), |s| s.to_string_lossy().into_owned());

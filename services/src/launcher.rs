@@ -918,10 +918,9 @@ fn keep_earlier_run(out_dir: &Path) -> Result<Option<PathBuf>> {
     if present.is_empty() {
         return Ok(None);
     }
-    let ms = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis());
-    let kept = out_dir.join(EARLIER_RUNS).join(ms.to_string());
+    let kept = out_dir
+        .join(EARLIER_RUNS)
+        .join(crate::checkpoint::unix_ms().to_string());
     std::fs::create_dir_all(&kept).with_context(|| format!("cannot create {}", kept.display()))?;
     for path in present {
         let name = path.file_name().expect("a file name");

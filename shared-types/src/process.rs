@@ -199,9 +199,6 @@ impl Ticks {
     }
 }
 
-/// The longest a futex wait sleeps before the loop looks for a termination request.
-const SIGNAL_LOOK: Duration = Duration::from_millis(50);
-
 /// How far early a sleep may end, at worst.
 const TIMER_SLACK: Duration = Duration::from_millis(1);
 
@@ -324,9 +321,6 @@ pub fn wait_loop(
                 std::thread::sleep(timeout);
                 continue;
             }
-            // iceoryx2's signal handler restarts an interrupted futex wait (SA_RESTART), so
-            // the loop looks for SIGTERM/SIGINT at least every SIGNAL_LOOK.
-            let timeout = Some(timeout.map_or(SIGNAL_LOOK, |t| t.min(SIGNAL_LOOK)));
             // What changed (or the tick) is taken at the top of the loop.
             match crate::send_count::wait_for_change(&watched, timeout) {
                 Ok(Woken::Interrupted) => {

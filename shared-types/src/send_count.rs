@@ -117,9 +117,16 @@ pub enum Woken {
     /// A count differs from the one it was paired with (or may: wake-ups can be spurious).
     Changed,
     TimedOut,
-    /// A signal came.
+    /// A signal may have come: the caller looks for it. A signal interrupts the wait
+    /// (`EINTR`) only where its handler lacks `SA_RESTART`; iceoryx2's has it, so the kernel
+    /// restarts the wait and the signal is seen only when the wait ends, which is at the
+    /// latest after [`SIGNAL_LOOK`].
     Interrupted,
 }
+
+/// The longest one wait sleeps, so that a SIGTERM or SIGINT flagged by a handler that
+/// restarts the wait is looked at soon (20 wake-ups a second of a process with nothing to do).
+pub const SIGNAL_LOOK: Duration = Duration::from_millis(50);
 
 /// The kernel's `struct futex_waitv`.
 #[repr(C)]
@@ -135,8 +142,8 @@ struct FutexWaitv {
 const FUTEX2_SIZE_U32: u32 = 0x02;
 
 /// Sleeps until one of `watched`'s counts is no longer the value paired with it, `timeout`
-/// has passed (`None`: no limit) or a signal comes: one `futex_waitv` system call (Linux
-/// 5.16 or later) for all of them.
+/// has passed (`None`: no limit) or a signal may have come (see [`Woken::Interrupted`]): one
+/// `futex_waitv` system call (Linux 5.16 or later) for all of them.
 pub fn wait_for_change(
     watched: &[(&SendCount, u32)],
     timeout: Option<Duration>,
@@ -156,14 +163,16 @@ pub fn wait_for_change(
             reserved: 0,
         };
     }
-    let deadline = timeout.map(|t| {
-        let at = crate::clock::monotonic_ns()
-            .saturating_add(t.as_nanos().min(u64::MAX as u128 / 2) as u64);
-        libc::timespec {
-            tv_sec: (at / 1_000_000_000) as libc::time_t,
-            tv_nsec: (at % 1_000_000_000) as libc::c_long,
-        }
-    });
+    let cut_short = timeout.is_none_or(|t| t > SIGNAL_LOOK);
+    let at = crate::clock::monotonic_ns().saturating_add(
+        timeout
+            .map_or(SIGNAL_LOOK, |t| t.min(SIGNAL_LOOK))
+            .as_nanos() as u64,
+    );
+    let deadline = libc::timespec {
+        tv_sec: (at / 1_000_000_000) as libc::time_t,
+        tv_nsec: (at % 1_000_000_000) as libc::c_long,
+    };
     for (count, _) in watched {
         count.shared().sleepers.fetch_add(1, Ordering::SeqCst);
     }
@@ -175,9 +184,7 @@ pub fn wait_for_change(
             waiters.as_ptr(),
             watched.len() as u32,
             0u32,
-            deadline
-                .as_ref()
-                .map_or(std::ptr::null(), |d| d as *const libc::timespec),
+            &deadline as *const libc::timespec,
             libc::CLOCK_MONOTONIC,
         )
     };
@@ -190,6 +197,7 @@ pub fn wait_for_change(
     }
     match error.raw_os_error() {
         Some(libc::EAGAIN) => Ok(Woken::Changed),
+        Some(libc::ETIMEDOUT) if cut_short => Ok(Woken::Interrupted),
         Some(libc::ETIMEDOUT) => Ok(Woken::TimedOut),
         Some(libc::EINTR) => Ok(Woken::Interrupted),
         Some(libc::ENOSYS) => Err(ipc_error(
@@ -243,6 +251,23 @@ mod tests {
         assert_eq!(woken, Woken::TimedOut);
         assert!(started.elapsed() >= Duration::from_millis(30));
         assert_eq!(count.shared().sleepers.load(Ordering::SeqCst), 0);
+    }
+
+    #[test]
+    fn a_wait_without_a_timeout_ends_after_signal_look_to_let_the_caller_look_for_signals() {
+        let scratch = Scratch::new("look");
+        let count = scratch.open();
+        let (done, result) = std::sync::mpsc::channel();
+        let seen = count.read();
+        let started = Instant::now();
+        std::thread::spawn(move || {
+            let _ = done.send(wait_for_change(&[(&count, seen)], None).unwrap());
+        });
+        let woken = result
+            .recv_timeout(Duration::from_secs(30))
+            .expect("a wait with no timeout was still asleep after 30 s");
+        assert_eq!(woken, Woken::Interrupted);
+        assert!(started.elapsed() >= SIGNAL_LOOK, "{:?}", started.elapsed());
     }
 
     #[test]

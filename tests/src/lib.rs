@@ -6,9 +6,11 @@
 //! the robot's files, and [`assert_no_leftovers`] checks /dev/shm before that cleanup hides
 //! a leak.
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
@@ -82,6 +84,73 @@ pub struct LauncherGuard {
     pub robot: String,
     pub out: tempfile::TempDir,
     child: Option<Child>,
+    output: Option<CapturedOutput>,
+}
+
+/// A child's stdout and stderr, read as it runs (so a chatty launcher never blocks on a full
+/// pipe) by one thread each, which hands over what it read at end of file.
+#[derive(Debug)]
+struct CapturedOutput {
+    stdout: mpsc::Receiver<Vec<u8>>,
+    stderr: mpsc::Receiver<Vec<u8>>,
+}
+
+impl CapturedOutput {
+    fn of(child: &mut Child) -> Self {
+        fn reader(mut pipe: impl Read + Send + 'static) -> mpsc::Receiver<Vec<u8>> {
+            let (done, read) = mpsc::channel();
+            std::thread::spawn(move || {
+                let mut bytes = Vec::new();
+                let _ = pipe.read_to_end(&mut bytes);
+                let _ = done.send(bytes);
+            });
+            read
+        }
+        Self {
+            stdout: reader(child.stdout.take().expect("stdout piped")),
+            stderr: reader(child.stderr.take().expect("stderr piped")),
+        }
+    }
+
+    /// Both outputs once their pipes close, or `Err` with what was read when a process still
+    /// holds one open after `bound` (a child that outlived the launcher).
+    fn collect(self, bound: Duration) -> Result<(String, String), String> {
+        let deadline = Instant::now() + bound;
+        let take = |read: mpsc::Receiver<Vec<u8>>| {
+            read.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+                .map(|bytes| String::from_utf8_lossy(&bytes).into_owned())
+        };
+        match (take(self.stdout), take(self.stderr)) {
+            (Ok(out), Ok(err)) => Ok((out, err)),
+            (out, err) => Err(format!(
+                "stdout:\n{}\nstderr:\n{}",
+                out.unwrap_or_else(|_| "(still open)".into()),
+                err.unwrap_or_else(|_| "(still open)".into())
+            )),
+        }
+    }
+}
+
+/// How long a launcher's output pipes may stay open after it exited.
+const OUTPUT_CLOSE_BOUND: Duration = Duration::from_secs(10);
+
+/// The processes that run with a file of `out` in their arguments (the set's children get
+/// `--config <out>/config.toml`): whoever may still hold the launcher's pipes.
+fn processes_of_run(out: &Path) -> Vec<(u32, String)> {
+    let needle = out.to_string_lossy().into_owned();
+    let me = std::process::id();
+    let Ok(entries) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    entries
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|&pid| pid != me)
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline"))
+                .is_ok_and(|c| String::from_utf8_lossy(&c).contains(&needle))
+        })
+        .map(|pid| (pid, exe_name(pid).unwrap_or_default()))
+        .collect()
 }
 
 impl LauncherGuard {
@@ -99,10 +168,13 @@ impl LauncherGuard {
             .stderr(Stdio::piped())
             .spawn()
             .expect("start phototaxis");
+        let mut child = child;
+        let output = CapturedOutput::of(&mut child);
         Self {
             robot: robot.to_owned(),
             out,
             child: Some(child),
+            output: Some(output),
         }
     }
 
@@ -143,32 +215,39 @@ impl LauncherGuard {
         let _ = kill(Pid::from_raw(self.pid() as i32), signal);
     }
 
-    /// Waits for the launcher to exit within `timeout`; returns status, stdout, stderr.
+    /// Waits for the launcher to exit within `timeout`; returns status, stdout, stderr. Fails
+    /// (naming them) when processes of the run outlive the launcher and hold its output open.
     pub fn wait(&mut self, timeout: Duration) -> (ExitStatus, String, String) {
         let mut child = self.child.take().expect("running");
-        let deadline = Instant::now() + timeout;
-        let status = loop {
-            if let Some(status) = child.try_wait().expect("wait") {
-                break status;
-            }
-            if Instant::now() > deadline {
-                let _ = child.kill();
-                let output = child.wait_with_output().expect("output");
-                panic!(
-                    "phototaxis for {} did not finish within {timeout:?}\nstdout:\n{}\nstderr:\n{}",
-                    self.robot,
-                    String::from_utf8_lossy(&output.stdout),
-                    String::from_utf8_lossy(&output.stderr)
-                );
-            }
-            std::thread::sleep(Duration::from_millis(10));
+        let output = self.output.take().expect("output captured");
+        let finished = wait_until(timeout, || matches!(child.try_wait(), Ok(Some(_))));
+        if !finished {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        let status = child.wait().expect("wait");
+        let collected = output.collect(OUTPUT_CLOSE_BOUND);
+        let survivors = if collected.is_err() {
+            processes_of_run(self.out.path())
+        } else {
+            Vec::new()
         };
-        let output = child.wait_with_output().expect("output");
-        (
-            status,
-            String::from_utf8_lossy(&output.stdout).into_owned(),
-            String::from_utf8_lossy(&output.stderr).into_owned(),
-        )
+        for (pid, _) in &survivors {
+            let _ = kill(Pid::from_raw(*pid as i32), Signal::SIGKILL);
+        }
+        match (finished, collected) {
+            (true, Ok((stdout, stderr))) => (status, stdout, stderr),
+            (false, collected) => panic!(
+                "phototaxis for {} did not finish within {timeout:?}\n{}",
+                self.robot,
+                collected.map_or_else(|e| e, |(o, e)| format!("stdout:\n{o}\nstderr:\n{e}"))
+            ),
+            (true, Err(read)) => panic!(
+                "phototaxis for {} exited ({status}) but its output stayed open for {:?}: \
+                 processes of the run outlived it: {survivors:?} (killed now)\n{read}",
+                self.robot, OUTPUT_CLOSE_BOUND
+            ),
+        }
     }
 
     /// Ctrl-C: the set must stop cleanly (exit status 130) and leave no file behind.
