@@ -178,6 +178,7 @@ fn main() {
             Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
         };
         let now = monotonic_ns();
+        let mut executed = None;
         if wake.safe_stop_began && phase == Phase::Running {
             held.log_safe_stop(&mut log, current.map_or(0, |f| f.seq));
         }
@@ -227,7 +228,7 @@ fn main() {
                             None
                         }
                         Answer::Step(step) => {
-                            log_step(&mut log, &step, now);
+                            executed = Some(step);
                             match step {
                                 Step::NextRun(run) => tracing::debug!(run, "next run"),
                                 Step::Idle(_) => idle_periods += 1,
@@ -235,7 +236,10 @@ fn main() {
                             }
                             match robot.frame_after(&step, config, now) {
                                 Some(frame) => Some(frame),
-                                None => return play_out(robot.seq(), now),
+                                None => {
+                                    log_step(&mut log, &step, now);
+                                    return play_out(robot.seq(), now);
+                                }
                             }
                         }
                     }
@@ -246,10 +250,14 @@ fn main() {
         if let Some(frame) = next {
             current = Some(frame);
             last_sent_ns = now;
-            timer.frame_published(frame.stamp_ns, period_ns);
             if let Err(e) = frames.send(frame) {
                 return Next::End(LoopEnd::Failed(e.to_string()));
             }
+            timer.frame_published(frame.stamp_ns, period_ns);
+        }
+        // Written once the next frame is out: the sensor need not wait for the bookkeeping.
+        if let Some(step) = executed {
+            log_step(&mut log, &step, now);
         }
         Next::Wait
     });

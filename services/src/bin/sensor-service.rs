@@ -36,19 +36,18 @@ fn main() {
         Ticks::Never,
         process.wait_settings(),
         |_| {
-            let stop = match control.stop_requested() {
-                Ok(stop) => stop,
-                Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
-            };
+            // Frames first: the learner and the watchdog wait for them, the stop can wait.
             let mut result = Ok(());
             let drained = frames.drain(|frame| {
                 if result.is_ok() {
                     result = samples.send(pipeline.process(frame, monotonic_ns()));
                 }
             });
-            match (drained, result, stop) {
-                (Err(e), _, _) | (_, Err(e), _) => Next::End(LoopEnd::Failed(e.to_string())),
-                (_, _, true) => Next::End(LoopEnd::Finished),
+            match (drained, result, control.stop_requested()) {
+                (Err(e), _, _) | (_, Err(e), _) | (_, _, Err(e)) => {
+                    Next::End(LoopEnd::Failed(e.to_string()))
+                }
+                (_, _, Ok(true)) => Next::End(LoopEnd::Finished),
                 _ => Next::Wait,
             }
         },
