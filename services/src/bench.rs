@@ -2,7 +2,7 @@
 //!
 //! Baselines: a ring of four processes passing the project's frame payload over iceoryx2
 //! (the same streams and wait loop the set uses, with no service logic) and over Unix
-//! datagram sockets. Then the service set itself in lockstep in each wait mode (every hop
+//! datagram sockets; in the polling modes also a ring of five, as many as the set's loop. Then the service set itself in lockstep in each wait mode (every hop
 //! timed by the bridge, see [`phototaxis_types::measure`]), the library path without IPC,
 //! the learner's decide + update, the real-time period at 1 ms and 10 ms, and the idle robot
 //! at the paper's 450 ms period. Sets run as `phototaxis run` child processes, as a user
@@ -301,6 +301,9 @@ pub struct BenchArgs {
 }
 
 const RING_NODES: usize = 4;
+/// The set's loop has five processes (the bridge and four services): rings of five show
+/// what the fifth costs on its own.
+const SET_PROCESSES: usize = 5;
 const PROCESS_TIMEOUT: Duration = Duration::from_secs(120);
 
 /// One measured configuration: its name, its latency rows and CPU % per process.
@@ -350,16 +353,17 @@ fn ring(
     out: &Path,
     transport: Transport,
     waiting: Waiting,
+    nodes: usize,
     loops: u64,
 ) -> Result<Measured> {
-    let name = waiting.ring_name(transport);
+    let name = waiting.ring_name(transport, nodes);
     let dir = out.join("ring").join(&name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
     let tag = format!("bench{}-{name}", std::process::id());
     // Node 0 last: it starts the loops once the others are up.
     let mut children = Vec::new();
-    for index in (0..RING_NODES).rev() {
+    for index in (0..nodes).rev() {
         let child = Command::new(me)
             .arg("ring-node")
             .args([
@@ -368,12 +372,7 @@ fn ring(
                 "--wait",
                 &waiting.wait.to_string(),
             ])
-            .args([
-                "--index",
-                &index.to_string(),
-                "--nodes",
-                &RING_NODES.to_string(),
-            ])
+            .args(["--index", &index.to_string(), "--nodes", &nodes.to_string()])
             .args(["--loops", &loops.to_string(), "--tag", &tag])
             .args(["--wake", &waiting.wake.to_string()])
             .args(waiting.cpu.map(|cpu| format!("--cpu={cpu}")))
@@ -443,13 +442,19 @@ impl Waiting {
     }
 
     /// `iceoryx2-block` (woken by iceoryx2's events: the baseline), `iceoryx2+futex-block`,
-    /// `iceoryx2+futex-block@cpu1`.
-    fn ring_name(&self, transport: Transport) -> String {
+    /// `iceoryx2+futex-block@cpu1`; a ring of other than four processes says how many
+    /// (`iceoryx2-yield-5proc`).
+    fn ring_name(&self, transport: Transport, nodes: usize) -> String {
         let name = match (transport, self.wake) {
             (Transport::Iceoryx2, Wake::Futex) => format!("iceoryx2+futex-{}", self.wait),
             _ => format!("{}-{}", transport.as_str(), self.wait),
         };
-        name + &self.cpu_suffix()
+        let size = if nodes == RING_NODES {
+            String::new()
+        } else {
+            format!("-{nodes}proc")
+        };
+        name + &size + &self.cpu_suffix()
     }
 
     /// `@cpu<N>` when kept on one CPU, else nothing.
@@ -662,7 +667,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     };
 
     println!(
-        "ring of {RING_NODES} processes, {}-byte frame, {} loops",
+        "ring of {RING_NODES} processes ({SET_PROCESSES}, as in the set's loop, where named -{SET_PROCESSES}proc), {}-byte frame, {} loops",
         std::mem::size_of::<RawFrame>(),
         args.loops
     );
@@ -673,7 +678,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     let adaptive = |wake| Waiting::new(WaitMode::Adaptive, wake);
     let polling = Waiting::new(WaitMode::Yield, Wake::Event);
     // Polling never waits on a wake-up: the yield rings need no futex twin.
-    for (transport, waiting) in [
+    for (transport, waiting, nodes) in [
         (Transport::Iceoryx2, block(Wake::Event)),
         (Transport::Iceoryx2, polling),
         (Transport::Iceoryx2, adaptive(Wake::Event)),
@@ -682,13 +687,20 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         (Transport::Iceoryx2, adaptive(Wake::Futex)),
         (Transport::Unix, block(Wake::Event)),
         (Transport::Unix, polling),
-    ] {
-        let m = ring(me, &out, transport, waiting, args.loops)?;
+    ]
+    .map(|(transport, waiting)| (transport, waiting, RING_NODES))
+    .into_iter()
+    // The polling rings again with as many processes as the set's loop.
+    .chain([
+        (Transport::Iceoryx2, polling, SET_PROCESSES),
+        (Transport::Iceoryx2, adaptive(Wake::Futex), SET_PROCESSES),
+    ]) {
+        let m = ring(me, &out, transport, waiting, nodes, args.loops)?;
         if let Some(r) = m.p("loop") {
             println!("{}   cpu: {}", fmt_row(&m.name, r), fmt_cpu(&m.cpu));
         }
         push_csv("ring", &m);
-        rings.push((transport, waiting, m));
+        rings.push((transport, waiting, nodes, m));
     }
 
     println!(
@@ -794,35 +806,47 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     push_csv("idle", &idle);
 
     // Judged by ratios and limits from this run only.
-    let ring_p50 = |waiting: Waiting| {
+    let ring_p50 = |waiting: Waiting, nodes: usize| {
         rings
             .iter()
-            .find(|(t, w, _)| *t == Transport::Iceoryx2 && *w == waiting)
-            .and_then(|(_, _, m)| m.p("loop"))
-            .map_or(f64::NAN, |r| r.p50_us)
+            .find(|(t, w, n, _)| *t == Transport::Iceoryx2 && *w == waiting && *n == nodes)
+            .and_then(|(_, _, _, m)| m.p("loop"))
+            .map(|r| r.p50_us)
     };
     let mut targets = Vec::new();
     let mut target = |met: bool, text: String| {
         targets.push(format!("[{}] {text}", if met { "met" } else { "missed" }));
     };
-    // The baseline is the ring woken by iceoryx2's own events on any CPU; a futex-woken or
-    // pinned set is also set beside the ring that waits the same way.
+    // The baseline is the ring of four woken by iceoryx2's own events on any CPU. Beside it:
+    // the ring that waits the same way (futex-woken or pinned), and the one of as many
+    // processes as the set's loop.
     for (waiting, m) in &sets {
         let loop_p50 = m.p("sense->act").map_or(f64::NAN, |r| r.p50_us);
-        let baseline = ring_p50(Waiting::new(waiting.wait, Wake::Event));
+        let baseline_way = Waiting::new(waiting.wait, Wake::Event);
+        let baseline = ring_p50(baseline_way, RING_NODES).unwrap_or(f64::NAN);
         let ratio = loop_p50 / baseline;
-        let same_way = match (waiting.wait, waiting.wake) {
-            (WaitMode::Yield, _) | (_, Wake::Event) => String::new(),
-            _ => format!(
-                "; {:.2} x the {} ring",
-                loop_p50 / ring_p50(*waiting),
-                waiting.ring_name(Transport::Iceoryx2)
-            ),
+        // Polling never waits on a wake-up: one yield ring stands for both.
+        let same_way = match waiting.wait {
+            WaitMode::Yield => baseline_way,
+            _ => *waiting,
         };
+        let beside: String = [RING_NODES, SET_PROCESSES]
+            .into_iter()
+            .filter(|&nodes| nodes != RING_NODES || same_way != baseline_way)
+            .filter_map(|nodes| {
+                ring_p50(same_way, nodes).map(|p50| {
+                    format!(
+                        "; {:.2} x the {} ring",
+                        loop_p50 / p50,
+                        same_way.ring_name(Transport::Iceoryx2, nodes)
+                    )
+                })
+            })
+            .collect();
         target(
             ratio <= 1.3,
             format!(
-                "{}: set loop p50 {loop_p50:.1} us = {ratio:.2} x the iceoryx2 ring's {baseline:.1} us (target <= 1.3 x){same_way}",
+                "{}: set loop p50 {loop_p50:.1} us = {ratio:.2} x the iceoryx2 ring's {baseline:.1} us (target <= 1.3 x){beside}",
                 waiting.label()
             ),
         );

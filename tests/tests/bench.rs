@@ -43,6 +43,8 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         "iceoryx2+futex-adaptive",
         "unix-datagram-block",
         "unix-datagram-yield",
+        "iceoryx2-yield-5proc",
+        "iceoryx2+futex-adaptive-5proc",
     ];
     for ring in rings {
         let rows = read_latency_csv(&out.path().join("ring").join(ring).join("latency.csv"))
