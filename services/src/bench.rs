@@ -2,10 +2,11 @@
 //!
 //! Baselines: a ring of four processes passing the project's frame payload over iceoryx2
 //! (the same streams and wait loop the set uses, with no service logic) and over Unix
-//! datagram sockets; in the polling modes also a ring of five, as many as the set's loop. Then the service set itself in lockstep in each wait mode (every hop
-//! timed by the bridge, see [`phototaxis_types::measure`]), the library path without IPC,
-//! the learner's decide + update, the real-time period at 1 ms and 10 ms, and the idle robot
-//! at the paper's 450 ms period. Sets run as `phototaxis run` child processes, as a user
+//! datagram sockets; in the polling modes also a ring of five, as many as the set's loop.
+//! Then the service set itself in lockstep in each wait mode (every hop timed by the bridge,
+//! see [`phototaxis_types::measure`]), the library path without IPC, the learner's decide +
+//! update, the real-time period at 1 ms and 10 ms, and the idle robot at the paper's 450 ms
+//! period. Sets run as `phototaxis run` child processes, as a user
 //! starts them; every figure is printed with the ratio it is judged by and written as CSV.
 
 use std::os::unix::net::UnixDatagram;
