@@ -137,7 +137,8 @@ const OUTPUT_CLOSE_BOUND: Duration = Duration::from_secs(10);
 /// The processes that run with a file of `out` in their arguments (the set's children get
 /// `--config <out>/config.toml`): whoever may still hold the launcher's pipes.
 fn processes_of_run(out: &Path) -> Vec<(u32, String)> {
-    let needle = out.to_string_lossy().into_owned();
+    // With the separator, so a folder whose name starts with this one's does not match.
+    let needle = format!("{}/", out.to_string_lossy());
     let me = std::process::id();
     let Ok(entries) = std::fs::read_dir("/proc") else {
         return Vec::new();
