@@ -478,11 +478,9 @@ impl Waiting {
 
 /// The highest CPU this process may run on: where the bench keeps a set or ring on one CPU.
 fn last_cpu() -> usize {
-    use nix::sched::{sched_getaffinity, CpuSet};
-    let allowed = sched_getaffinity(nix::unistd::Pid::from_raw(0)).ok();
-    (0..CpuSet::count())
-        .rev()
-        .find(|&cpu| allowed.is_some_and(|a| a.is_set(cpu).unwrap_or(false)))
+    phototaxis_types::process::usable_cpus()
+        .ok()
+        .and_then(|cpus| cpus.last().copied())
         .unwrap_or(0)
 }
 
@@ -549,8 +547,8 @@ fn set_run(
             .map(|u| (u.role.clone(), u.cpu_percent()))
             .collect();
     }
-    let episodes =
-        crate::launcher::read_episodes(&dir.join("episodes.csv")).map_err(anyhow::Error::msg)?;
+    let episodes = crate::launcher::read_episodes(&crate::launcher::episodes_path(&dir))
+        .map_err(anyhow::Error::msg)?;
     // Steady-state throughput: steps over the episodes' own wall time (start and stop of
     // the set excluded), every slow step included — not the inverse of the median step.
     let steps: u64 = episodes.iter().map(|e| e.steps as u64).sum();

@@ -268,6 +268,16 @@ pub struct EpisodeRow {
     pub duration_ms: f64,
 }
 
+/// The `episodes.csv` of the run folder `dir`.
+pub fn episodes_path(dir: &Path) -> PathBuf {
+    dir.join("episodes.csv")
+}
+
+/// The resolved `config.toml` that every process of the run in `dir` reads.
+pub fn config_path(dir: &Path) -> PathBuf {
+    dir.join("config.toml")
+}
+
 /// Reads an `episodes.csv` written by [`run`]; the error names the file, line and column.
 pub fn read_episodes(path: &Path) -> std::result::Result<Vec<EpisodeRow>, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -908,8 +918,8 @@ pub const EARLIER_RUNS: &str = "earlier-runs";
 /// loses nothing; returns that folder, or `None` when there was nothing to keep.
 fn keep_earlier_run(out_dir: &Path) -> Result<Option<PathBuf>> {
     let results = [
-        out_dir.join("config.toml"),
-        out_dir.join("episodes.csv"),
+        config_path(out_dir),
+        episodes_path(out_dir),
         phototaxis_types::motor_log::path(out_dir),
         phototaxis_types::measure::latency_path(out_dir),
         phototaxis_types::measure::usage_dir(out_dir),
@@ -961,10 +971,10 @@ pub fn run(
             println!("kept the earlier run's results in {}", kept.display());
         }
     }
-    let config_file = out_dir.join("config.toml");
+    let config_file = config_path(out_dir);
     std::fs::write(&config_file, config.to_toml())
         .with_context(|| format!("cannot write {}", config_file.display()))?;
-    let episodes_csv = out_dir.join("episodes.csv");
+    let episodes_csv = episodes_path(out_dir);
     let mut log = EpisodeLog::create(&episodes_csv)?;
     let _ = std::fs::remove_dir_all(out_dir.join("resume"));
     // A checkpoint of an earlier run in this folder is kept, under another name.

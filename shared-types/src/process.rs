@@ -429,19 +429,25 @@ pub fn requested_end() -> Option<LoopEnd> {
     }
 }
 
+/// The CPUs this process may run on, lowest first.
+pub fn usable_cpus() -> Result<Vec<usize>, String> {
+    use nix::sched::{sched_getaffinity, CpuSet};
+    let allowed = sched_getaffinity(nix::unistd::Pid::from_raw(0))
+        .map_err(|e| format!("cannot read this process's CPUs: {e}"))?;
+    Ok((0..CpuSet::count())
+        .filter(|&cpu| allowed.is_set(cpu).unwrap_or(false))
+        .collect())
+}
+
 /// Keeps this thread, and every process it starts from now on, on `cpus` (`ipc.cpus`;
 /// empty: no change). The error names a CPU this process may not use.
 pub fn run_on_cpus(cpus: &[usize]) -> Result<(), String> {
-    use nix::sched::{sched_getaffinity, sched_setaffinity, CpuSet};
+    use nix::sched::{sched_setaffinity, CpuSet};
     use nix::unistd::Pid;
     if cpus.is_empty() {
         return Ok(());
     }
-    let allowed = sched_getaffinity(Pid::from_raw(0))
-        .map_err(|e| format!("cannot read this process's CPUs: {e}"))?;
-    let usable: Vec<usize> = (0..CpuSet::count())
-        .filter(|&cpu| allowed.is_set(cpu).unwrap_or(false))
-        .collect();
+    let usable = usable_cpus()?;
     let mut set = CpuSet::new();
     for &cpu in cpus {
         if !usable.contains(&cpu) {

@@ -158,7 +158,7 @@ impl LauncherGuard {
     /// Starts `phototaxis run --robot ROBOT --out TMP ARGS...` with output captured.
     pub fn run(robot: &str, args: &[&str]) -> Self {
         let out = tempfile::tempdir().expect("temp dir");
-        let child = Command::new(bin("phototaxis"))
+        let mut child = Command::new(bin("phototaxis"))
             .arg("run")
             .arg("--robot")
             .arg(robot)
@@ -169,7 +169,6 @@ impl LauncherGuard {
             .stderr(Stdio::piped())
             .spawn()
             .expect("start phototaxis");
-        let mut child = child;
         let output = CapturedOutput::of(&mut child);
         Self {
             robot: robot.to_owned(),
@@ -266,7 +265,7 @@ impl LauncherGuard {
     }
 
     pub fn episodes_csv(&self) -> PathBuf {
-        self.out.path().join("episodes.csv")
+        phototaxis_services::launcher::episodes_path(self.out.path())
     }
 }
 
@@ -409,6 +408,18 @@ pub fn phototaxis_ok(args: &[&str]) -> String {
         String::from_utf8_lossy(&output.stderr)
     );
     stdout
+}
+
+/// Runs a `phototaxis` subcommand that must refuse to start (exit 2, a bad config or
+/// argument); returns its stderr.
+pub fn phototaxis_refused(args: &[&str]) -> String {
+    let output = Command::new(bin("phototaxis"))
+        .args(args)
+        .output()
+        .expect("run phototaxis");
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    stderr
 }
 
 /// `phototaxis kill --robot ROBOT ROLE`; returns the pid it killed.

@@ -153,13 +153,15 @@ fn a_set_kept_on_one_cpu_runs_every_process_there_and_an_unusable_cpu_is_refused
 
     let robot = unique_robot("cpus-bad");
     let out = tempfile::tempdir().unwrap();
-    let output = std::process::Command::new(bin("phototaxis"))
-        .args(["run", "--robot", &robot, "--cpus", "1023", "--out"])
-        .arg(out.path())
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    let stderr = phototaxis_refused(&[
+        "run",
+        "--robot",
+        &robot,
+        "--cpus",
+        "1023",
+        "--out",
+        &out.path().to_string_lossy(),
+    ]);
     assert!(
         stderr.contains("ipc.cpus") && stderr.contains("CPU 1023"),
         "{stderr}"
@@ -264,19 +266,17 @@ fn two_robots_at_once_do_not_see_each_others_samples() {
 fn a_second_run_into_the_same_folder_keeps_the_first_runs_results() {
     let robot = unique_robot("rerun");
     let out = tempfile::tempdir().unwrap();
+    let out_arg = out.path().to_string_lossy().into_owned();
     let run = |episodes: &str| {
-        let output = std::process::Command::new(bin("phototaxis"))
-            .args(["run", "--robot", &robot, "--episodes", episodes, "--out"])
-            .arg(out.path())
-            .output()
-            .unwrap();
-        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
-        assert!(
-            output.status.success(),
-            "{stdout}\n{}",
-            String::from_utf8_lossy(&output.stderr)
-        );
-        stdout
+        phototaxis_ok(&[
+            "run",
+            "--robot",
+            &robot,
+            "--episodes",
+            episodes,
+            "--out",
+            &out_arg,
+        ])
     };
     let read = |path: std::path::PathBuf| {
         std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
@@ -341,13 +341,13 @@ fn bad_config_names_file_field_and_value_and_keeps_earlier_results() {
         "earlier results\n"
     );
 
-    let output = std::process::Command::new(bin("phototaxis"))
-        .args(["run", "--robot", "bad_name", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert_eq!(output.status.code(), Some(2), "{stderr}");
+    let stderr = phototaxis_refused(&[
+        "run",
+        "--robot",
+        "bad_name",
+        "--out",
+        &out.to_string_lossy(),
+    ]);
     assert!(
         stderr.contains("robot") && stderr.contains("bad_name"),
         "{stderr}"

@@ -879,7 +879,7 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
                     chunk.log.display()
                 ));
             }
-            let csv = chunk.dir.join("episodes.csv");
+            let csv = launcher::episodes_path(&chunk.dir);
             let rows = match launcher::read_episodes(&csv) {
                 Ok(rows) => rows,
                 Err(e) => return error(e),
@@ -910,7 +910,7 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
             last_progress = Instant::now();
             let rows_running: u64 = running
                 .iter()
-                .map(|(_, chunk)| written_rows(&chunk.dir.join("episodes.csv")))
+                .map(|(_, chunk)| written_rows(&launcher::episodes_path(&chunk.dir)))
                 .sum();
             bar.set_position(runs_done + rows_running / args.episodes as u64);
             let elapsed = started.elapsed().as_secs_f64();
