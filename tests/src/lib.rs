@@ -394,12 +394,16 @@ use phototaxis_types::payloads::{
 };
 use phototaxis_types::Role;
 
-/// Runs a `phototaxis` subcommand to its end; panics with its output when it fails.
-pub fn phototaxis_ok(args: &[&str]) -> String {
-    let output = Command::new(bin("phototaxis"))
+fn phototaxis_output(args: &[&str]) -> std::process::Output {
+    Command::new(bin("phototaxis"))
         .args(args)
         .output()
-        .expect("run phototaxis");
+        .expect("run phototaxis")
+}
+
+/// Runs a `phototaxis` subcommand to its end; panics with its output when it fails.
+pub fn phototaxis_ok(args: &[&str]) -> String {
+    let output = phototaxis_output(args);
     let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
     assert!(
         output.status.success(),
@@ -413,10 +417,7 @@ pub fn phototaxis_ok(args: &[&str]) -> String {
 /// Runs a `phototaxis` subcommand that must refuse to start (exit 2, a bad config or
 /// argument); returns its stderr.
 pub fn phototaxis_refused(args: &[&str]) -> String {
-    let output = Command::new(bin("phototaxis"))
-        .args(args)
-        .output()
-        .expect("run phototaxis");
+    let output = phototaxis_output(args);
     let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
     assert_eq!(output.status.code(), Some(2), "{stderr}");
     stderr
