@@ -292,7 +292,11 @@ fn main() {
     let mut timer = LoopTimer::default();
     let wakeables = inboxes.wakeables();
     let end = wait_loop(&wakeables, ticks, process.wait_settings(), |ticked| {
-        let wake = match inboxes.drain(&mut held, current.as_ref(), &mut timer) {
+        let wake = match inboxes.drain(
+            std::slice::from_mut(&mut held),
+            std::slice::from_ref(&current),
+            &mut timer,
+        ) {
             Ok(wake) => wake,
             Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
         };
@@ -336,7 +340,7 @@ fn main() {
                 };
                 let ready = held.answered() || (clock == Clock::Realtime && ticked);
                 if ready {
-                    let step = match held.next_step(now, config.run.runs) {
+                    let step = match held.next_step(now, config.run.runs, 1) {
                         Answer::Step(step) => step,
                         Answer::Complete => {
                             log_complete(&mut log, now, frame.seq);

@@ -2,7 +2,7 @@
 //!
 //! Hot path ([`Actuator::on_action`]): no heap allocation.
 
-use phototaxis_types::config::ActuatorConfig;
+use phototaxis_types::config::{ActuatorConfig, MAX_IN_FLIGHT};
 use phototaxis_types::payloads::actuator_to_bridge::{
     MOTOR_NO_ACTION, MOTOR_SAFE_STOP, MOTOR_STOP,
 };
@@ -17,8 +17,10 @@ pub struct Actuator {
     validity_ns: u64,
     highest_generation: u64,
     safe_stop: bool,
-    /// Sequence number and action of the last accepted action.
-    last: Option<(u64, u32)>,
+    /// Sequence number and action of the last accepted action, per lane (the runs in flight
+    /// number their frames `lane + k * lanes`).
+    last: [Option<(u64, u32)>; MAX_IN_FLIGHT as usize],
+    lanes: u64,
     pub counters: ActionCounters,
 }
 
@@ -56,8 +58,17 @@ impl Actuator {
             validity_ns: validity_ms * 1_000_000,
             highest_generation: 0,
             safe_stop: false,
-            last: None,
+            last: [None; MAX_IN_FLIGHT as usize],
+            lanes: 1,
             counters: ActionCounters::default(),
+        }
+    }
+
+    /// The same actuator for a set with `lanes` runs in flight.
+    pub fn with_lanes(self, lanes: usize) -> Self {
+        Self {
+            lanes: lanes as u64,
+            ..self
         }
     }
 
@@ -83,7 +94,9 @@ impl Actuator {
         let c = &mut self.counters;
         c.accepted += 1;
         c.highest_generation = action.generation;
-        match self.last {
+        let last = &mut self.last[(action.seq % self.lanes) as usize];
+        let stride = self.lanes;
+        match *last {
             Some((seq, chosen)) if action.seq == seq => {
                 if chosen == action.action {
                     c.repeats += 1;
@@ -91,10 +104,12 @@ impl Actuator {
                     c.duplicates += 1;
                 }
             }
-            Some((seq, _)) if action.seq > seq + 1 => c.gaps += action.seq - seq - 1,
+            Some((seq, _)) if action.seq > seq + stride => {
+                c.gaps += (action.seq - seq) / stride - 1
+            }
             _ => {}
         }
-        self.last = Some((action.seq, action.action));
+        *last = Some((action.seq, action.action));
         let index = action.action as usize;
         if self.safe_stop {
             return Some(self.stop(action.seq, now_ns, MOTOR_SAFE_STOP));

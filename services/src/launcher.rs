@@ -253,7 +253,7 @@ impl EpisodeLog {
     }
 }
 
-/// One row of `episodes.csv` (without the sequence numbers).
+/// One row of `episodes.csv`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpisodeRow {
     /// The set's run (0-based; see `run.runs`).
@@ -266,6 +266,9 @@ pub struct EpisodeRow {
     pub idle_steps: u32,
     /// Wall time from the episode's first to its last sample.
     pub duration_ms: f64,
+    /// The numbers of the episode's first and last frame.
+    pub first_seq: u64,
+    pub last_seq: u64,
 }
 
 /// The `episodes.csv` of the run folder `dir`.
@@ -318,6 +321,8 @@ pub fn read_episodes(path: &Path) -> std::result::Result<Vec<EpisodeRow>, String
                 safe_stops: field(5)?,
                 idle_steps: field(6)?,
                 duration_ms: column(&f, 7).ok_or_else(|| bad(7))?,
+                first_seq: column(&f, 8).ok_or_else(|| bad(8))?,
+                last_seq: column(&f, 9).ok_or_else(|| bad(9))?,
             })
         })
         .collect()
@@ -548,7 +553,12 @@ impl ServiceSet {
                 let policy = supervisor.policy_for(role);
                 // The exit contract: a bad config stays bad however often it is retried.
                 let hopeless = status.code() == Some(exit::BAD_CONFIG);
+                // A lane's state is not in one resume sample: with several runs in flight,
+                // only the processes that keep none come back.
+                let resumable =
+                    self.config.run.lanes() == 1 || matches!(role, Role::Sensor | Role::Actuator);
                 let restart = !hopeless
+                    && resumable
                     && match policy {
                         RestartPolicy::Never => false,
                         RestartPolicy::OnFailure => !status.success(),
@@ -571,6 +581,15 @@ impl ServiceSet {
                         "{role} ({}) {}: not restarted; the set was stopped",
                         p.program(),
                         describe_status(status)
+                    );
+                }
+                if !resumable {
+                    p.state = ProcessState::Stopped;
+                    bail!(
+                        "{role} ({}) {}: not restarted, as its state for the {} runs in flight (run.in_flight) cannot be resumed; the set was stopped",
+                        p.program(),
+                        describe_status(status),
+                        self.config.run.lanes()
                     );
                 }
                 if !restart {
@@ -690,6 +709,12 @@ impl ServiceSet {
         }
         if self.swap.is_some() {
             bail!("a learner hand-over is already in progress");
+        }
+        if self.config.run.lanes() > 1 {
+            bail!(
+                "the learner holds {} runs in flight (run.in_flight); a hand-over carries one",
+                self.config.run.lanes()
+            );
         }
         if self.process(Role::Learner).state != ProcessState::Running {
             bail!(
@@ -1044,6 +1069,9 @@ pub fn run(
     let ready_deadline = Instant::now() + Duration::from_secs(30);
     let mut summaries: Vec<EpisodeSummary> = Vec::new();
     let (episodes, runs) = (config.run.episodes, config.run.runs);
+    // Runs in flight (`run.in_flight`) complete in any order.
+    let mut run_done = vec![false; runs as usize];
+    let mut runs_complete: u32 = 0;
     let mut failure: Option<anyhow::Error> = None;
     // The launcher is off the per-step path: it blocks, whatever the services do.
     let inboxes: [&dyn Wakeable; 3] = [&reports.lifecycle, &reports.summaries, &reports.admin];
@@ -1105,7 +1133,13 @@ pub fn run(
                 if let Err(e) = log.append(s) {
                     write_error = Some(e);
                 }
-                complete |= s.run_complete != 0 && s.run + 1 >= runs;
+                if let Some(done) = run_done.get_mut(s.run as usize) {
+                    if s.run_complete != 0 && !*done {
+                        *done = true;
+                        runs_complete += 1;
+                    }
+                }
+                complete |= runs_complete >= runs;
                 summaries.push(*s);
             })?;
                 if let Some(e) = write_error {

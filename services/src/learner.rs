@@ -48,6 +48,9 @@ pub struct Learner {
     explorations: u64,
     /// The set's run these weights belong to.
     run: u32,
+    /// How far apart the sequence numbers of two consecutive frames of its run are: the
+    /// set's lanes (`run.in_flight`), as every lane numbers its frames `lane + k * lanes`.
+    frame_stride: u64,
 }
 
 impl Learner {
@@ -71,6 +74,15 @@ impl Learner {
             decisions: 0,
             explorations: 0,
             run: 0,
+            frame_stride: 1,
+        }
+    }
+
+    /// The same learner for a run whose consecutive frames are numbered `stride` apart.
+    pub fn with_frame_stride(self, stride: u64) -> Self {
+        Self {
+            frame_stride: stride,
+            ..self
         }
     }
 
@@ -228,7 +240,10 @@ impl Learner {
     fn decide(&mut self, sample: &SensorSample) -> Decision {
         let mut learned = false;
         if let Some(p) = self.pending.take() {
-            if sample.follows_action() && sample.is_valid() && sample.seq == p.seq + 1 {
+            if sample.follows_action()
+                && sample.is_valid()
+                && sample.seq == p.seq + self.frame_stride
+            {
                 self.update(&p.inputs, p.action, sample.readings[FORWARD]);
                 learned = true;
             }

@@ -116,7 +116,7 @@ pub struct Wake {
 /// Where the set's answer to the current frame leads.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Answer {
-    /// The last run is complete: motors stopped, no more frames.
+    /// The lane's last run is complete: no more frames for it.
     Complete,
     /// The robot carries out a step, then the next frame follows.
     Step(Step),
@@ -172,13 +172,14 @@ impl BridgeInboxes {
         [&self.motors, &self.verdicts, &self.safety, &self.control]
     }
 
-    /// Takes everything that arrived into `held`, keeping the motor command and the verdict
-    /// only when they answer `current` (the frame last published), and times the command's
-    /// hops.
+    /// Takes everything that arrived into `held`, keeping a motor command or verdict only
+    /// when it answers one of the frames last published (`current`, one per run in flight,
+    /// `held[i]` for `current[i]`), and times the command's hops. The safety state goes to
+    /// every lane.
     pub fn drain(
         &self,
-        held: &mut Held,
-        current: Option<&RawFrame>,
+        held: &mut [Held],
+        current: &[Option<RawFrame>],
         timer: &mut LoopTimer,
     ) -> Result<Wake, IpcError> {
         let mut wake = Wake::default();
@@ -188,27 +189,31 @@ impl BridgeInboxes {
                 Some(ControlKind::Stop) => wake.stop = true,
                 None => tracing::warn!(kind = c.kind, "unknown control command ignored"),
             })?;
-        let was_safe_stop = held.safe_stop;
+        let was_safe_stop = held.iter().any(|h| h.safe_stop);
         self.safety.drain(|s| {
-            held.safe_stop = s.stopped != 0;
-            held.stop_reason = SafetyReason::from_u32(s.reason);
+            for h in held.iter_mut() {
+                h.safe_stop = s.stopped != 0;
+                h.stop_reason = SafetyReason::from_u32(s.reason);
+            }
         })?;
-        wake.safe_stop_began = held.safe_stop && !was_safe_stop;
-        let current_seq = current.map(|f| f.seq);
-        let current_stamp = current.map_or(0, |f| f.stamp_ns);
+        wake.safe_stop_began = held.iter().any(|h| h.safe_stop) && !was_safe_stop;
+        let lane_of = |seq: u64| current.iter().position(|f| f.is_some_and(|f| f.seq == seq));
         self.motors.drain(|m| {
-            if Some(m.seq) == current_seq {
-                held.motor = Some(*m);
-                timer.command_taken(current_stamp, m, monotonic_ns());
+            if let Some(lane) = lane_of(m.seq) {
+                held[lane].motor = Some(*m);
+                let stamp = current[lane].map_or(0, |f| f.stamp_ns);
+                timer.command_taken(stamp, m, monotonic_ns());
             }
         })?;
         self.verdicts.drain(|v| {
-            if Some(v.seq) == current_seq {
-                held.verdict = Some(*v);
+            if let Some(lane) = lane_of(v.seq) {
+                held[lane].verdict = Some(*v);
             }
         })?;
-        self.verdicts
-            .set_wanted(held.motor.is_some() && held.verdict.is_none());
+        self.verdicts.set_wanted(
+            held.iter()
+                .any(|h| h.motor.is_some() && h.verdict.is_none()),
+        );
         Ok(wake)
     }
 }
@@ -252,16 +257,17 @@ impl Held {
     }
 
     /// What comes next for the answer held (call once it is complete, or on a real-time
-    /// tick), in a set of `runs` runs. The answer is used up.
-    pub fn next_step(&mut self, now_ns: u64, runs: u32) -> Answer {
+    /// tick), in a set of `runs` runs of which `in_flight` go through it at once (a lane's
+    /// next run is `in_flight` on from its last). The answer is used up.
+    pub fn next_step(&mut self, now_ns: u64, runs: u32, in_flight: u32) -> Answer {
         let drivable = self.drivable(now_ns);
         let (verdict, _) = (self.verdict.take(), self.motor.take());
         let Some(v) = verdict else {
             return Answer::Step(Step::Idle(None));
         };
         if v.flags & EPISODE_RUN_COMPLETE != 0 {
-            return if v.run + 1 < runs {
-                Answer::Step(Step::NextRun(v.run + 1))
+            return if v.run + in_flight < runs {
+                Answer::Step(Step::NextRun(v.run + in_flight))
             } else {
                 Answer::Complete
             };

@@ -65,6 +65,10 @@ impl fmt::Display for Clock {
     }
 }
 
+/// The most runs a set takes at once (`run.in_flight`); the lockstep streams are sized for
+/// one sample per run in flight.
+pub const MAX_IN_FLIGHT: u32 = 8;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
@@ -72,6 +76,12 @@ pub struct RunConfig {
     /// Independent runs the set does back to back, each from a fresh world and a fresh
     /// learner: run `i` is seeded `seed + i`, so it equals a set started with that seed.
     pub runs: u32,
+    /// Lockstep, simulated world: how many of the runs go through the set at once, one per
+    /// lane (run `i` in lane `i % in_flight`, each lane's runs back to back). While one run
+    /// waits for the hop to the next process, the others keep every process busy: the set's
+    /// throughput grows, every run stays exactly what it is alone. A dead bridge, learner or
+    /// watchdog is then not resumed (their state is per lane): the set stops.
+    pub in_flight: u32,
     /// Seeds every random choice of the run (world noise, learner init and exploration).
     pub seed: u64,
     pub clock: Clock,
@@ -90,6 +100,7 @@ impl Default for RunConfig {
         Self {
             episodes: 10,
             runs: 1,
+            in_flight: 1,
             seed: 1,
             clock: Clock::Lockstep,
             period_ms: 450,
@@ -794,6 +805,12 @@ impl RobotConfig {
         )?;
         check(run.runs >= 1, "run.runs", run.runs, "must be at least 1")?;
         check(
+            (1..=MAX_IN_FLIGHT).contains(&run.in_flight),
+            "run.in_flight",
+            run.in_flight,
+            &format!("must be 1 to {MAX_IN_FLIGHT} (the lockstep streams hold that many samples)"),
+        )?;
+        check(
             run.period_ms >= 1,
             "run.period_ms",
             run.period_ms,
@@ -983,6 +1000,23 @@ impl RobotConfig {
             format!("{:?}", bridge.link),
             "must be host:port (e.g. \"ev3dev.local:7010\")",
         )?;
+        if run.in_flight > 1 {
+            check(
+                run.clock == Clock::Lockstep,
+                "run.in_flight",
+                run.in_flight,
+                "needs run.clock = \"lockstep\" (real time has one robot, one run at a time)",
+            )?;
+            check(
+                bridge.kind == BridgeKind::Sim,
+                "run.in_flight",
+                run.in_flight,
+                &format!(
+                    "needs bridge.kind = \"sim\" (a {} bridge has one robot)",
+                    bridge.kind
+                ),
+            )?;
+        }
         for (field, value) in [
             ("bridge.connect_timeout_ms", bridge.connect_timeout_ms),
             ("bridge.reply_timeout_ms", bridge.reply_timeout_ms),
@@ -1073,6 +1107,23 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(bad.contains("run.runs"), "{bad}");
+        for (text, names) in [
+            ("[run]\nin_flight = 9\n", "1 to 8"),
+            ("[run]\nin_flight = 0\n", "1 to 8"),
+            ("[run]\nin_flight = 2\nclock = \"realtime\"\n", "lockstep"),
+            (
+                "[run]\nin_flight = 2\n[bridge]\nkind = \"hw\"\n",
+                "hw bridge",
+            ),
+        ] {
+            let bad = RobotConfig::parse(text, Path::new("w.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                bad.contains("run.in_flight") && bad.contains(names) && bad.contains("w.toml"),
+                "{text}: {bad}"
+            );
+        }
     }
 
     #[test]
@@ -1152,6 +1203,16 @@ pub enum SeedStream {
 }
 
 impl RunConfig {
+    /// How many lanes the set's runs go through at once: `in_flight`, at most `runs`.
+    pub fn lanes(&self) -> usize {
+        self.in_flight.min(self.runs) as usize
+    }
+
+    /// The lane run `run` goes through (each lane's runs follow one another).
+    pub fn lane_of(&self, run: u32) -> usize {
+        run as usize % self.lanes()
+    }
+
     /// The seed of one random source of the set's first run.
     pub fn seed_for(&self, stream: SeedStream) -> u64 {
         self.seed_for_run(stream, 0)

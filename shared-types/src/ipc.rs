@@ -20,6 +20,7 @@ use iceoryx2::prelude::*;
 use std::path::Path as StdPath;
 use std::sync::atomic::{AtomicU32, Ordering};
 
+use crate::config::MAX_IN_FLIGHT;
 use crate::names::{self, Role, Stream};
 use crate::payloads::Message;
 use crate::send_count::SendCount;
@@ -48,13 +49,15 @@ pub struct StreamSettings {
     pub history_size: usize,
 }
 
-/// Sizes of every stream. Lockstep keeps at most one sample per step in flight, so small
-/// buffers never overflow there; real-time keeps the newest. Learner-side streams allow
-/// several publishers because a learner hand-over has two learners alive at once.
+/// Sizes of every stream. Lockstep keeps at most one sample per run in flight on a stream
+/// of the loop, so buffers of [`MAX_IN_FLIGHT`] never overflow there; real-time keeps the
+/// newest. Learner-side streams allow several publishers because a learner hand-over has
+/// two learners alive at once.
 pub fn stream_settings(stream: Stream) -> StreamSettings {
+    const LOOP: usize = MAX_IN_FLIGHT as usize;
     let (max_publishers, buffer_size, history_size) = match stream {
-        Stream::Frame | Stream::Sample | Stream::Motor | Stream::Episode => (4, 8, 0),
-        Stream::Action | Stream::LearnerState => (8, 8, 0),
+        Stream::Frame | Stream::Sample | Stream::Motor | Stream::Episode => (4, LOOP, 0),
+        Stream::Action | Stream::LearnerState => (8, LOOP, 0),
         Stream::Safety | Stream::Status => (4, 8, 1),
         Stream::Handover | Stream::AdminRequest | Stream::AdminReply => (8, 16, 0),
         Stream::Summary => (4, 256, 0),

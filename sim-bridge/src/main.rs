@@ -23,6 +23,7 @@ use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{BridgeKind, RobotConfig};
 use phototaxis_types::config::{Clock, SeedStream};
 use phototaxis_types::exit;
+use phototaxis_types::ipc::Outbox;
 use phototaxis_types::measure::LoopTimer;
 use phototaxis_types::motor_log::MotorEvent;
 use phototaxis_types::names::Role;
@@ -42,13 +43,6 @@ enum Robot {
 }
 
 impl Robot {
-    fn seq(&self) -> u64 {
-        match self {
-            Robot::Sim(s) => s.seq(),
-            Robot::Playback(p) => p.seq(),
-        }
-    }
-
     fn first_frame(&mut self, now: u64) -> Option<RawFrame> {
         match self {
             Robot::Sim(s) => Some(s.first_frame(now)),
@@ -95,15 +89,25 @@ fn main() {
         inboxes,
         mut log,
     } = BridgeProcess::start(&cli.service);
-    let mut held = Held::default();
     let config = &process.config;
     let clock = config.run.clock;
+    let runs = config.run.runs;
+    // Lane i starts with run i.
+    let lanes = config.run.lanes();
     let resumed = process.resume_state::<RawFrame>(&cli.service);
+    if resumed.is_some() && lanes > 1 {
+        fail(
+            Role::Bridge,
+            exit::BAD_CONFIG,
+            "a bridge with several runs in flight (run.in_flight) cannot be resumed",
+        );
+    }
     // A respawned bridge draws other noise than the one it replaces.
     let seed = resumed.map_or(config.run.seed_for(SeedStream::World), |f| {
         config.run.seed_for_run(SeedStream::World, f.run) ^ f.seq.rotate_left(17)
     });
-    let mut robot = match config.bridge.kind {
+    let mut robots = Vec::with_capacity(lanes);
+    robots.push(match config.bridge.kind {
         BridgeKind::Replay => {
             let playback = Playback::open(std::path::Path::new(&config.bridge.recording))
                 .unwrap_or_else(|e| fail(Role::Bridge, exit::BAD_CONFIG, e));
@@ -114,8 +118,24 @@ fn main() {
             );
             Robot::Playback(playback)
         }
-        BridgeKind::Sim | BridgeKind::Hw => Robot::Sim(SimStepper::new(config.world.clone(), seed)),
-    };
+        BridgeKind::Sim | BridgeKind::Hw => {
+            Robot::Sim(SimStepper::new(config.world.clone(), seed).in_lane(0, lanes as u32))
+        }
+    });
+    for run in 1..lanes as u32 {
+        let seed = config.run.seed_for_run(SeedStream::World, run);
+        let stepper = SimStepper::new(config.world.clone(), seed).in_lane(run, lanes as u32);
+        robots.push(Robot::Sim(stepper));
+    }
+    // Per lane: the frame last published, the answer held for it, when it went out, and
+    // whether the lane's runs are all done.
+    let mut held = vec![Held::default(); lanes];
+    let mut current: Vec<Option<RawFrame>> = vec![None; lanes];
+    let mut last_sent_ns = vec![0u64; lanes];
+    let mut lane_done = vec![false; lanes];
+    // The highest frame number published (the lanes number theirs apart).
+    let mut newest_seq: u64 = 0;
+    let mut executed: Vec<Step> = Vec::with_capacity(lanes);
     // A recording played to its end before the set ended its run: no restart helps. In real
     // time the last frame's verdict may come after the next tick; it is waited for a while.
     let mut played_out = None;
@@ -132,14 +152,12 @@ fn main() {
         Next::End(LoopEnd::Finished)
     };
     let mut phase = Phase::WaitingForStart;
-    let mut current: Option<RawFrame> = None;
-    let mut last_sent_ns = 0;
     let mut idle_periods: u64 = 0;
     let mut resends: u64 = 0;
     process.report_ready();
     if let Some(last) = resumed {
         phase = Phase::Running;
-        let frame = robot.resume(&last).unwrap_or_else(|| {
+        let frame = robots[0].resume(&last).unwrap_or_else(|| {
             fail(
                 Role::Bridge,
                 exit::BAD_CONFIG,
@@ -149,16 +167,16 @@ fn main() {
                 ),
             )
         });
-        current = Some(RawFrame {
+        let frame = RawFrame {
             stamp_ns: monotonic_ns(),
             ..frame
-        });
+        };
+        current[0] = Some(frame);
+        newest_seq = newest_seq.max(frame.seq);
         log.record(MotorEvent::Start, monotonic_ns(), frame.seq, None);
         tracing::warn!(seq = frame.seq, episode = frame.episode, pose = ?frame.pose, "resumed");
-    }
-    if let Some(frame) = current {
         process.ipc(frames.send(frame));
-        last_sent_ns = frame.stamp_ns;
+        last_sent_ns[0] = frame.stamp_ns;
     }
 
     let ticks = match clock {
@@ -173,97 +191,106 @@ fn main() {
     let mut timer = LoopTimer::default();
     let wakeables = inboxes.wakeables();
     let end = wait_loop(&wakeables, ticks, process.wait_settings(), |ticked| {
-        let wake = match inboxes.drain(&mut held, current.as_ref(), &mut timer) {
+        let wake = match inboxes.drain(&mut held, &current, &mut timer) {
             Ok(wake) => wake,
             Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
         };
         let now = monotonic_ns();
-        let mut executed = None;
+        executed.clear();
         if wake.safe_stop_began && phase == Phase::Running {
-            held.log_safe_stop(&mut log, current.map_or(0, |f| f.seq));
+            held[0].log_safe_stop(&mut log, newest_seq);
         }
         if wake.stop && phase != Phase::Stopped {
             phase = Phase::Stopped;
-            tracing::info!(seq = robot.seq(), "stop requested: motors stopped");
+            tracing::info!(seq = newest_seq, "stop requested: motors stopped");
             return Next::End(LoopEnd::Finished);
         }
-        let next = match phase {
+        match phase {
             Phase::WaitingForStart if wake.start => {
                 phase = Phase::Running;
                 log.record(MotorEvent::Start, now, 0, None);
-                match robot.first_frame(now) {
-                    Some(frame) => Some(frame),
-                    None => return play_out(0, now),
+                for lane in 0..lanes {
+                    let Some(frame) = robots[lane].first_frame(now) else {
+                        return play_out(0, now);
+                    };
+                    if let Err(e) = publish(&frames, frame, &mut timer, period_ns) {
+                        return Next::End(LoopEnd::Failed(e));
+                    }
+                    current[lane] = Some(frame);
+                    last_sent_ns[lane] = now;
+                    newest_seq = newest_seq.max(frame.seq);
                 }
             }
             Phase::Running => {
-                let ready = match clock {
-                    Clock::Lockstep => held.answered(),
-                    Clock::Realtime => ticked,
-                };
-                if !ready {
-                    // Lockstep: an unanswered frame goes out again, after a while or at once
-                    // when the launcher says a process was respawned (a repeated start).
-                    let overdue = now - last_sent_ns > resend_ns;
-                    match current {
-                        Some(frame) if clock == Clock::Lockstep && (overdue || wake.start) => {
-                            resends += 1;
-                            if let Err(e) = frames.send(RawFrame {
-                                stamp_ns: now,
-                                ..frame
-                            }) {
-                                return Next::End(LoopEnd::Failed(e.to_string()));
+                for lane in 0..lanes {
+                    if lane_done[lane] {
+                        continue;
+                    }
+                    let ready = match clock {
+                        Clock::Lockstep => held[lane].answered(),
+                        Clock::Realtime => ticked,
+                    };
+                    if !ready {
+                        // Lockstep: an unanswered frame goes out again, after a while or at
+                        // once when the launcher says a process was respawned (a repeated
+                        // start).
+                        let overdue = now - last_sent_ns[lane] > resend_ns;
+                        match current[lane] {
+                            Some(frame) if clock == Clock::Lockstep && (overdue || wake.start) => {
+                                resends += 1;
+                                if let Err(e) = frames.send(RawFrame {
+                                    stamp_ns: now,
+                                    ..frame
+                                }) {
+                                    return Next::End(LoopEnd::Failed(e.to_string()));
+                                }
+                                last_sent_ns[lane] = now;
                             }
-                            last_sent_ns = now;
+                            _ => {}
                         }
+                        continue;
+                    }
+                    let step = match held[lane].next_step(now, runs, lanes as u32) {
+                        Answer::Complete => {
+                            lane_done[lane] = true;
+                            continue;
+                        }
+                        Answer::Step(step) => step,
+                    };
+                    match step {
+                        Step::NextRun(run) => tracing::debug!(run, "next run"),
+                        Step::Idle(_) => idle_periods += 1,
                         _ => {}
                     }
-                    None
-                } else {
-                    match held.next_step(now, config.run.runs) {
-                        Answer::Complete => {
-                            log_complete(&mut log, now, robot.seq());
-                            phase = Phase::Stopped;
-                            tracing::info!(seq = robot.seq(), "run complete: motors stopped");
-                            None
-                        }
-                        Answer::Step(step) => {
-                            executed = Some(step);
-                            match step {
-                                Step::NextRun(run) => tracing::debug!(run, "next run"),
-                                Step::Idle(_) => idle_periods += 1,
-                                _ => {}
-                            }
-                            match robot.frame_after(&step, config, now) {
-                                Some(frame) => Some(frame),
-                                None => {
-                                    log_step(&mut log, &step, now);
-                                    return play_out(robot.seq(), now);
-                                }
-                            }
-                        }
+                    let Some(frame) = robots[lane].frame_after(&step, config, now) else {
+                        log_step(&mut log, &step, now);
+                        return play_out(newest_seq, now);
+                    };
+                    if let Err(e) = publish(&frames, frame, &mut timer, period_ns) {
+                        return Next::End(LoopEnd::Failed(e));
                     }
+                    current[lane] = Some(frame);
+                    last_sent_ns[lane] = now;
+                    newest_seq = newest_seq.max(frame.seq);
+                    executed.push(step);
+                }
+                if lane_done.iter().all(|done| *done) {
+                    log_complete(&mut log, now, newest_seq);
+                    phase = Phase::Stopped;
+                    tracing::info!(seq = newest_seq, "run complete: motors stopped");
                 }
             }
-            _ => None,
-        };
-        if let Some(frame) = next {
-            current = Some(frame);
-            last_sent_ns = now;
-            if let Err(e) = frames.send(frame) {
-                return Next::End(LoopEnd::Failed(e.to_string()));
-            }
-            timer.frame_published(frame.stamp_ns, period_ns);
+            _ => {}
         }
-        // Written once the next frame is out: the sensor need not wait for the bookkeeping.
-        if let Some(step) = executed {
-            log_step(&mut log, &step, now);
+        // Written once the next frames are out: the sensor need not wait for the bookkeeping.
+        for step in &executed {
+            log_step(&mut log, step, now);
         }
         Next::Wait
     });
     // Whatever ended the loop, the motors are stopped before the process goes.
     tracing::info!(
-        seq = robot.seq(),
+        seq = newest_seq,
         idle_periods,
         resends,
         "bridge ending: motors stopped"
@@ -274,9 +301,21 @@ fn main() {
             &mut log,
             &timer,
             &cli.service,
-            robot.seq(),
+            newest_seq,
             message,
         )
     }
-    wind_up(&process, &mut log, &timer, &cli.service, robot.seq(), end)
+    wind_up(&process, &mut log, &timer, &cli.service, newest_seq, end)
+}
+
+/// Publishes `frame` and times it.
+fn publish(
+    frames: &Outbox<RawFrame>,
+    frame: RawFrame,
+    timer: &mut LoopTimer,
+    period_ns: u64,
+) -> Result<(), String> {
+    frames.send(frame).map_err(|e| e.to_string())?;
+    timer.frame_published(frame.stamp_ns, period_ns);
+    Ok(())
 }

@@ -17,6 +17,11 @@ pub struct SimStepper {
     seq: u64,
     episode: u32,
     run: u32,
+    /// How far apart its frames are numbered: the bridge's lanes, each numbering its frames
+    /// `lane + k * lanes`, so that frame numbers are unique across the runs in flight.
+    stride: u64,
+    /// The number of its first frame: its lane.
+    first_seq: u64,
 }
 
 impl SimStepper {
@@ -26,6 +31,19 @@ impl SimStepper {
             seq: 0,
             episode: 1,
             run: 0,
+            stride: 1,
+            first_seq: 0,
+        }
+    }
+
+    /// The stepper of lane `lane` of `lanes`: its first run is run `lane` (the world must be
+    /// seeded for it), its frames are numbered `lane + k * lanes`.
+    pub fn in_lane(self, lane: u32, lanes: u32) -> Self {
+        Self {
+            run: lane,
+            stride: lanes.into(),
+            first_seq: lane.into(),
+            ..self
         }
     }
 
@@ -53,9 +71,10 @@ impl SimStepper {
         *last
     }
 
-    /// Frame 0: the robot placed at the start of episode 1.
+    /// The first frame (0, or its lane in a bridge of several): the robot placed at the start
+    /// of episode 1.
     pub fn first_frame(&mut self, now_ns: u64) -> RawFrame {
-        self.seq = 0;
+        self.seq = self.first_seq;
         self.episode = 1;
         self.world.place_at_start();
         self.frame(FRAME_PLACED, now_ns)
@@ -67,7 +86,7 @@ impl SimStepper {
         self.world = World::new(self.world.config().clone(), seed);
         self.run = run;
         self.episode = 1;
-        self.seq += 1;
+        self.seq += self.stride;
         self.world.place_at_start();
         self.frame(FRAME_PLACED, now_ns)
     }
@@ -98,14 +117,14 @@ impl SimStepper {
         };
         self.episode = verdict.next_episode;
         self.move_lamp_for_episode();
-        self.seq += 1;
+        self.seq += self.stride;
         self.frame(flags, now_ns)
     }
 
     /// A frame at the current state where nothing was executed (real-time mode without a
     /// command or a verdict in time).
     pub fn idle_frame(&mut self, now_ns: u64) -> RawFrame {
-        self.seq += 1;
+        self.seq += self.stride;
         self.frame(FRAME_IDLE, now_ns)
     }
 

@@ -15,7 +15,7 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         "--loops",
         &loops.to_string(),
         "--runs",
-        "1",
+        "2",
         "--realtime-s",
         "1",
         "--idle-s",
@@ -58,6 +58,7 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         assert!(stdout.contains(ring), "{ring} not printed:\n{stdout}");
     }
     let pinned_set = pinned("set", "lockstep-block-futex-cpu");
+    let pinned_in_flight = pinned("set", "lockstep-x8-block-futex-cpu");
     for wait in [
         "block-event",
         "block-futex",
@@ -65,6 +66,10 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         "yield",
         "adaptive-event",
         "adaptive-futex",
+        // Both runs at once.
+        &pinned_in_flight["lockstep-".len()..],
+        "x8-yield",
+        "x8-adaptive-futex",
     ] {
         let set = out.path().join("set").join(format!("lockstep-{wait}"));
         let rows = read_latency_csv(&set.join("latency.csv")).unwrap();
@@ -81,10 +86,13 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
             ],
             "{wait}"
         );
-        let steps: u64 = read_episodes(&set.join("episodes.csv"))
-            .iter()
-            .map(|e| e.steps as u64)
-            .sum();
+        let episodes = read_episodes(&set.join("episodes.csv"));
+        let steps: u64 = episodes.iter().map(|e| e.steps as u64).sum();
+        if wait.starts_with("x8") {
+            // Run 1 went in lane 1, beside run 0: the set's second frame was its first.
+            let first = episodes.iter().filter(|e| e.run == 1).map(|e| e.first_seq);
+            assert_eq!(first.min(), Some(1), "{wait}: {episodes:?}");
+        }
         // One sense->act loop per executed action, and the placements' frames besides.
         assert!(rows[4].count >= steps, "{wait}: {rows:?} for {steps} steps");
         let usage = phototaxis_types::measure::read_usage(&set);
@@ -117,13 +125,13 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         .lines()
         .filter(|l| l.starts_with("lockstep-"))
         .collect();
-    assert_eq!(lockstep.len(), 30, "{usage}");
+    assert_eq!(lockstep.len(), 45, "{usage}");
     for line in lockstep {
         let per_step: f64 = line.rsplit(',').next().unwrap().parse().unwrap();
         assert!(per_step.is_finite() && per_step > 0.0, "{line}");
     }
     let throughput = std::fs::read_to_string(out.path().join("throughput.csv")).unwrap();
-    assert_eq!(throughput.lines().count(), 8, "{throughput}");
+    assert_eq!(throughput.lines().count(), 11, "{throughput}");
     // The rings' and sets' shared memory is gone (their names carry the bench's pid).
     let left: Vec<_> = ipc::leftover_files("px_bench")
         .into_iter()

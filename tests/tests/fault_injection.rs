@@ -390,3 +390,86 @@ fn stop_and_read_motor_log(set: LauncherGuard) -> (LauncherGuard, Vec<motor_log:
     );
     (set, log)
 }
+
+/// Complete rows `episodes.csv` holds so far (it is being written).
+fn episodes_written(path: &std::path::Path) -> usize {
+    std::fs::read_to_string(path).map_or(0, |text| text.matches('\n').count().saturating_sub(1))
+}
+
+/// Starts a lockstep set with three runs in flight and waits until it has finished a few
+/// episodes.
+fn runs_in_flight(tag: &str, episodes: u32) -> (String, LauncherGuard) {
+    let robot = unique_robot(tag);
+    let episodes = episodes.to_string();
+    let args = ["--runs", "3", "--in-flight", "3", "--episodes", &episodes];
+    let set = LauncherGuard::run(&robot, &args);
+    let csv = set.episodes_csv();
+    assert!(
+        wait_until(Duration::from_secs(60), || episodes_written(&csv) >= 3),
+        "{robot}: no episodes after 60 s: {} rows",
+        episodes_written(&csv)
+    );
+    (robot, set)
+}
+
+#[test]
+fn with_runs_in_flight_a_killed_sensor_comes_back_and_every_run_finishes() {
+    let (robot, mut set) = runs_in_flight("lanes-sensor", 150);
+    let pid = kill_via_cli(&robot, Role::Sensor);
+    assert!(
+        wait_until(BOUND, || !is_alive(pid)),
+        "sensor (pid {pid}) survived SIGKILL"
+    );
+    let (status, stdout, stderr) = set.wait(Duration::from_secs(180));
+    assert!(
+        status.success(),
+        "{status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert!(
+        stdout.contains(", 1 restarts;"),
+        "the sensor was restarted once: {stdout}"
+    );
+    let rows = read_episodes(&set.episodes_csv());
+    for run in 0..3 {
+        let episodes: Vec<u32> = rows
+            .iter()
+            .filter(|r| r.run == run)
+            .map(|r| r.episode)
+            .collect();
+        assert_eq!(
+            episodes,
+            (1..=150).collect::<Vec<u32>>(),
+            "run {run}: every episode once, in order"
+        );
+    }
+    let log = motor_log::read(set.out.path()).expect("motor log");
+    assert_eq!(log.last().map(|e| e.event), Some(MotorEvent::Stop));
+    assert_no_leftovers(&robot);
+}
+
+#[test]
+fn with_runs_in_flight_a_killed_learner_stops_the_set_and_keeps_the_finished_episodes() {
+    let (robot, mut set) = runs_in_flight("lanes-learner", 1000);
+    let pid = kill_via_cli(&robot, Role::Learner);
+    let (status, stdout, stderr) = set.wait(BOUND);
+    assert_eq!(
+        status.code(),
+        Some(phototaxis_types::exit::RUNTIME_FAILURE),
+        "stdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert!(
+        stderr.contains("learner") && stderr.contains("run.in_flight"),
+        "the reason names the learner and run.in_flight: {stderr}"
+    );
+    assert!(!is_alive(pid), "the learner {pid} is dead");
+    // Every episode finished before the kill is in the file, whole.
+    let rows = read_episodes(&set.episodes_csv());
+    assert!(rows.len() >= 3, "{rows:?}");
+    let log = motor_log::read(set.out.path()).expect("motor log");
+    assert_eq!(
+        log.last().map(|e| e.event),
+        Some(MotorEvent::Stop),
+        "the robot was left stopped"
+    );
+    assert_no_leftovers(&robot);
+}

@@ -118,6 +118,57 @@ fn runs_back_to_back_in_one_set_equal_fresh_sets_in_every_wait_mode() {
     }
 }
 
+#[test]
+fn runs_in_flight_at_once_each_equal_a_fresh_set() {
+    // Seven runs in three lanes: lane 0 does runs 0, 3, 6, lane 1 runs 1 and 4, lane 2 runs
+    // 2 and 5; the lanes finish at different times.
+    let (seed, runs, in_flight, episodes) = (21u64, 7u32, 3u32, 4u32);
+    for waiting in ["--wait=yield", "--wait=block --wake=futex"] {
+        let robot = unique_robot("lanes");
+        let mut args = vec![
+            "--seed".to_string(),
+            seed.to_string(),
+            "--runs".to_string(),
+            runs.to_string(),
+            "--in-flight".to_string(),
+            in_flight.to_string(),
+            "--episodes".to_string(),
+            episodes.to_string(),
+        ];
+        args.extend(waiting.split(' ').map(String::from));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let mut set = LauncherGuard::run(&robot, &args);
+        let (status, stdout, stderr) = set.wait(RUN_TIMEOUT);
+        assert!(
+            status.success(),
+            "{waiting}: {status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
+        );
+        assert_no_leftovers(&robot);
+        let all = read_episodes(&set.episodes_csv());
+        assert_eq!(all.len(), (runs * episodes) as usize, "{waiting}: {all:?}");
+        for run in 0..runs {
+            let of_run: Vec<EpisodeRow> = all.iter().filter(|r| r.run == run).copied().collect();
+            assert_eq!(
+                rows(&of_run),
+                expected_episodes(seed + run as u64, episodes),
+                "{waiting}: run {run}"
+            );
+            // Lane l numbers its frames l + k * lanes: the first three runs began with the
+            // set's first three frames, so they went through it at the same time.
+            let first = of_run.iter().map(|r| r.first_seq).min();
+            if run < in_flight {
+                assert_eq!(first, Some(run as u64), "{waiting}: run {run}: {of_run:?}");
+            }
+            assert!(
+                of_run
+                    .iter()
+                    .all(|r| r.first_seq % in_flight as u64 == (run % in_flight) as u64),
+                "{waiting}: run {run} left its lane: {of_run:?}"
+            );
+        }
+    }
+}
+
 /// The CPUs `pid` may run on, as /proc shows them (e.g. `0`, `0-1`).
 fn cpus_allowed(pid: u32) -> Option<String> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;

@@ -33,7 +33,8 @@ fn main() {
     let control = process.ipc(process.ipc.inbox::<ControlCommand>());
     let motors = process.ipc(process.ipc.outbox::<MotorCommand>());
     let config = &process.config;
-    let mut actuator = Actuator::new(&config.actuator, config.command_validity_ms());
+    let mut actuator = Actuator::new(&config.actuator, config.command_validity_ms())
+        .with_lanes(config.run.lanes());
     let timeout_ms = match config.run.clock {
         Clock::Realtime => config.action_timeout_ms(),
         Clock::Lockstep => config.watchdog.lockstep_stale_ms,

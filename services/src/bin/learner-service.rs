@@ -1,7 +1,9 @@
 //! learner-service: samples in, actions out; publishes its state (weights, counters) before
 //! every action, writes checkpoints, and hands over to a successor without losing a step.
 //! Waits as `ipc.wait` says; allocates nothing per sample. The first sample of the set's
-//! next run (`run.runs`) starts it afresh, with that run's seed.
+//! next run (`run.runs`) starts it afresh, with that run's seed. With several runs in flight
+//! (`run.in_flight`) it keeps one learner per lane (run `i` in lane `i % in_flight`); it then
+//! writes no checkpoint and cannot be resumed or take over: one state cannot hold them all.
 //!
 //! Start: from `--resume` (its predecessor's last published state, after a crash), from the
 //! running learner's hand-over (`--takeover`), else from the run's checkpoint if there is
@@ -67,10 +69,18 @@ fn main() {
         config.run.seed_for_run(SeedStream::Learner, run)
             ^ (generation - 1).wrapping_mul(0x9E37_79B9)
     };
-    let mut learner = Learner::new(&config.learner, seed_for_run(0));
+    let lanes = config.run.lanes() as u32;
+    let fresh_learner = |run: u32| {
+        Learner::for_run(&config.learner, seed_for_run(run), run).with_frame_stride(lanes.into())
+    };
+    let mut learners: Vec<Learner> = (0..lanes).map(&fresh_learner).collect();
+    let one_lane = lanes == 1;
     let checkpoint_path = checkpoint::path(&cli.service.run_dir());
 
     let from_checkpoint = |learner: &mut Learner| -> bool {
+        if !one_lane {
+            return false;
+        }
         match checkpoint::load(&checkpoint_path, &robot) {
             Ok(Some(state)) => {
                 learner.restore(&state);
@@ -88,8 +98,16 @@ fn main() {
     };
 
     let mut phase = Phase::Active;
-    if let Some(state) = process.resume_state::<LearnerState>(&cli.service) {
-        learner.restore(&state);
+    let resumed = process.resume_state::<LearnerState>(&cli.service);
+    if !one_lane && (resumed.is_some() || cli.takeover) {
+        phototaxis_types::process::fail(
+            Role::Learner,
+            phototaxis_types::exit::BAD_CONFIG,
+            "a learner with several runs in flight (run.in_flight) cannot be resumed or take over",
+        );
+    }
+    if let Some(state) = resumed {
+        learners[0].restore(&state);
         process.set_start_mode(StartMode::Resumed);
     } else if cli.takeover {
         let now = monotonic_ns();
@@ -98,7 +116,7 @@ fn main() {
             deadline_ns: now + timeout_ns,
             requested_ns: now,
         };
-    } else if from_checkpoint(&mut learner) {
+    } else if from_checkpoint(&mut learners[0]) {
         process.set_start_mode(StartMode::Checkpoint);
         tracing::warn!(path = %checkpoint_path.display(), "started from the checkpoint");
     }
@@ -118,7 +136,7 @@ fn main() {
         // stop answering.
         process.ipc(send_handover(
             HandoverKind::Request,
-            learner.state(generation, 0),
+            learners[0].state(generation, 0),
             generation,
         ));
     } else {
@@ -133,12 +151,13 @@ fn main() {
         Duration::from_millis((config.learner.handover_timeout_ms / 4).clamp(5, 100));
     let tick = cli.takeover.then_some(timeout_tick);
 
-    let mut answer = |learner: &mut Learner, sample: &SensorSample| -> Result<(), String> {
+    let mut answer = |learners: &mut [Learner], sample: &SensorSample| -> Result<(), String> {
+        let learner = &mut learners[config.run.lane_of(sample.run)];
         if sample.run < learner.run() {
             return Ok(()); // left over from an earlier run of the set
         }
         if sample.run > learner.run() {
-            *learner = Learner::for_run(&config.learner, seed_for_run(sample.run), sample.run);
+            *learner = fresh_learner(sample.run);
             answered = 0;
             tracing::debug!(run = sample.run, "new run: fresh weights");
         }
@@ -168,7 +187,7 @@ fn main() {
                 },
             })
             .map_err(|e| e.to_string())?;
-        if answered.is_multiple_of(checkpoint_every) {
+        if one_lane && answered.is_multiple_of(checkpoint_every) {
             if let Err(e) =
                 checkpoint::save(&checkpoint_path, &robot, &learner.state(generation, now))
             {
@@ -207,7 +226,7 @@ fn main() {
             } = phase
             {
                 let mode = if let Some(h) = handed {
-                    learner.restore(&h.state);
+                    learners[0].restore(&h.state);
                     tracing::info!(
                         from = h.from_generation,
                         handover_us = (h.stamp_ns.saturating_sub(requested_ns)) / 1000,
@@ -215,7 +234,7 @@ fn main() {
                     );
                     Some(StartMode::HandedOver)
                 } else if now > deadline_ns {
-                    let mode = if from_checkpoint(&mut learner) {
+                    let mode = if from_checkpoint(&mut learners[0]) {
                         StartMode::Checkpoint
                     } else {
                         StartMode::Fresh
@@ -231,7 +250,7 @@ fn main() {
                 };
                 if let Some(mode) = mode {
                     phase = Phase::Active;
-                    let taken = learner.state(generation, now);
+                    let taken = learners[0].state(generation, now);
                     if let Err(e) = send_handover(HandoverKind::Active, taken, generation) {
                         return Next::End(LoopEnd::Failed(e.to_string()));
                     }
@@ -242,7 +261,7 @@ fn main() {
                     let fresh = taken.decisions == 0;
                     for sample in std::mem::take(&mut queued) {
                         if fresh || sample.seq > last {
-                            if let Err(e) = answer(&mut learner, &sample) {
+                            if let Err(e) = answer(&mut learners, &sample) {
                                 return Next::End(LoopEnd::Failed(e));
                             }
                         }
@@ -257,7 +276,7 @@ fn main() {
                     }
                     queued.push(*sample);
                 }
-                Phase::Active if result.is_ok() => result = answer(&mut learner, sample),
+                Phase::Active if result.is_ok() => result = answer(&mut learners, sample),
                 _ => {}
             });
             if let Err(e) = drained {
@@ -268,7 +287,7 @@ fn main() {
             }
             // Everything received is answered: hand over and end.
             if let (Some(to), Phase::Active) = (successor, &phase) {
-                let mut state = learner.state(generation, monotonic_ns());
+                let mut state = learners[0].state(generation, monotonic_ns());
                 state.flags |= LEARNER_HANDED_OVER;
                 if let Err(e) = checkpoint::save(&checkpoint_path, &robot, &state) {
                     tracing::warn!("cannot write the checkpoint: {e}");
@@ -302,10 +321,14 @@ fn main() {
         }
         std::thread::sleep(RETIRE_GRACE);
     } else {
-        let state = learner.state(generation, monotonic_ns());
-        let _ = states.send(state);
-        if let Err(e) = checkpoint::save(&checkpoint_path, &robot, &state) {
-            tracing::warn!("cannot write the checkpoint: {e}");
+        for learner in &learners {
+            let _ = states.send(learner.state(generation, monotonic_ns()));
+        }
+        if one_lane {
+            let state = learners[0].state(generation, monotonic_ns());
+            if let Err(e) = checkpoint::save(&checkpoint_path, &robot, &state) {
+                tracing::warn!("cannot write the checkpoint: {e}");
+            }
         }
     }
     process.report_stopping();

@@ -148,6 +148,11 @@ struct RunArgs {
     /// i is seeded seed + i.
     #[arg(long)]
     runs: Option<u32>,
+    /// Lockstep, simulated world: how many of the runs go through the set at once (run i in
+    /// lane i % N; default: the config's `run.in_flight`, 1). Each run's episodes are what
+    /// it does alone; a dead bridge, learner or watchdog then stops the set.
+    #[arg(long, value_name = "N")]
+    in_flight: Option<u32>,
     #[arg(long)]
     seed: Option<u64>,
     #[arg(long, value_enum)]
@@ -230,6 +235,9 @@ struct PaperArgs {
     /// Robot sets running at once.
     #[arg(long, default_value_t = 2)]
     jobs: usize,
+    /// Runs through each set at once (see `run --in-flight`).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    in_flight: u32,
     /// A robot config to start from (its fault plan is replaced by each case's).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -281,6 +289,9 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
     }
     if let Some(runs) = args.runs {
         config.run.runs = runs;
+    }
+    if let Some(in_flight) = args.in_flight {
+        config.run.in_flight = in_flight;
     }
     if let Some(seed) = args.seed {
         config.run.seed = seed;
@@ -752,6 +763,7 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
     if let Some(wait) = args.wait {
         base.ipc.wait = wait;
     }
+    base.run.in_flight = args.in_flight;
     if let Err(e) = base.validate() {
         eprintln!("phototaxis: error: config with command-line overrides: {e}");
         return exit::BAD_CONFIG;

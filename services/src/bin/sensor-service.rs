@@ -1,5 +1,6 @@
 //! sensor-service: raw frames in, validated and calibrated samples out (with the configured
-//! fault injection). Blocks on the frame stream's wake-ups; allocates nothing per frame.
+//! fault injection). Blocks on the frame stream's wake-ups; allocates nothing per frame. With
+//! several runs in flight (`run.in_flight`) each lane has its own stuck-channel history.
 
 use clap::Parser;
 use phototaxis_services::sensor::SensorPipeline;
@@ -28,7 +29,10 @@ fn main() {
         Clock::Realtime => process.config.sensor.stale_ms,
         Clock::Lockstep => 0,
     };
-    let mut pipeline = SensorPipeline::new(process.config.sensor.clone(), stale_ms);
+    let lanes = process.config.run.lanes();
+    let mut pipelines: Vec<SensorPipeline> = (0..lanes)
+        .map(|_| SensorPipeline::new(process.config.sensor.clone(), stale_ms))
+        .collect();
     process.report_ready();
 
     let end = wait_loop(
@@ -40,6 +44,7 @@ fn main() {
             let mut result = Ok(());
             let drained = frames.drain(|frame| {
                 if result.is_ok() {
+                    let pipeline = &mut pipelines[process.config.run.lane_of(frame.run)];
                     result = samples.send(pipeline.process(frame, monotonic_ns()));
                 }
             });
@@ -52,12 +57,10 @@ fn main() {
             }
         },
     );
-    if pipeline.invalid_frames > 0 || pipeline.stale_frames > 0 {
-        tracing::warn!(
-            invalid = pipeline.invalid_frames,
-            stale = pipeline.stale_frames,
-            "frames flagged"
-        );
+    let invalid: u64 = pipelines.iter().map(|p| p.invalid_frames).sum();
+    let stale: u64 = pipelines.iter().map(|p| p.stale_frames).sum();
+    if invalid > 0 || stale > 0 {
+        tracing::warn!(invalid, stale, "frames flagged");
     }
     process.report_stopping();
     exit_after(Role::Sensor, end)

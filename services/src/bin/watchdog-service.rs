@@ -1,8 +1,10 @@
 //! watchdog-service: episode control (goal, reset, cap) on every sample, and the safe stop
 //! when a process of the set is dead or missing (iceoryx2 node states) or the sample stream
 //! goes stale. The stop is lifted only when every process is alive again and a fresh sample
-//! arrived after the stop. Waits as `ipc.wait` says, with a check timer; allocates nothing per sample. The first
-//! sample of the set's next run starts its episodes afresh.
+//! arrived after the stop. Waits as `ipc.wait` says, with a check timer; allocates nothing per
+//! sample. The first sample of the set's next run starts its episodes afresh; with several
+//! runs in flight (`run.in_flight`) each lane (run `i` in lane `i % in_flight`) has its own
+//! episodes, and the watchdog cannot be resumed.
 
 use std::time::Duration;
 
@@ -143,14 +145,26 @@ fn main() {
         config.prefix(),
         Duration::from_millis(config.watchdog.liveness_check_ms),
     );
-    let mut judge = EpisodeJudge::new(
-        config.watchdog.goal_reading,
-        config.run.max_steps_per_episode,
-        config.run.episodes,
-    );
+    let lanes = config.run.lanes();
+    let mut judges: Vec<EpisodeJudge> = (0..lanes)
+        .map(|_| {
+            EpisodeJudge::new(
+                config.watchdog.goal_reading,
+                config.run.max_steps_per_episode,
+                config.run.episodes,
+            )
+        })
+        .collect();
     let resumed = process.resume_state::<EpisodeEvent>(&cli.service);
     if let Some(last) = &resumed {
-        judge.restore(last);
+        if lanes > 1 {
+            phototaxis_types::process::fail(
+                Role::Watchdog,
+                phototaxis_types::exit::BAD_CONFIG,
+                "a watchdog with several runs in flight (run.in_flight) cannot be resumed",
+            );
+        }
+        judges[0].restore(last);
     }
     let stale_ms = config.sample_stale_ms();
     let stale_ns = stale_ms * 1_000_000;
@@ -184,6 +198,7 @@ fn main() {
                     return;
                 }
                 let now = monotonic_ns();
+                let judge = &mut judges[config.run.lane_of(sample.run)];
                 let Some((event, summary)) = judge.judge(sample, now) else {
                     return;
                 };
@@ -193,7 +208,7 @@ fn main() {
                     result = summaries.send(summary);
                 }
             });
-            let armed = last_sample.is_some() && !judge.is_complete();
+            let armed = last_sample.is_some() && !judges.iter().all(EpisodeJudge::is_complete);
             if ticked && armed {
                 dead = liveness.first_dead();
             }
@@ -208,7 +223,7 @@ fn main() {
                 };
                 if let (Some((reason, detail)), false) = (wanted, safety.stopped) {
                     safety.safe_stops += 1;
-                    judge.count_safe_stop();
+                    judges.iter_mut().for_each(EpisodeJudge::count_safe_stop);
                     let what = Role::from_u32(detail).map_or(String::new(), |r| format!(" ({r})"));
                     tracing::warn!(seq, ?reason, "safe stop{what}");
                     result = safety_out.send(safety.state(wanted, seq));
