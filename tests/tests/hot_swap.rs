@@ -309,3 +309,40 @@ fn a_hung_learner_is_replaced_from_the_last_checkpoint() {
     stop(set);
     assert!(!is_alive(hung), "the hung learner was ended");
 }
+
+#[test]
+fn a_swap_is_refused_while_several_runs_are_in_flight_and_the_set_goes_on() {
+    let robot = unique_robot("swap-lanes");
+    let args = ["--runs", "3", "--in-flight", "3", "--episodes", "100000"];
+    let set = LauncherGuard::run(&robot, &args);
+    set.wait_up(BOUND);
+    let output = std::process::Command::new(bin("phototaxis"))
+        .args(["swap-learner", "--robot", &robot])
+        .output()
+        .expect("run phototaxis swap-learner");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(
+        output.status.code(),
+        Some(phototaxis_types::exit::RUNTIME_FAILURE),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("swap refused") && stderr.contains("run.in_flight"),
+        "{stderr}"
+    );
+    // The learner that refused goes on answering: samples keep coming.
+    let mut obs = Observer::new(&robot);
+    let first = obs.wait_for(BOUND, |o| o.samples.latest().is_some());
+    let seen = obs.samples.latest().map(|s| s.seq);
+    let flowing = obs.wait_for(BOUND, |o| {
+        first && o.samples.latest().map(|s| s.seq) > seen && o.all_running()
+    });
+    assert!(
+        flowing,
+        "the set stopped after the refused swap: {:?}",
+        obs.status.latest()
+    );
+    drop(obs);
+    let set = stop(set);
+    assert_no_leftovers(&set.robot);
+}

@@ -403,6 +403,26 @@ fn bad_config_names_file_field_and_value_and_keeps_earlier_results() {
         stderr.contains("robot") && stderr.contains("bad_name"),
         "{stderr}"
     );
+    // Runs in flight need a lockstep clock: refused before anything is written.
+    let stderr = phototaxis_refused(&[
+        "run",
+        "--robot",
+        &robot,
+        "--in-flight",
+        "2",
+        "--clock",
+        "realtime",
+        "--out",
+        &out.to_string_lossy(),
+    ]);
+    assert!(
+        stderr.contains("run.in_flight") && stderr.contains("lockstep"),
+        "{stderr}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("episodes.csv")).unwrap(),
+        "earlier results\n"
+    );
     assert_no_leftovers(&robot);
 }
 
