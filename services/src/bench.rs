@@ -5,10 +5,10 @@
 //! datagram sockets; in the polling modes also a ring of five, as many as the set's loop.
 //! Then the service set itself in lockstep in each wait mode (every hop timed by the bridge,
 //! see [`phototaxis_types::measure`]), one run at a time and with [`IN_FLIGHT`] runs in
-//! flight (`run.in_flight`: the experiment's throughput), the library path without IPC, the learner's decide +
-//! update, the real-time period at 1 ms and 10 ms, and the idle robot at the paper's 450 ms
-//! period. Sets run as `phototaxis run` child processes, as a user
-//! starts them; every figure is printed with the ratio it is judged by and written as CSV.
+//! flight (`run.in_flight`: the experiment's throughput), the library path without IPC, the
+//! learner's decide + update, the real-time period at 1 ms and 10 ms, and the idle robot at
+//! the paper's 450 ms period. Sets run as `phototaxis run` child processes, as a user starts
+//! them; every figure is printed with the ratio it is judged by and written as CSV.
 
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
@@ -108,8 +108,6 @@ struct RingLogic {
     done: u64,
     timer: Distribution,
     last_kick: Instant,
-    t0: Option<Instant>,
-    extra: Vec<RawFrame>,
 }
 
 impl RingLogic {
@@ -129,22 +127,10 @@ impl RingLogic {
                 .record_ns(monotonic_ns().saturating_sub(frame.stamp_ns));
         }
         self.done += 1;
-        let k: u64 = std::env::var("PX_TOKENS")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(1);
-        if self.done == self.warmup {
-            self.t0 = Some(Instant::now());
-        }
         if self.done >= self.warmup + self.loops {
-            let el = self.t0.unwrap().elapsed().as_secs_f64();
-            eprintln!("tokens {k}: {:.0} loops/s", self.loops as f64 / el);
             return (Some(ring_frame(END)), true);
         }
-        if self.done == 1 && k > 1 {
-            self.extra = (1..k).map(ring_frame).collect();
-        }
-        (Some(ring_frame(self.done + k - 1)), false)
+        (Some(ring_frame(self.done)), false)
     }
 
     fn kick(&mut self) -> Option<RawFrame> {
@@ -180,8 +166,6 @@ impl RingNode {
             done: 0,
             timer: Distribution::default(),
             last_kick: Instant::now() - KICK,
-            t0: None,
-            extra: Vec::new(),
         };
         match self.transport {
             Transport::Iceoryx2 => self.run_iceoryx(&mut logic)?,
@@ -212,7 +196,6 @@ impl RingNode {
             let mut to_send = logic.kick().into_iter().collect::<Vec<_>>();
             let drained = inbox.drain(|frame| {
                 let (next, end) = logic.on_frame(frame);
-                to_send.append(&mut logic.extra);
                 to_send.extend(next);
                 finished |= end;
             });
