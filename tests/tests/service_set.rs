@@ -419,6 +419,39 @@ fn bad_config_names_file_field_and_value_and_keeps_earlier_results() {
         stderr.contains("run.in_flight") && stderr.contains("lockstep"),
         "{stderr}"
     );
+    // Chaos kills processes that a set with runs in flight does not bring back.
+    let stderr = phototaxis_refused(&[
+        "chaos",
+        "--robot",
+        &robot,
+        "--kills",
+        "3",
+        "--runs",
+        "2",
+        "--in-flight",
+        "2",
+        "--out",
+        &out.to_string_lossy(),
+    ]);
+    assert!(stderr.contains("run.in_flight"), "{stderr}");
+    let recording = dir.path().join("lanes.mcap");
+    let stderr = phototaxis_refused(&[
+        "run",
+        "--robot",
+        &robot,
+        "--runs",
+        "2",
+        "--in-flight",
+        "2",
+        "--record",
+        &recording.to_string_lossy(),
+        "--out",
+        &out.to_string_lossy(),
+    ]);
+    assert!(
+        stderr.contains("run.in_flight") && !recording.exists(),
+        "{stderr}"
+    );
     assert_eq!(
         std::fs::read_to_string(out.join("episodes.csv")).unwrap(),
         "earlier results\n"

@@ -367,6 +367,20 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
         eprintln!("phototaxis: error: {e}");
         return exit::BAD_CONFIG;
     }
+    if args.record.is_some() && config.run.lanes() > 1 {
+        eprintln!(
+            "phototaxis: error: field `run.in_flight` = {}: a recording holds one robot's frames, to be played back one run at a time; record with 1",
+            config.run.in_flight
+        );
+        return exit::BAD_CONFIG;
+    }
+    if chaos.is_some() && config.run.lanes() > 1 {
+        eprintln!(
+            "phototaxis: error: field `run.in_flight` = {}: chaos kills every process of the set, and with runs in flight only the sensor and the actuator come back; use 1",
+            config.run.in_flight
+        );
+        return exit::BAD_CONFIG;
+    }
     let chaos = chaos.map(|(kills, max_gap_ms)| {
         // Every kill is a restart: the limits must let the planned kills through, and the
         // backoff meant for crash loops would only stretch the run.
