@@ -75,9 +75,41 @@ fn steps_to_goal_fall_across_seeds_through_the_processes() {
     );
 }
 
+/// Runs `runs` runs of `episodes` episodes seeded from `seed` through one set with the
+/// options `more` (`--wait=yield --in-flight=3`), checks that every run is exactly the
+/// library path's run with its seed, and returns the episodes.
+fn runs_equal_fresh_sets(seed: u64, runs: u32, episodes: u32, more: &str) -> Vec<EpisodeRow> {
+    let robot = unique_robot("runs");
+    let mut args = vec![
+        format!("--seed={seed}"),
+        format!("--runs={runs}"),
+        format!("--episodes={episodes}"),
+    ];
+    args.extend(more.split(' ').map(String::from));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut set = LauncherGuard::run(&robot, &args);
+    let (status, stdout, stderr) = set.wait(RUN_TIMEOUT);
+    assert!(
+        status.success(),
+        "{more}: {status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    assert_no_leftovers(&robot);
+    let all = read_episodes(&set.episodes_csv());
+    assert_eq!(all.len(), (runs * episodes) as usize, "{more}: {all:?}");
+    for run in 0..runs {
+        let of_run: Vec<EpisodeRow> = all.iter().filter(|r| r.run == run).copied().collect();
+        // Run i of the set is exactly a fresh set (here: the library path) seeded seed + i.
+        assert_eq!(
+            rows(&of_run),
+            expected_episodes(seed + run as u64, episodes),
+            "{more}: run {run}"
+        );
+    }
+    all
+}
+
 #[test]
 fn runs_back_to_back_in_one_set_equal_fresh_sets_in_every_wait_mode() {
-    let (seed, runs, episodes) = (11u64, 3u32, 5u32);
     for waiting in [
         "--wait=block --wake=event",
         "--wait=block --wake=futex",
@@ -86,35 +118,7 @@ fn runs_back_to_back_in_one_set_equal_fresh_sets_in_every_wait_mode() {
         "--wait=adaptive --wake=event",
         "--wait=adaptive --wake=futex",
     ] {
-        let robot = unique_robot("runs");
-        let mut args = vec![
-            "--seed".to_string(),
-            seed.to_string(),
-            "--runs".to_string(),
-            runs.to_string(),
-            "--episodes".to_string(),
-            episodes.to_string(),
-        ];
-        args.extend(waiting.split(' ').map(String::from));
-        let args: Vec<&str> = args.iter().map(String::as_str).collect();
-        let mut set = LauncherGuard::run(&robot, &args);
-        let (status, stdout, stderr) = set.wait(RUN_TIMEOUT);
-        assert!(
-            status.success(),
-            "{waiting}: {status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
-        );
-        assert_no_leftovers(&robot);
-        let all = read_episodes(&set.episodes_csv());
-        assert_eq!(all.len(), (runs * episodes) as usize, "{waiting}: {all:?}");
-        for run in 0..runs {
-            let of_run: Vec<EpisodeRow> = all.iter().filter(|r| r.run == run).copied().collect();
-            // Run i of the set is exactly a fresh set (here: the library path) seeded seed + i.
-            assert_eq!(
-                rows(&of_run),
-                expected_episodes(seed + run as u64, episodes),
-                "{waiting}: run {run}"
-            );
-        }
+        runs_equal_fresh_sets(11, 3, 5, waiting);
     }
 }
 
@@ -122,48 +126,23 @@ fn runs_back_to_back_in_one_set_equal_fresh_sets_in_every_wait_mode() {
 fn runs_in_flight_at_once_each_equal_a_fresh_set() {
     // Seven runs in three lanes: lane 0 does runs 0, 3, 6, lane 1 runs 1 and 4, lane 2 runs
     // 2 and 5; the lanes finish at different times.
-    let (seed, runs, in_flight, episodes) = (21u64, 7u32, 3u32, 4u32);
+    let (runs, lanes) = (7u32, 3u32);
     for waiting in ["--wait=yield", "--wait=block --wake=futex"] {
-        let robot = unique_robot("lanes");
-        let mut args = vec![
-            "--seed".to_string(),
-            seed.to_string(),
-            "--runs".to_string(),
-            runs.to_string(),
-            "--in-flight".to_string(),
-            in_flight.to_string(),
-            "--episodes".to_string(),
-            episodes.to_string(),
-        ];
-        args.extend(waiting.split(' ').map(String::from));
-        let args: Vec<&str> = args.iter().map(String::as_str).collect();
-        let mut set = LauncherGuard::run(&robot, &args);
-        let (status, stdout, stderr) = set.wait(RUN_TIMEOUT);
-        assert!(
-            status.success(),
-            "{waiting}: {status}\nstdout:\n{stdout}\nstderr:\n{stderr}"
-        );
-        assert_no_leftovers(&robot);
-        let all = read_episodes(&set.episodes_csv());
-        assert_eq!(all.len(), (runs * episodes) as usize, "{waiting}: {all:?}");
+        let more = format!("{waiting} --in-flight={lanes}");
+        let all = runs_equal_fresh_sets(21, runs, 4, &more);
         for run in 0..runs {
-            let of_run: Vec<EpisodeRow> = all.iter().filter(|r| r.run == run).copied().collect();
-            assert_eq!(
-                rows(&of_run),
-                expected_episodes(seed + run as u64, episodes),
-                "{waiting}: run {run}"
-            );
+            let of_run: Vec<&EpisodeRow> = all.iter().filter(|r| r.run == run).collect();
             // Lane l numbers its frames l + k * lanes: the first three runs began with the
             // set's first three frames, so they went through it at the same time.
             let first = of_run.iter().map(|r| r.first_seq).min();
-            if run < in_flight {
-                assert_eq!(first, Some(run as u64), "{waiting}: run {run}: {of_run:?}");
+            if run < lanes {
+                assert_eq!(first, Some(run as u64), "{more}: run {run}: {of_run:?}");
             }
             assert!(
                 of_run
                     .iter()
-                    .all(|r| r.first_seq % in_flight as u64 == (run % in_flight) as u64),
-                "{waiting}: run {run} left its lane: {of_run:?}"
+                    .all(|r| r.first_seq % lanes as u64 == (run % lanes) as u64),
+                "{more}: run {run} left its lane: {of_run:?}"
             );
         }
     }
