@@ -340,7 +340,8 @@ fn main() {
                 };
                 let ready = held.answered() || (clock == Clock::Realtime && ticked);
                 if ready {
-                    let step = match held.next_step(now, config.run.runs, 1) {
+                    let step = match held.next_step(now, config.run.runs, config.run.lanes() as u32)
+                    {
                         Answer::Step(step) => step,
                         Answer::Complete => {
                             log_complete(&mut log, now, frame.seq);

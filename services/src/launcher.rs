@@ -1069,9 +1069,11 @@ pub fn run(
     let ready_deadline = Instant::now() + Duration::from_secs(30);
     let mut summaries: Vec<EpisodeSummary> = Vec::new();
     let (episodes, runs) = (config.run.episodes, config.run.runs);
-    // Runs in flight (`run.in_flight`) complete in any order.
-    let mut run_done = vec![false; runs as usize];
-    let mut runs_complete: u32 = 0;
+    // Runs in flight (`run.in_flight`) complete in any order; a lane is done with the
+    // completion of its last run (one that a respawned watchdog judged complete before it
+    // died may come without a summary, so earlier runs are not counted).
+    let lanes = config.run.lanes() as u32;
+    let mut lane_done = vec![false; lanes as usize];
     let mut failure: Option<anyhow::Error> = None;
     // The launcher is off the per-step path: it blocks, whatever the services do.
     let inboxes: [&dyn Wakeable; 3] = [&reports.lifecycle, &reports.summaries, &reports.admin];
@@ -1133,13 +1135,10 @@ pub fn run(
                 if let Err(e) = log.append(s) {
                     write_error = Some(e);
                 }
-                if let Some(done) = run_done.get_mut(s.run as usize) {
-                    if s.run_complete != 0 && !*done {
-                        *done = true;
-                        runs_complete += 1;
-                    }
+                if s.run_complete != 0 && s.run + lanes >= runs {
+                    lane_done[config.run.lane_of(s.run)] = true;
                 }
-                complete |= runs_complete >= runs;
+                complete |= lane_done.iter().all(|done| *done);
                 summaries.push(*s);
             })?;
                 if let Some(e) = write_error {

@@ -257,17 +257,17 @@ impl Held {
     }
 
     /// What comes next for the answer held (call once it is complete, or on a real-time
-    /// tick), in a set of `runs` runs of which `in_flight` go through it at once (a lane's
-    /// next run is `in_flight` on from its last). The answer is used up.
-    pub fn next_step(&mut self, now_ns: u64, runs: u32, in_flight: u32) -> Answer {
+    /// tick), in a set of `runs` runs that go through it in `lanes` lanes (a lane's next
+    /// run is `lanes` on from its last). The answer is used up.
+    pub fn next_step(&mut self, now_ns: u64, runs: u32, lanes: u32) -> Answer {
         let drivable = self.drivable(now_ns);
         let (verdict, _) = (self.verdict.take(), self.motor.take());
         let Some(v) = verdict else {
             return Answer::Step(Step::Idle(None));
         };
         if v.flags & EPISODE_RUN_COMPLETE != 0 {
-            return if v.run + in_flight < runs {
-                Answer::Step(Step::NextRun(v.run + in_flight))
+            return if v.run + lanes < runs {
+                Answer::Step(Step::NextRun(v.run + lanes))
             } else {
                 Answer::Complete
             };

@@ -49,12 +49,13 @@ pub struct StreamSettings {
     pub history_size: usize,
 }
 
-/// Sizes of every stream. Lockstep keeps at most one sample per run in flight on a stream
-/// of the loop, so buffers of [`MAX_IN_FLIGHT`] never overflow there; real-time keeps the
-/// newest. Learner-side streams allow several publishers because a learner hand-over has
-/// two learners alive at once.
+/// Sizes of every stream. Lockstep keeps one sample per run in flight on a stream of the
+/// loop, and now and then one more (a frame sent again, the actuator's stop besides its
+/// answer): buffers of twice [`MAX_IN_FLIGHT`] leave room for as many again; real-time keeps
+/// the newest. Learner-side streams allow several publishers because a learner hand-over
+/// has two learners alive at once.
 pub fn stream_settings(stream: Stream) -> StreamSettings {
-    const LOOP: usize = MAX_IN_FLIGHT as usize;
+    const LOOP: usize = 2 * MAX_IN_FLIGHT as usize;
     let (max_publishers, buffer_size, history_size) = match stream {
         Stream::Frame | Stream::Sample | Stream::Motor | Stream::Episode => (4, LOOP, 0),
         Stream::Action | Stream::LearnerState => (8, LOOP, 0),

@@ -5,13 +5,14 @@
 //!
 //! Lockstep: frame n+1 is produced once the motor command and the watchdog's verdict for
 //! frame n are both here; when the verdict completes a run and the set has more
-//! (`run.runs`), frame n+1 starts the next run in a fresh world. Frame n is published again
-//! when it goes unanswered for `run.lockstep_resend_ms` (a sample lost while a process was
-//! respawned). Real time: one frame per period, on time (the loop polls up to each tick).
+//! (`run.runs`), frame n+1 starts the next run in a fresh world. With several runs in flight
+//! (`run.in_flight`) each lane has its own world and goes the same way on its own, its
+//! frames numbered `lane + k * lanes`. Frame n is published again when it goes unanswered
+//! for `run.lockstep_resend_ms` (a sample lost while a process was respawned). Real time: one frame per period, on time (the loop polls up to each tick).
 //! In both, a command past its own deadline, for another frame, or under a safe stop is
 //! never driven (the bridge's dead-man), and every drive and stop goes to the motor log.
-//! The bridge times every hop of the loop (`latency.csv`). A respawned bridge resumes from
-//! the last frame its predecessor published. Per step nothing is allocated.
+//! The bridge times every hop of the loop (`latency.csv`). A respawned bridge of one lane
+//! resumes from the last frame its predecessor published. Per step nothing is allocated.
 
 use std::time::Duration;
 
@@ -35,7 +36,7 @@ use sim_bridge::{Playback, SimStepper};
 /// How long a real-time replay out of frames waits for the verdict that ends its run.
 const PLAYED_OUT_GRACE_NS: u64 = 2_000_000_000;
 
-/// What the frames come from (one per process, so its size does not matter).
+/// What a lane's frames come from (a few per process, so its size does not matter).
 #[allow(clippy::large_enum_variant)]
 enum Robot {
     Sim(SimStepper),

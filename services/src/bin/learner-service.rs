@@ -145,27 +145,30 @@ fn main() {
 
     let state_every = config.learner.state_every_steps;
     let checkpoint_every = config.learner.checkpoint_every_steps;
-    let mut answered: u64 = 0;
+    // Per lane: samples answered in its current run.
+    let mut answered = vec![0u64; learners.len()];
     let mut queued: Vec<SensorSample> = Vec::with_capacity(MAX_QUEUED);
     let timeout_tick =
         Duration::from_millis((config.learner.handover_timeout_ms / 4).clamp(5, 100));
     let tick = cli.takeover.then_some(timeout_tick);
 
     let mut answer = |learners: &mut [Learner], sample: &SensorSample| -> Result<(), String> {
-        let learner = &mut learners[config.run.lane_of(sample.run)];
+        let lane = config.run.lane_of(sample.run);
+        let learner = &mut learners[lane];
         if sample.run < learner.run() {
             return Ok(()); // left over from an earlier run of the set
         }
         if sample.run > learner.run() {
             *learner = fresh_learner(sample.run);
-            answered = 0;
+            answered[lane] = 0;
             tracing::debug!(run = sample.run, "new run: fresh weights");
         }
         let Some(decision) = learner.on_sample(sample) else {
             return Ok(());
         };
         let now = monotonic_ns();
-        answered += 1;
+        answered[lane] += 1;
+        let answered = answered[lane];
         // The state goes out before the action it contains, so a learner killed between
         // the two is resumed with the decision it was about to send.
         if answered.is_multiple_of(state_every) || !sample.follows_action() {
@@ -322,12 +325,12 @@ fn main() {
         std::thread::sleep(RETIRE_GRACE);
     } else {
         for learner in &learners {
-            let _ = states.send(learner.state(generation, monotonic_ns()));
-        }
-        if one_lane {
-            let state = learners[0].state(generation, monotonic_ns());
-            if let Err(e) = checkpoint::save(&checkpoint_path, &robot, &state) {
-                tracing::warn!("cannot write the checkpoint: {e}");
+            let state = learner.state(generation, monotonic_ns());
+            let _ = states.send(state);
+            if one_lane {
+                if let Err(e) = checkpoint::save(&checkpoint_path, &robot, &state) {
+                    tracing::warn!("cannot write the checkpoint: {e}");
+                }
             }
         }
     }

@@ -235,10 +235,11 @@ struct PaperArgs {
     /// Robot sets running at once (each case's runs are split into this many sets).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
-    /// Runs through each set at once (see `run --in-flight`); measured on 2 cores, one set
-    /// with eight in flight beat two sets of one at a time 2.5 x.
-    #[arg(long, value_name = "N", default_value_t = phototaxis_types::config::MAX_IN_FLIGHT)]
-    in_flight: u32,
+    /// Runs through each set at once (see `run --in-flight`; default: 8, or the `--config`
+    /// file's `run.in_flight`); measured on 2 cores, one set with eight in flight beat two
+    /// sets of one at a time 2.5 x.
+    #[arg(long, value_name = "N")]
+    in_flight: Option<u32>,
     /// A robot config to start from (its fault plan is replaced by each case's).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -778,7 +779,11 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> i32 {
     if let Some(wait) = args.wait {
         base.ipc.wait = wait;
     }
-    base.run.in_flight = args.in_flight;
+    base.run.in_flight = match (args.in_flight, &args.config) {
+        (Some(n), _) => n,
+        (None, Some(_)) => base.run.in_flight,
+        (None, None) => phototaxis_types::config::MAX_IN_FLIGHT,
+    };
     if let Err(e) = base.validate() {
         eprintln!("phototaxis: error: config with command-line overrides: {e}");
         return exit::BAD_CONFIG;
