@@ -704,17 +704,17 @@ impl ServiceSet {
     }
 
     fn start_swap(&mut self, request: &AdminRequest) -> Result<()> {
-        if !self.started {
-            bail!("the run has not started yet");
-        }
-        if self.swap.is_some() {
-            bail!("a learner hand-over is already in progress");
-        }
         if self.config.run.lanes() > 1 {
             bail!(
                 "the learner holds {} runs in flight (run.in_flight); a hand-over carries one",
                 self.config.run.lanes()
             );
+        }
+        if !self.started {
+            bail!("the run has not started yet");
+        }
+        if self.swap.is_some() {
+            bail!("a learner hand-over is already in progress");
         }
         if self.process(Role::Learner).state != ProcessState::Running {
             bail!(
