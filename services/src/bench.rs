@@ -734,12 +734,12 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     ]
     .map(|waiting| (waiting, IN_FLIGHT));
     for (waiting, in_flight) in one_at_a_time.into_iter().chain(in_flight) {
-        let (label, lanes) = match in_flight {
+        let (label, prefix) = match in_flight {
             1 => (waiting.label(), String::new()),
             n => (format!("{} x{n}", waiting.label()), format!("x{n}-")),
         };
         let name = format!(
-            "lockstep-{lanes}{}",
+            "lockstep-{prefix}{}",
             waiting.label().replace(['/', '@'], "-")
         );
         let mut run_args = vec!["--runs".to_string(), args.runs.to_string()];

@@ -96,9 +96,20 @@ impl ServiceProcess {
     }
 
     /// The state to resume from, if the launcher passed one; exits with
-    /// [`exit::BAD_CONFIG`] when the file is unreadable.
+    /// [`exit::BAD_CONFIG`] when the file is unreadable, or when the set has several runs in
+    /// flight (`run.in_flight`): one resume sample holds one lane's state, not all of them.
     pub fn resume_state<T: serde::de::DeserializeOwned>(&self, args: &ServiceArgs) -> Option<T> {
         let path = args.resume.as_ref()?;
+        if self.config.run.lanes() > 1 {
+            fail(
+                self.role,
+                exit::BAD_CONFIG,
+                format!(
+                    "{} cannot resume with several runs in flight (run.in_flight)",
+                    self.role
+                ),
+            );
+        }
         match crate::resume::read(path) {
             Ok(state) => {
                 tracing::info!(role = %self.role, path = %path.display(), "resuming");

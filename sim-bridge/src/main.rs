@@ -96,13 +96,6 @@ fn main() {
     // Lane i starts with run i.
     let lanes = config.run.lanes();
     let resumed = process.resume_state::<RawFrame>(&cli.service);
-    if resumed.is_some() && lanes > 1 {
-        fail(
-            Role::Bridge,
-            exit::BAD_CONFIG,
-            "a bridge with several runs in flight (run.in_flight) cannot be resumed",
-        );
-    }
     // A respawned bridge draws other noise than the one it replaces.
     let seed = resumed.map_or(config.run.seed_for(SeedStream::World), |f| {
         config.run.seed_for_run(SeedStream::World, f.run) ^ f.seq.rotate_left(17)

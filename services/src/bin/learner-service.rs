@@ -99,11 +99,11 @@ fn main() {
 
     let mut phase = Phase::Active;
     let resumed = process.resume_state::<LearnerState>(&cli.service);
-    if !one_lane && (resumed.is_some() || cli.takeover) {
+    if !one_lane && cli.takeover {
         phototaxis_types::process::fail(
             Role::Learner,
             phototaxis_types::exit::BAD_CONFIG,
-            "a learner with several runs in flight (run.in_flight) cannot be resumed or take over",
+            "a learner with several runs in flight (run.in_flight) cannot take over",
         );
     }
     if let Some(state) = resumed {

@@ -368,16 +368,17 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
         eprintln!("phototaxis: error: {e}");
         return exit::BAD_CONFIG;
     }
-    if args.record.is_some() && config.run.lanes() > 1 {
+    // What one run at a time alone supports.
+    let single_lane_only = [
+        (args.record.is_some(), "a recording holds one robot's frames, to be played back one run at a time; record with 1"),
+        (chaos.is_some(), "chaos kills every process of the set, and with runs in flight only the sensor and the actuator come back; use 1"),
+    ];
+    if let Some((_, why)) = single_lane_only
+        .iter()
+        .find(|(asked, _)| *asked && config.run.lanes() > 1)
+    {
         eprintln!(
-            "phototaxis: error: field `run.in_flight` = {}: a recording holds one robot's frames, to be played back one run at a time; record with 1",
-            config.run.in_flight
-        );
-        return exit::BAD_CONFIG;
-    }
-    if chaos.is_some() && config.run.lanes() > 1 {
-        eprintln!(
-            "phototaxis: error: field `run.in_flight` = {}: chaos kills every process of the set, and with runs in flight only the sensor and the actuator come back; use 1",
+            "phototaxis: error: field `run.in_flight` = {}: {why}",
             config.run.in_flight
         );
         return exit::BAD_CONFIG;

@@ -157,13 +157,6 @@ fn main() {
         .collect();
     let resumed = process.resume_state::<EpisodeEvent>(&cli.service);
     if let Some(last) = &resumed {
-        if lanes > 1 {
-            phototaxis_types::process::fail(
-                Role::Watchdog,
-                phototaxis_types::exit::BAD_CONFIG,
-                "a watchdog with several runs in flight (run.in_flight) cannot be resumed",
-            );
-        }
         judges[0].restore(last);
     }
     let stale_ms = config.sample_stale_ms();
