@@ -262,7 +262,8 @@ impl RobotIpc {
         })
     }
 
-    fn send_count(&self, stream: Stream) -> Result<SendCount, IpcError> {
+    /// The send count of this robot's `stream` (a relaying process's herald).
+    pub fn send_count(&self, stream: Stream) -> Result<SendCount, IpcError> {
         SendCount::open(&names::send_count_name(&self.prefix, &self.robot, stream))
     }
 }

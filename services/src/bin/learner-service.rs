@@ -22,7 +22,7 @@ use phototaxis_types::payloads::{
     Action, ControlCommand, Handover, HandoverKind, LearnerState, SensorSample, StartMode,
 };
 use phototaxis_types::process::{
-    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
+    exit_after, relay_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -200,8 +200,9 @@ fn main() {
         Ok(())
     };
 
-    let end = wait_loop(
+    let end = relay_loop(
         &[&samples, &control, &handovers],
+        process.herald().as_ref(),
         tick.map_or(Ticks::Never, Ticks::Every),
         process.wait_settings(),
         |_| {
