@@ -32,7 +32,7 @@ use phototaxis_types::payloads::bridge_to_sensor::{
     FRAME_IDLE, FRAME_PLACED, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,
 };
 use phototaxis_types::payloads::RawFrame;
-use phototaxis_types::process::{relay_loop, requested_end, LoopEnd, Next, ServiceArgs, Ticks};
+use phototaxis_types::process::{requested_end, wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 
 #[derive(Debug, Parser)]
 #[command(about = "phototaxis hw-bridge: a real robot through its ev3-agent")]
@@ -291,138 +291,131 @@ fn main() {
     let resend_ns = config.run.lockstep_resend_ms * 1_000_000;
     let mut timer = LoopTimer::default();
     let wakeables = inboxes.wakeables();
-    let end = relay_loop(
-        &wakeables,
-        process.herald().as_ref(),
-        ticks,
-        process.wait_settings(),
-        |ticked| {
-            let wake = match inboxes.drain(
-                std::slice::from_mut(&mut held),
-                std::slice::from_ref(&current),
-                &mut timer,
-            ) {
-                Ok(wake) => wake,
-                Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
-            };
-            let seq = current.map_or(0, |f| f.seq);
-            if wake.safe_stop_began && phase == Phase::Running {
-                held.log_safe_stop(&mut log, seq);
-                robot.ask(&mut log, seq, |link, t, k| link.stop(t, k));
-                // A drive being carried out is cut: its frame follows no whole action.
-                if let Some(w) = work.as_mut().filter(|w| w.frame.flags & FRAME_PLACED == 0) {
-                    w.frame.flags |= FRAME_IDLE;
-                    w.due_ns = w.due_ns.min(monotonic_ns());
-                    if matches!(w.todo, Some(Step::Drive(..))) {
-                        w.todo = None;
-                    }
-                }
-            }
-            if wake.stop && phase != Phase::Stopped {
-                phase = Phase::Stopped;
-                tracing::info!(seq, "stop requested: motors stopped");
-                return Next::End(LoopEnd::Finished);
-            }
-            let now = monotonic_ns();
-            match phase {
-                Phase::WaitingForStart if wake.start => {
-                    phase = Phase::Running;
-                    log.record(MotorEvent::Start, now, 0, None);
-                    // Frame 0 is scanned once the operator has placed the robot.
-                    work = Some(Work {
-                        todo: Some(Step::NextRun(0)),
-                        frame: FrameSpec {
-                            flags: FRAME_PLACED,
-                            episode: 1,
-                            run: 0,
-                        },
-                        due_ns: now,
-                    });
-                }
-                Phase::Running if work.is_none() => {
-                    let Some(frame) = current else {
-                        return Next::Wait;
-                    };
-                    let ready = held.answered() || (clock == Clock::Realtime && ticked);
-                    if ready {
-                        let step =
-                            match held.next_step(now, config.run.runs, config.run.lanes() as u32) {
-                                Answer::Step(step) => step,
-                                Answer::Complete => {
-                                    log_complete(&mut log, now, frame.seq);
-                                    phase = Phase::Stopped;
-                                    robot.ask(&mut log, frame.seq, |link, t, k| link.stop(t, k));
-                                    tracing::info!(seq = frame.seq, "run complete: motors stopped");
-                                    return Next::Wait;
-                                }
-                            };
-                        work = Some(work_for(step, &frame, now));
-                    } else if clock == Clock::Lockstep
-                        && (now - last_sent_ns > resend_ns || wake.start)
-                    {
-                        // An unanswered frame goes out again (a sample lost while a process
-                        // was respawned).
-                        resends += 1;
-                        last_sent_ns = now;
-                        if let Err(e) = frames.send(RawFrame {
-                            stamp_ns: now,
-                            ..frame
-                        }) {
-                            return Next::End(LoopEnd::Failed(e.to_string()));
-                        }
-                    }
-                }
-                _ => {}
-            }
-            let Some(w) = work.as_mut() else {
-                return Next::Wait;
-            };
-            if let Some(step) = w.todo {
-                if robot.carry_out(&step, &mut log, seq) {
-                    // Logged once done (a drive the link lost is not logged as driven), at the
-                    // time it was checked against its deadline.
-                    log_step(&mut log, &step, now);
+    let end = wait_loop(&wakeables, ticks, process.wait_settings(), |ticked| {
+        let wake = match inboxes.drain(
+            std::slice::from_mut(&mut held),
+            std::slice::from_ref(&current),
+            &mut timer,
+        ) {
+            Ok(wake) => wake,
+            Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+        };
+        let seq = current.map_or(0, |f| f.seq);
+        if wake.safe_stop_began && phase == Phase::Running {
+            held.log_safe_stop(&mut log, seq);
+            robot.ask(&mut log, seq, |link, t, k| link.stop(t, k));
+            // A drive being carried out is cut: its frame follows no whole action.
+            if let Some(w) = work.as_mut().filter(|w| w.frame.flags & FRAME_PLACED == 0) {
+                w.frame.flags |= FRAME_IDLE;
+                w.due_ns = w.due_ns.min(monotonic_ns());
+                if matches!(w.todo, Some(Step::Drive(..))) {
                     w.todo = None;
-                } else if robot.abandoned {
-                    return Next::End(LoopEnd::Finished);
-                } else if matches!(step, Step::Drive(..)) {
-                    // A drive is not carried out late: the frame follows no action.
-                    w.todo = None;
-                    w.frame.flags |= FRAME_IDLE;
-                    w.due_ns = now;
-                } else {
+                }
+            }
+        }
+        if wake.stop && phase != Phase::Stopped {
+            phase = Phase::Stopped;
+            tracing::info!(seq, "stop requested: motors stopped");
+            return Next::End(LoopEnd::Finished);
+        }
+        let now = monotonic_ns();
+        match phase {
+            Phase::WaitingForStart if wake.start => {
+                phase = Phase::Running;
+                log.record(MotorEvent::Start, now, 0, None);
+                // Frame 0 is scanned once the operator has placed the robot.
+                work = Some(Work {
+                    todo: Some(Step::NextRun(0)),
+                    frame: FrameSpec {
+                        flags: FRAME_PLACED,
+                        episode: 1,
+                        run: 0,
+                    },
+                    due_ns: now,
+                });
+            }
+            Phase::Running if work.is_none() => {
+                let Some(frame) = current else {
                     return Next::Wait;
+                };
+                let ready = held.answered() || (clock == Clock::Realtime && ticked);
+                if ready {
+                    let step = match held.next_step(now, config.run.runs, config.run.lanes() as u32)
+                    {
+                        Answer::Step(step) => step,
+                        Answer::Complete => {
+                            log_complete(&mut log, now, frame.seq);
+                            phase = Phase::Stopped;
+                            robot.ask(&mut log, frame.seq, |link, t, k| link.stop(t, k));
+                            tracing::info!(seq = frame.seq, "run complete: motors stopped");
+                            return Next::Wait;
+                        }
+                    };
+                    work = Some(work_for(step, &frame, now));
+                } else if clock == Clock::Lockstep && (now - last_sent_ns > resend_ns || wake.start)
+                {
+                    // An unanswered frame goes out again (a sample lost while a process
+                    // was respawned).
+                    resends += 1;
+                    last_sent_ns = now;
+                    if let Err(e) = frames.send(RawFrame {
+                        stamp_ns: now,
+                        ..frame
+                    }) {
+                        return Next::End(LoopEnd::Failed(e.to_string()));
+                    }
                 }
             }
-            let due = match clock {
-                Clock::Lockstep => monotonic_ns() >= w.due_ns,
-                Clock::Realtime => ticked,
-            };
-            if !due {
+            _ => {}
+        }
+        let Some(w) = work.as_mut() else {
+            return Next::Wait;
+        };
+        if let Some(step) = w.todo {
+            if robot.carry_out(&step, &mut log, seq) {
+                // Logged once done (a drive the link lost is not logged as driven), at the
+                // time it was checked against its deadline.
+                log_step(&mut log, &step, now);
+                w.todo = None;
+            } else if robot.abandoned {
+                return Next::End(LoopEnd::Finished);
+            } else if matches!(step, Step::Drive(..)) {
+                // A drive is not carried out late: the frame follows no action.
+                w.todo = None;
+                w.frame.flags |= FRAME_IDLE;
+                w.due_ns = now;
+            } else {
                 return Next::Wait;
             }
-            // Robot-paced, a frame is the outcome of the whole drive, however late the link or
-            // the motor driver started it; in real time the period decides when to look.
-            let settle = clock == Clock::Lockstep;
-            let Some(scan) = robot.ask(&mut log, seq, |link, t, k| link.scan(settle, t, k)) else {
-                return match robot.abandoned {
-                    true => Next::End(LoopEnd::Finished),
-                    false => Next::Wait,
-                };
+        }
+        let due = match clock {
+            Clock::Lockstep => monotonic_ns() >= w.due_ns,
+            Clock::Realtime => ticked,
+        };
+        if !due {
+            return Next::Wait;
+        }
+        // Robot-paced, a frame is the outcome of the whole drive, however late the link or
+        // the motor driver started it; in real time the period decides when to look.
+        let settle = clock == Clock::Lockstep;
+        let Some(scan) = robot.ask(&mut log, seq, |link, t, k| link.scan(settle, t, k)) else {
+            return match robot.abandoned {
+                true => Next::End(LoopEnd::Finished),
+                false => Next::Wait,
             };
-            let next_seq = current.map_or(0, |f| f.seq + 1);
-            let now = monotonic_ns();
-            let frame = frame_from(scan, next_seq, w.frame, now);
-            work = None;
-            current = Some(frame);
-            last_sent_ns = now;
-            timer.frame_published(now, period_ns);
-            if let Err(e) = frames.send(frame) {
-                return Next::End(LoopEnd::Failed(e.to_string()));
-            }
-            Next::Wait
-        },
-    );
+        };
+        let next_seq = current.map_or(0, |f| f.seq + 1);
+        let now = monotonic_ns();
+        let frame = frame_from(scan, next_seq, w.frame, now);
+        work = None;
+        current = Some(frame);
+        last_sent_ns = now;
+        timer.frame_published(now, period_ns);
+        if let Err(e) = frames.send(frame) {
+            return Next::End(LoopEnd::Failed(e.to_string()));
+        }
+        Next::Wait
+    });
     // Whatever ended the loop, the motors are stopped before the process goes.
     let seq = current.map_or(0, |f| f.seq);
     if !robot.abandoned {

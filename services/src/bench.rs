@@ -21,12 +21,10 @@ use phototaxis_types::config::{RobotConfig, SeedStream, WaitMode, WaitSettings, 
 use phototaxis_types::exit;
 use phototaxis_types::ipc::RobotIpc;
 use phototaxis_types::measure::{self, Distribution, LatencyRow, Usage};
-use phototaxis_types::names::{self, Stream};
 use phototaxis_types::payloads::RawFrame;
 use phototaxis_types::process::{
-    children_of, cpu_ticks, exe_name, relay_loop, LoopEnd, Next, Ticks,
+    children_of, cpu_ticks, exe_name, wait_loop, LoopEnd, Next, Ticks,
 };
-use phototaxis_types::send_count::SendCount;
 
 use crate::learner::Learner;
 
@@ -187,24 +185,13 @@ impl RingNode {
         let outside = RobotIpc::open_tool(&self.hop(self.index + 1), &prefix, "ring")?;
         let inbox = inside.inbox::<RawFrame>()?;
         let outbox = outside.outbox::<RawFrame>()?;
-        // The hop into the node before this one.
-        let herald = (self.wait == WaitMode::Relay)
-            .then(|| {
-                let back: usize = std::env::var("PX_HERALD_HOPS")
-                    .ok()
-                    .and_then(|v| v.parse().ok())
-                    .unwrap_or(1);
-                let before = self.hop(self.index + self.nodes - back);
-                SendCount::open(&names::send_count_name(&prefix, &before, Stream::Frame))
-            })
-            .transpose()?;
         let wait = WaitSettings {
             mode: self.wait,
             spin: Duration::from_micros(self.spin_us),
             wake: self.wake,
         };
         let mut failure = None;
-        let end = relay_loop(&[&inbox], herald.as_ref(), Ticks::Every(KICK), wait, |_| {
+        let end = wait_loop(&[&inbox], Ticks::Every(KICK), wait, |_| {
             let mut finished = false;
             let mut to_send = logic.kick().into_iter().collect::<Vec<_>>();
             let drained = inbox.drain(|frame| {

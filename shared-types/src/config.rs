@@ -487,12 +487,6 @@ pub enum WaitMode {
     /// Poll and yield for `ipc.spin_us` after the last sample, then block: fast while samples
     /// keep coming, idle when they stop.
     Adaptive,
-    /// Block until the stream one hop before the process's input moves (its herald: the
-    /// upstream process has work, so this process's sample is on its way), then poll and
-    /// yield for at most `ipc.spin_us` until the sample comes. In a loop only the processes
-    /// near the sample poll, so a loop of more processes than CPUs does not starve itself.
-    /// Needs `ipc.wake = "futex"`.
-    Relay,
 }
 
 impl fmt::Display for WaitMode {
@@ -501,7 +495,6 @@ impl fmt::Display for WaitMode {
             WaitMode::Block => "block",
             WaitMode::Yield => "yield",
             WaitMode::Adaptive => "adaptive",
-            WaitMode::Relay => "relay",
         })
     }
 }
@@ -1047,20 +1040,6 @@ impl RobotConfig {
             format!("{:?}", self.ipc.cpus),
             "names a CPU twice",
         )?;
-        let relay = std::iter::once(("ipc.wait".to_string(), self.ipc.wait)).chain(
-            self.ipc
-                .wait_overrides
-                .iter()
-                .map(|(name, mode)| (format!("ipc.wait_overrides.{name}"), *mode)),
-        );
-        for (field, mode) in relay {
-            check(
-                mode != WaitMode::Relay || self.ipc.wake == Wake::Futex,
-                &field,
-                "\"relay\"",
-                "needs ipc.wake = \"futex\" (a relaying process sleeps on the futex of the stream before its own)",
-            )?;
-        }
         check(
             (1..=1_000_000).contains(&self.ipc.spin_us),
             "ipc.spin_us",
@@ -1117,16 +1096,6 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(bad.contains("ipc.wait_overrides.planner"), "{bad}");
-        let bad = RobotConfig::parse(
-            "[ipc]\nwake = \"event\"\n[ipc.wait_overrides]\nsensor = \"relay\"\n",
-            Path::new("w.toml"),
-        )
-        .unwrap_err()
-        .to_string();
-        assert!(
-            bad.contains("ipc.wait_overrides.sensor") && bad.contains("ipc.wake"),
-            "{bad}"
-        );
         let bad = RobotConfig::parse("[ipc]\nspin_us = 0\n", Path::new("w.toml"))
             .unwrap_err()
             .to_string();

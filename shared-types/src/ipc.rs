@@ -262,8 +262,7 @@ impl RobotIpc {
         })
     }
 
-    /// The send count of this robot's `stream` (a relaying process's herald).
-    pub fn send_count(&self, stream: Stream) -> Result<SendCount, IpcError> {
+    fn send_count(&self, stream: Stream) -> Result<SendCount, IpcError> {
         SendCount::open(&names::send_count_name(&self.prefix, &self.robot, stream))
     }
 }

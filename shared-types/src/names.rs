@@ -64,29 +64,6 @@ impl Role {
         Role::Bridge,
     ];
 
-    /// The stream one hop before this process's input in the set's loop (bridge → sensor →
-    /// learner and watchdog → actuator → bridge): a sample on it means this process's input
-    /// is on its way. What a [`crate::config::WaitMode::Relay`] process sleeps on.
-    pub fn herald(self) -> Option<Stream> {
-        if std::env::var("PX_HERALD_HOPS").as_deref() == Ok("2") {
-            return match self {
-                Role::Sensor => Some(Stream::Action),
-                Role::Learner | Role::Watchdog => Some(Stream::Motor),
-                Role::Actuator => Some(Stream::Frame),
-                Role::Bridge => Some(Stream::Sample),
-                Role::Launcher => None,
-            };
-        }
-        match self {
-            // The bridge sends a frame on the motor command (and the verdict).
-            Role::Sensor => Some(Stream::Motor),
-            Role::Learner | Role::Watchdog => Some(Stream::Frame),
-            Role::Actuator => Some(Stream::Sample),
-            Role::Bridge => Some(Stream::Action),
-            Role::Launcher => None,
-        }
-    }
-
     pub fn as_str(self) -> &'static str {
         match self {
             Role::Bridge => "bridge",

@@ -12,7 +12,7 @@ use crate::exit;
 use crate::ipc::{IpcError, Outbox, RobotIpc, Wakeable};
 use crate::names::Role;
 use crate::payloads::{Lifecycle, LifecycleState, StartMode};
-use crate::send_count::{SendCount, Woken};
+use crate::send_count::Woken;
 
 /// The command line every service process takes.
 #[derive(Debug, Clone, clap::Args)]
@@ -163,14 +163,6 @@ impl ServiceProcess {
         self.config.ipc.wait_for(self.role)
     }
 
-    /// The send count a relaying process sleeps on ([`Role::herald`]); `None` in the other
-    /// modes.
-    pub fn herald(&self) -> Option<SendCount> {
-        let stream = self.role.herald()?;
-        (self.wait_settings().mode == WaitMode::Relay)
-            .then(|| self.ipc(self.ipc.send_count(stream)))
-    }
-
     /// Unwraps an iceoryx2 result, or exits with [`exit::IPC_FAILURE`].
     pub fn ipc<T>(&self, result: Result<T, IpcError>) -> T {
         ipc_or_exit(self.role, result)
@@ -229,19 +221,6 @@ pub fn wait_loop(
     inboxes: &[&dyn Wakeable],
     ticks: Ticks,
     wait: WaitSettings,
-    on_wake: impl FnMut(bool) -> Next,
-) -> LoopEnd {
-    relay_loop(inboxes, None, ticks, wait, on_wake)
-}
-
-/// [`wait_loop`] with a herald: the send count of the stream one hop before the inboxes
-/// ([`Role::herald`]), which a [`WaitMode::Relay`] loop sleeps on. Without one a relaying
-/// loop blocks until its own samples come.
-pub fn relay_loop(
-    inboxes: &[&dyn Wakeable],
-    herald: Option<&SendCount>,
-    ticks: Ticks,
-    wait: WaitSettings,
     mut on_wake: impl FnMut(bool) -> Next,
 ) -> LoopEnd {
     let futex = wait.wake == Wake::Futex;
@@ -298,9 +277,6 @@ pub fn relay_loop(
         ticked
     };
     let mut last_sample = Instant::now();
-    // Relaying: the herald's count at the last sample, and since when it has differed.
-    let mut herald_seen = herald.map_or(0, SendCount::read);
-    let mut heralded_at: Option<Instant> = None;
     loop {
         let now = Instant::now();
         // Blocking on events: the listeners say when a sample came. Otherwise the send counts
@@ -316,10 +292,6 @@ pub fn relay_loop(
             // Only samples make the next one likely soon; a tick does not.
             if pending {
                 last_sample = now;
-                // Taken before the body sends: in a loop the herald moves again only after
-                // this process's answer went round.
-                herald_seen = herald.map_or(0, SendCount::read);
-                heralded_at = None;
             }
             if let Next::End(end) = on_wake(ticked) {
                 return end;
@@ -334,21 +306,6 @@ pub fn relay_loop(
             WaitMode::Block => true,
             WaitMode::Adaptive => now - last_sample >= wait.spin && !tick_near,
             WaitMode::Yield => false,
-            WaitMode::Relay => {
-                let heralded = herald.is_some_and(|h| h.read() != herald_seen);
-                let since = match (heralded, heralded_at) {
-                    (true, None) => *heralded_at.insert(now),
-                    (true, Some(at)) => at,
-                    (false, _) => now,
-                };
-                let spun_out = now - since >= wait.spin;
-                if heralded && spun_out {
-                    // The herald's sample went elsewhere: sleep until it moves again.
-                    herald_seen = herald.map_or(0, SendCount::read);
-                    heralded_at = None;
-                }
-                (!heralded || spun_out) && !tick_near
-            }
         };
         if !block {
             std::thread::yield_now();
@@ -370,9 +327,6 @@ pub fn relay_loop(
                     .filter(|inbox| inbox.wanted())
                     .map(|inbox| inbox.send_count()),
             );
-            if let (WaitMode::Relay, Some(herald)) = (wait.mode, herald) {
-                watched.push((herald, herald_seen));
-            }
             if let (true, Some(timeout)) = (watched.is_empty(), timeout) {
                 // Nothing to wait on but the clock (a loop of ticks only).
                 std::thread::sleep(timeout);

@@ -30,7 +30,7 @@ use phototaxis_types::motor_log::MotorEvent;
 use phototaxis_types::names::Role;
 use phototaxis_types::payloads::RawFrame;
 use phototaxis_types::process::fail;
-use phototaxis_types::process::{relay_loop, LoopEnd, Next, ServiceArgs, Ticks};
+use phototaxis_types::process::{wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 use sim_bridge::{Playback, SimStepper};
 
 /// How long a real-time replay out of frames waits for the verdict that ends its run.
@@ -184,112 +184,104 @@ fn main() {
     };
     let mut timer = LoopTimer::default();
     let wakeables = inboxes.wakeables();
-    let end = relay_loop(
-        &wakeables,
-        process.herald().as_ref(),
-        ticks,
-        process.wait_settings(),
-        |ticked| {
-            let wake = match inboxes.drain(&mut held, &current, &mut timer) {
-                Ok(wake) => wake,
-                Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
-            };
-            let now = monotonic_ns();
-            executed.clear();
-            if wake.safe_stop_began && phase == Phase::Running {
-                held[0].log_safe_stop(&mut log, newest_seq);
-            }
-            if wake.stop && phase != Phase::Stopped {
-                phase = Phase::Stopped;
-                tracing::info!(seq = newest_seq, "stop requested: motors stopped");
-                return Next::End(LoopEnd::Finished);
-            }
-            match phase {
-                Phase::WaitingForStart if wake.start => {
-                    phase = Phase::Running;
-                    log.record(MotorEvent::Start, now, 0, None);
-                    for lane in 0..lanes {
-                        let Some(frame) = robots[lane].first_frame(now) else {
-                            return play_out(0, now);
-                        };
-                        if let Err(e) = publish(&frames, frame, &mut timer, period_ns) {
-                            return Next::End(LoopEnd::Failed(e));
-                        }
-                        current[lane] = Some(frame);
-                        last_sent_ns[lane] = now;
-                        newest_seq = newest_seq.max(frame.seq);
+    let end = wait_loop(&wakeables, ticks, process.wait_settings(), |ticked| {
+        let wake = match inboxes.drain(&mut held, &current, &mut timer) {
+            Ok(wake) => wake,
+            Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+        };
+        let now = monotonic_ns();
+        executed.clear();
+        if wake.safe_stop_began && phase == Phase::Running {
+            held[0].log_safe_stop(&mut log, newest_seq);
+        }
+        if wake.stop && phase != Phase::Stopped {
+            phase = Phase::Stopped;
+            tracing::info!(seq = newest_seq, "stop requested: motors stopped");
+            return Next::End(LoopEnd::Finished);
+        }
+        match phase {
+            Phase::WaitingForStart if wake.start => {
+                phase = Phase::Running;
+                log.record(MotorEvent::Start, now, 0, None);
+                for lane in 0..lanes {
+                    let Some(frame) = robots[lane].first_frame(now) else {
+                        return play_out(0, now);
+                    };
+                    if let Err(e) = publish(&frames, frame, &mut timer, period_ns) {
+                        return Next::End(LoopEnd::Failed(e));
                     }
+                    current[lane] = Some(frame);
+                    last_sent_ns[lane] = now;
+                    newest_seq = newest_seq.max(frame.seq);
                 }
-                Phase::Running => {
-                    for lane in 0..lanes {
-                        if lane_done[lane] {
-                            continue;
-                        }
-                        let ready = match clock {
-                            Clock::Lockstep => held[lane].answered(),
-                            Clock::Realtime => ticked,
-                        };
-                        if !ready {
-                            // Lockstep: an unanswered frame goes out again, after a while or at
-                            // once when the launcher says a process was respawned (a repeated
-                            // start).
-                            let overdue = now - last_sent_ns[lane] > resend_ns;
-                            match current[lane] {
-                                Some(frame)
-                                    if clock == Clock::Lockstep && (overdue || wake.start) =>
-                                {
-                                    resends += 1;
-                                    if let Err(e) = frames.send(RawFrame {
-                                        stamp_ns: now,
-                                        ..frame
-                                    }) {
-                                        return Next::End(LoopEnd::Failed(e.to_string()));
-                                    }
-                                    last_sent_ns[lane] = now;
+            }
+            Phase::Running => {
+                for lane in 0..lanes {
+                    if lane_done[lane] {
+                        continue;
+                    }
+                    let ready = match clock {
+                        Clock::Lockstep => held[lane].answered(),
+                        Clock::Realtime => ticked,
+                    };
+                    if !ready {
+                        // Lockstep: an unanswered frame goes out again, after a while or at
+                        // once when the launcher says a process was respawned (a repeated
+                        // start).
+                        let overdue = now - last_sent_ns[lane] > resend_ns;
+                        match current[lane] {
+                            Some(frame) if clock == Clock::Lockstep && (overdue || wake.start) => {
+                                resends += 1;
+                                if let Err(e) = frames.send(RawFrame {
+                                    stamp_ns: now,
+                                    ..frame
+                                }) {
+                                    return Next::End(LoopEnd::Failed(e.to_string()));
                                 }
-                                _ => {}
+                                last_sent_ns[lane] = now;
                             }
-                            continue;
-                        }
-                        let step = match held[lane].next_step(now, runs, lanes as u32) {
-                            Answer::Complete => {
-                                lane_done[lane] = true;
-                                continue;
-                            }
-                            Answer::Step(step) => step,
-                        };
-                        match step {
-                            Step::NextRun(run) => tracing::debug!(run, "next run"),
-                            Step::Idle(_) => idle_periods += 1,
                             _ => {}
                         }
-                        let Some(frame) = robots[lane].frame_after(&step, config, now) else {
-                            log_step(&mut log, &step, now);
-                            return play_out(newest_seq, now);
-                        };
-                        if let Err(e) = publish(&frames, frame, &mut timer, period_ns) {
-                            return Next::End(LoopEnd::Failed(e));
+                        continue;
+                    }
+                    let step = match held[lane].next_step(now, runs, lanes as u32) {
+                        Answer::Complete => {
+                            lane_done[lane] = true;
+                            continue;
                         }
-                        current[lane] = Some(frame);
-                        last_sent_ns[lane] = now;
-                        newest_seq = newest_seq.max(frame.seq);
-                        executed.push(step);
+                        Answer::Step(step) => step,
+                    };
+                    match step {
+                        Step::NextRun(run) => tracing::debug!(run, "next run"),
+                        Step::Idle(_) => idle_periods += 1,
+                        _ => {}
                     }
-                    if lane_done.iter().all(|done| *done) {
-                        log_complete(&mut log, now, newest_seq);
-                        phase = Phase::Stopped;
-                        tracing::info!(seq = newest_seq, "run complete: motors stopped");
+                    let Some(frame) = robots[lane].frame_after(&step, config, now) else {
+                        log_step(&mut log, &step, now);
+                        return play_out(newest_seq, now);
+                    };
+                    if let Err(e) = publish(&frames, frame, &mut timer, period_ns) {
+                        return Next::End(LoopEnd::Failed(e));
                     }
+                    current[lane] = Some(frame);
+                    last_sent_ns[lane] = now;
+                    newest_seq = newest_seq.max(frame.seq);
+                    executed.push(step);
                 }
-                _ => {}
+                if lane_done.iter().all(|done| *done) {
+                    log_complete(&mut log, now, newest_seq);
+                    phase = Phase::Stopped;
+                    tracing::info!(seq = newest_seq, "run complete: motors stopped");
+                }
             }
-            // Written once the next frames are out: the sensor need not wait for the bookkeeping.
-            for step in &executed {
-                log_step(&mut log, step, now);
-            }
-            Next::Wait
-        },
-    );
+            _ => {}
+        }
+        // Written once the next frames are out: the sensor need not wait for the bookkeeping.
+        for step in &executed {
+            log_step(&mut log, step, now);
+        }
+        Next::Wait
+    });
     // Whatever ended the loop, the motors are stopped before the process goes.
     tracing::info!(
         seq = newest_seq,

@@ -12,7 +12,7 @@ use phototaxis_types::config::Clock;
 use phototaxis_types::payloads::actuator_to_bridge::MOTOR_SAFE_STOP;
 use phototaxis_types::payloads::{Action, ControlCommand, MotorCommand, SafetyReason, SafetyState};
 use phototaxis_types::process::{
-    exit_after, relay_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -45,9 +45,8 @@ fn main() {
     let mut stopped_for_no_action = false;
     process.report_ready();
 
-    let end = relay_loop(
+    let end = wait_loop(
         &[&actions, &safety, &control],
-        process.herald().as_ref(),
         Ticks::Every(check_every),
         process.wait_settings(),
         |_| {

@@ -22,7 +22,7 @@ use phototaxis_types::payloads::{
     Action, ControlCommand, Handover, HandoverKind, LearnerState, SensorSample, StartMode,
 };
 use phototaxis_types::process::{
-    exit_after, relay_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -200,9 +200,8 @@ fn main() {
         Ok(())
     };
 
-    let end = relay_loop(
+    let end = wait_loop(
         &[&samples, &control, &handovers],
-        process.herald().as_ref(),
         tick.map_or(Ticks::Never, Ticks::Every),
         process.wait_settings(),
         |_| {

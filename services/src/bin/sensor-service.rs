@@ -8,7 +8,7 @@ use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::Clock;
 use phototaxis_types::payloads::{ControlCommand, RawFrame, SensorSample};
 use phototaxis_types::process::{
-    exit_after, relay_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -35,9 +35,8 @@ fn main() {
         .collect();
     process.report_ready();
 
-    let end = relay_loop(
+    let end = wait_loop(
         &[&frames, &control],
-        process.herald().as_ref(),
         Ticks::Never,
         process.wait_settings(),
         |_| {

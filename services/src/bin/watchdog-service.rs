@@ -16,7 +16,7 @@ use phototaxis_types::payloads::{
     ControlCommand, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, SensorSample,
 };
 use phototaxis_types::process::{
-    exit_after, is_alive, relay_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
+    exit_after, is_alive, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
 };
 use phototaxis_types::Role;
 
@@ -176,9 +176,8 @@ fn main() {
     process.report_ready();
 
     let check_ms = config.watchdog.liveness_check_ms.min((stale_ms / 4).max(1));
-    let end = relay_loop(
+    let end = wait_loop(
         &[&samples, &control],
-        process.herald().as_ref(),
         Ticks::Every(Duration::from_millis(check_ms)),
         process.wait_settings(),
         |ticked| {
