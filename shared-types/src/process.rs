@@ -505,6 +505,45 @@ pub fn is_alive(pid: u32) -> bool {
     )
 }
 
+/// A process watched through a pidfd: the descriptor turns readable when the process ends
+/// (a zombie included), so a look is one `poll` instead of a /proc read per process, and a
+/// new process that got the same pid is not taken for the one that ended.
+#[derive(Debug)]
+pub struct Watched {
+    pid: u32,
+    fd: std::os::fd::OwnedFd,
+}
+
+impl Watched {
+    /// Watches process `pid`; `None` when there is no such process.
+    pub fn open(pid: u32) -> Option<Self> {
+        let id = rustix::process::Pid::from_raw(i32::try_from(pid).ok()?)?;
+        let fd = rustix::process::pidfd_open(id, rustix::process::PidfdFlags::empty()).ok()?;
+        Some(Self { pid, fd })
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.pid
+    }
+}
+
+/// The index of the first of `processes` that has ended; one `poll` that does not wait.
+pub fn first_ended<'a>(
+    processes: impl IntoIterator<Item = &'a Watched>,
+) -> std::io::Result<Option<usize>> {
+    use rustix::event::{poll, PollFd, PollFlags};
+    let mut fds: Vec<PollFd<'_>> = processes
+        .into_iter()
+        .map(|p| PollFd::new(&p.fd, PollFlags::IN))
+        .collect();
+    let zero = rustix::event::Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    poll(&mut fds, Some(&zero))?;
+    Ok(fds.iter().position(|fd| !fd.revents().is_empty()))
+}
+
 /// CPU time (user + system) process `pid` used so far, in clock ticks.
 pub fn cpu_ticks(pid: u32) -> Option<u64> {
     let fields = stat_fields(pid)?;
@@ -607,6 +646,25 @@ mod tests {
         drop((control, samples, ipc));
         crate::ipc::remove_leftover_files(prefix);
         wakes
+    }
+
+    #[test]
+    fn a_watched_process_is_seen_to_end_and_a_missing_one_cannot_be_watched() {
+        let mut child = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .expect("sleep");
+        let watched = [Watched::open(child.id()).expect("a running child")];
+        assert_eq!(first_ended(&watched).unwrap(), None);
+        child.kill().unwrap();
+        // Not reaped yet: a zombie has ended too.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while first_ended(&watched).unwrap().is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert_eq!(first_ended(&watched).unwrap(), Some(0), "the killed child");
+        child.wait().unwrap();
+        assert!(Watched::open(child.id()).is_none(), "a reaped pid");
     }
 
     #[test]

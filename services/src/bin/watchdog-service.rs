@@ -16,7 +16,7 @@ use phototaxis_types::payloads::{
     ControlCommand, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, SensorSample,
 };
 use phototaxis_types::process::{
-    exit_after, is_alive, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks,
+    exit_after, first_ended, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks, Watched,
 };
 use phototaxis_types::Role;
 
@@ -57,13 +57,14 @@ impl Safety {
 }
 
 /// Which processes of the set are alive. A full iceoryx2 node list costs about a
-/// millisecond of CPU, too much for every check on an idle robot; between lists the pids it
-/// found are checked (one /proc read each), and any that ended triggers a new list at once.
+/// millisecond of CPU, too much for every check on an idle robot; between lists the
+/// processes it found are watched through pidfds (one `poll` for all of them), and any that
+/// ended triggers a new list at once.
 struct Liveness {
     robot: String,
     prefix: String,
     /// The set's processes (other than the watchdog) alive at the last list.
-    alive: Vec<(Role, u32)>,
+    alive: Vec<(Role, Watched)>,
     listed: Option<std::time::Instant>,
     /// How often the pids are checked (`watchdog.liveness_check_ms`), and when they were.
     check_every: Duration,
@@ -99,7 +100,8 @@ impl Liveness {
 
     fn check(&mut self) -> Option<Role> {
         let due = self.listed.is_none_or(|t| t.elapsed() >= FULL_LIST_EVERY);
-        let ended = self.alive.iter().any(|(_, pid)| !is_alive(*pid));
+        // A failed look concludes nothing but that a list is due.
+        let ended = first_ended(self.alive.iter().map(|(_, w)| w)).map_or(true, |e| e.is_some());
         // While one is missing, every check lists: its replacement is seen as soon as it is
         // up (the launcher's node is listed too, so counting nodes would not tell).
         if due || ended || self.first_missing().is_some() {
@@ -118,10 +120,11 @@ impl Liveness {
     fn list(&mut self) {
         match robot_nodes(&self.robot, &self.prefix) {
             Ok(nodes) => {
+                // A process that ended since the list cannot be watched: it counts as missing.
                 self.alive = nodes
                     .iter()
                     .filter(|n| n.alive && n.role.is_some_and(|r| r != Role::Watchdog))
-                    .filter_map(|n| n.role.map(|r| (r, n.pid)))
+                    .filter_map(|n| Some((n.role?, Watched::open(n.pid)?)))
                     .collect();
                 self.listed = Some(std::time::Instant::now());
             }
