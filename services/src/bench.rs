@@ -23,7 +23,7 @@ use phototaxis_types::ipc::RobotIpc;
 use phototaxis_types::measure::{self, Distribution, LatencyRow, Usage};
 use phototaxis_types::payloads::RawFrame;
 use phototaxis_types::process::{
-    children_of, cpu_ticks, exe_name, wait_loop, LoopEnd, Next, Ticks,
+    children_of, cpu_time_ns, exe_name, wait_loop, LoopEnd, Next, Ticks,
 };
 
 use crate::learner::Learner;
@@ -515,19 +515,15 @@ fn set_run(
     if let Some(window) = window {
         std::thread::sleep(window / 2);
         let pids = children_of(child.id());
-        let before: Vec<Option<u64>> = pids.iter().map(|p| cpu_ticks(*p)).collect();
+        let before: Vec<Option<u64>> = pids.iter().map(|p| cpu_time_ns(*p)).collect();
         let from = Instant::now();
         std::thread::sleep(window / 2);
         let seconds = from.elapsed().as_secs_f64();
-        let hz = nix::unistd::sysconf(nix::unistd::SysconfVar::CLK_TCK)
-            .ok()
-            .flatten()
-            .unwrap_or(100) as f64;
         for (pid, before) in pids.iter().zip(before) {
-            if let (Some(a), Some(b)) = (before, cpu_ticks(*pid)) {
+            if let (Some(a), Some(b)) = (before, cpu_time_ns(*pid)) {
                 cpu.push((
                     exe_name(*pid).unwrap_or_default(),
-                    100.0 * (b - a) as f64 / hz / seconds,
+                    100.0 * b.saturating_sub(a) as f64 / 1e9 / seconds,
                 ));
             }
         }
@@ -648,8 +644,12 @@ fn of_role<V: Copy>(list: &[(String, V)], role: &str) -> Option<V> {
 }
 
 fn fmt_cpu(cpu: &[(String, f64)]) -> String {
+    // Whole percents, but an idle process's fraction of one shows.
     cpu.iter()
-        .map(|(n, c)| format!("{n} {c:.0}%"))
+        .map(|(n, c)| match c {
+            c if *c < 1.0 => format!("{n} {c:.2}%"),
+            c => format!("{n} {c:.0}%"),
+        })
         .collect::<Vec<_>>()
         .join(", ")
 }

@@ -544,11 +544,17 @@ pub fn first_ended<'a>(
     Ok(fds.iter().position(|fd| !fd.revents().is_empty()))
 }
 
-/// CPU time (user + system) process `pid` used so far, in clock ticks.
-pub fn cpu_ticks(pid: u32) -> Option<u64> {
-    let fields = stat_fields(pid)?;
-    // utime and stime are fields 14 and 15 in proc(5).
-    Some(fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?)
+/// CPU time process `pid` used so far, in nanoseconds: the scheduler's run time of each of
+/// its threads (`/proc/<pid>/task/*/schedstat`), not the 10 ms ticks of `/proc/<pid>/stat`,
+/// which are too coarse for an idle process over a few seconds.
+pub fn cpu_time_ns(pid: u32) -> Option<u64> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
+    let mut total = 0;
+    for task in tasks.flatten() {
+        let schedstat = std::fs::read_to_string(task.path().join("schedstat")).ok()?;
+        total += schedstat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total)
 }
 
 /// Pids of the direct children of `pid`.
@@ -646,6 +652,21 @@ mod tests {
         drop((control, samples, ipc));
         crate::ipc::remove_leftover_files(prefix);
         wakes
+    }
+
+    #[test]
+    fn cpu_time_grows_by_the_time_spent_computing() {
+        let me = std::process::id();
+        let before = cpu_time_ns(me).expect("this process's run time");
+        let started = Instant::now();
+        let mut x = 0u64;
+        while started.elapsed() < Duration::from_millis(50) {
+            x = std::hint::black_box(x.wrapping_add(1));
+        }
+        let spent = cpu_time_ns(me).unwrap() - before;
+        // At least some of the 50 ms were on a CPU (a busy host may take the rest).
+        assert!(spent >= 1_000_000, "{spent} ns");
+        assert!(cpu_time_ns(u32::MAX).is_none());
     }
 
     #[test]
