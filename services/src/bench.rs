@@ -25,6 +25,7 @@ use phototaxis_types::payloads::RawFrame;
 use phototaxis_types::process::{
     children_of, cpu_time_ns, exe_name, wait_loop, LoopEnd, Next, Ticks,
 };
+use phototaxis_types::Role;
 
 use crate::learner::Learner;
 
@@ -296,8 +297,7 @@ pub struct BenchArgs {
     /// Seconds each real-time run is measured.
     #[arg(long, default_value_t = 3.0)]
     pub realtime_s: f64,
-    /// Seconds the idle robot (450 ms period) is measured; CPU is counted in clock ticks
-    /// (10 ms), so a long window resolves a fraction of 1 %.
+    /// Seconds the idle robot (450 ms period) runs; its CPU is measured over the second half.
     #[arg(long, default_value_t = 8.0)]
     pub idle_s: f64,
 }
@@ -920,7 +920,8 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     }
     let idle_worst = idle.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
     target(
-        idle_worst < 1.0,
+        // All five measured: a process left out must not pass for an idle one.
+        idle.cpu.len() == Role::SERVICE_SET.len() && idle_worst < 1.0,
         format!("idle robot at 450 ms: busiest process {idle_worst:.2}% of a core (target < 1%)"),
     );
     for (period, wait, m) in &realtime {

@@ -506,55 +506,59 @@ pub fn is_alive(pid: u32) -> bool {
 }
 
 /// A process watched through a pidfd: the descriptor turns readable when the process ends
-/// (a zombie included), so a look is one `poll` instead of a /proc read per process, and a
-/// new process that got the same pid is not taken for the one that ended.
+/// (a zombie included), so a look is one `poll` instead of a /proc read, and once it is open
+/// a new process that got the same pid is not taken for the one that ended. Where pidfds
+/// are not to be had (Linux before 5.3, a seccomp filter, no descriptors left) the process
+/// is looked at through /proc instead.
 #[derive(Debug)]
 pub struct Watched {
     pid: u32,
-    fd: std::os::fd::OwnedFd,
+    fd: Option<std::os::fd::OwnedFd>,
 }
 
 impl Watched {
     /// Watches process `pid`; `None` when there is no such process.
     pub fn open(pid: u32) -> Option<Self> {
         let id = rustix::process::Pid::from_raw(i32::try_from(pid).ok()?)?;
-        let fd = rustix::process::pidfd_open(id, rustix::process::PidfdFlags::empty()).ok()?;
-        Some(Self { pid, fd })
+        match rustix::process::pidfd_open(id, rustix::process::PidfdFlags::empty()) {
+            Ok(fd) => Some(Self { pid, fd: Some(fd) }),
+            Err(rustix::io::Errno::SRCH) => None,
+            Err(e) => {
+                static WARNED: std::sync::Once = std::sync::Once::new();
+                WARNED.call_once(|| {
+                    tracing::warn!("cannot open a pidfd ({e}): processes are watched through /proc")
+                });
+                is_alive(pid).then_some(Self { pid, fd: None })
+            }
+        }
     }
 
-    pub fn pid(&self) -> u32 {
-        self.pid
+    /// True once the process has ended. A look that fails asks /proc.
+    pub fn has_ended(&self) -> bool {
+        use rustix::event::{poll, PollFd, PollFlags, Timespec};
+        let Some(fd) = &self.fd else {
+            return !is_alive(self.pid);
+        };
+        let mut fds = [PollFd::new(fd, PollFlags::IN)];
+        let now = Timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        match poll(&mut fds, Some(&now)) {
+            Ok(_) => !fds[0].revents().is_empty(),
+            Err(_) => !is_alive(self.pid),
+        }
     }
 }
 
-/// The index of the first of `processes` that has ended; one `poll` that does not wait.
-pub fn first_ended<'a>(
-    processes: impl IntoIterator<Item = &'a Watched>,
-) -> std::io::Result<Option<usize>> {
-    use rustix::event::{poll, PollFd, PollFlags};
-    let mut fds: Vec<PollFd<'_>> = processes
-        .into_iter()
-        .map(|p| PollFd::new(&p.fd, PollFlags::IN))
-        .collect();
-    let zero = rustix::event::Timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    poll(&mut fds, Some(&zero))?;
-    Ok(fds.iter().position(|fd| !fd.revents().is_empty()))
-}
-
-/// CPU time process `pid` used so far, in nanoseconds: the scheduler's run time of each of
-/// its threads (`/proc/<pid>/task/*/schedstat`), not the 10 ms ticks of `/proc/<pid>/stat`,
-/// which are too coarse for an idle process over a few seconds.
+/// CPU time process `pid` has used so far (every thread's, those that ended included), in
+/// nanoseconds: its CPU-time clock, not the 10 ms ticks of `/proc/<pid>/stat`, which are too
+/// coarse for an idle process over a few seconds.
 pub fn cpu_time_ns(pid: u32) -> Option<u64> {
-    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
-    let mut total = 0;
-    for task in tasks.flatten() {
-        let schedstat = std::fs::read_to_string(task.path().join("schedstat")).ok()?;
-        total += schedstat.split_whitespace().next()?.parse::<u64>().ok()?;
-    }
-    Some(total)
+    let pid = nix::unistd::Pid::from_raw(i32::try_from(pid).ok()?);
+    let clock = nix::time::clock_getcpuclockid(pid).ok()?;
+    let time = nix::time::clock_gettime(clock).ok()?;
+    Some(time.tv_sec() as u64 * 1_000_000_000 + time.tv_nsec() as u64)
 }
 
 /// Pids of the direct children of `pid`.
@@ -657,15 +661,22 @@ mod tests {
     #[test]
     fn cpu_time_grows_by_the_time_spent_computing() {
         let me = std::process::id();
-        let before = cpu_time_ns(me).expect("this process's run time");
-        let started = Instant::now();
+        let before = cpu_time_ns(me).expect("this process's CPU clock");
+        // Until this thread has had 20 ms of CPU, however busy the machine is.
+        let thread_ns = || {
+            let t = nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID).unwrap();
+            t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64
+        };
+        let (start, deadline) = (thread_ns(), Instant::now() + Duration::from_secs(60));
         let mut x = 0u64;
-        while started.elapsed() < Duration::from_millis(50) {
+        while thread_ns() - start < 20_000_000 && Instant::now() < deadline {
             x = std::hint::black_box(x.wrapping_add(1));
         }
-        let spent = cpu_time_ns(me).unwrap() - before;
-        // At least some of the 50 ms were on a CPU (a busy host may take the rest).
-        assert!(spent >= 1_000_000, "{spent} ns");
+        let spent = cpu_time_ns(me).unwrap().checked_sub(before);
+        assert!(
+            spent.is_some_and(|ns| ns >= 20_000_000),
+            "the process's CPU clock went from {before} by {spent:?} ns"
+        );
         assert!(cpu_time_ns(u32::MAX).is_none());
     }
 
@@ -675,15 +686,15 @@ mod tests {
             .arg("30")
             .spawn()
             .expect("sleep");
-        let watched = [Watched::open(child.id()).expect("a running child")];
-        assert_eq!(first_ended(&watched).unwrap(), None);
+        let watched = Watched::open(child.id()).expect("a running child");
+        assert!(!watched.has_ended());
         child.kill().unwrap();
         // Not reaped yet: a zombie has ended too.
         let deadline = Instant::now() + Duration::from_secs(30);
-        while first_ended(&watched).unwrap().is_none() && Instant::now() < deadline {
+        while !watched.has_ended() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(1));
         }
-        assert_eq!(first_ended(&watched).unwrap(), Some(0), "the killed child");
+        assert!(watched.has_ended(), "the killed child, not reaped yet");
         child.wait().unwrap();
         assert!(Watched::open(child.id()).is_none(), "a reaped pid");
     }

@@ -16,7 +16,7 @@ use phototaxis_types::payloads::{
     ControlCommand, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, SensorSample,
 };
 use phototaxis_types::process::{
-    exit_after, first_ended, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks, Watched,
+    exit_after, wait_loop, LoopEnd, Next, ServiceArgs, ServiceProcess, Ticks, Watched,
 };
 use phototaxis_types::Role;
 
@@ -66,7 +66,7 @@ struct Liveness {
     /// The set's processes (other than the watchdog) alive at the last list.
     alive: Vec<(Role, Watched)>,
     listed: Option<std::time::Instant>,
-    /// How often the pids are checked (`watchdog.liveness_check_ms`), and when they were.
+    /// How often the processes are looked at (`watchdog.liveness_check_ms`), and when they were.
     check_every: Duration,
     checked: Option<std::time::Instant>,
     dead: Option<Role>,
@@ -100,8 +100,10 @@ impl Liveness {
 
     fn check(&mut self) -> Option<Role> {
         let due = self.listed.is_none_or(|t| t.elapsed() >= FULL_LIST_EVERY);
-        // A failed look concludes nothing but that a list is due.
-        let ended = first_ended(self.alive.iter().map(|(_, w)| w)).map_or(true, |e| e.is_some());
+        // An ended process is dropped at once: it counts as missing even if the list fails.
+        let watched = self.alive.len();
+        self.alive.retain(|(_, process)| !process.has_ended());
+        let ended = self.alive.len() < watched;
         // While one is missing, every check lists: its replacement is seen as soon as it is
         // up (the launcher's node is listed too, so counting nodes would not tell).
         if due || ended || self.first_missing().is_some() {
