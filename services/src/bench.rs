@@ -646,9 +646,12 @@ fn of_role<V: Copy>(list: &[(String, V)], role: &str) -> Option<V> {
 fn fmt_cpu(cpu: &[(String, f64)]) -> String {
     // Whole percents, but an idle process's fraction of one shows.
     cpu.iter()
-        .map(|(n, c)| match c {
-            c if *c < 1.0 => format!("{n} {c:.2}%"),
-            c => format!("{n} {c:.0}%"),
+        .map(|(n, c)| {
+            if *c < 1.0 {
+                format!("{n} {c:.2}%")
+            } else {
+                format!("{n} {c:.0}%")
+            }
         })
         .collect::<Vec<_>>()
         .join(", ")

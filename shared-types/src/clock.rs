@@ -5,8 +5,13 @@ use nix::time::{clock_gettime, ClockId};
 
 /// Nanoseconds on the system-wide monotonic clock.
 pub fn monotonic_ns() -> u64 {
-    let now = clock_gettime(ClockId::CLOCK_MONOTONIC).expect("CLOCK_MONOTONIC is always available");
-    now.tv_sec() as u64 * 1_000_000_000 + now.tv_nsec() as u64
+    read_ns(ClockId::CLOCK_MONOTONIC).expect("CLOCK_MONOTONIC is always available")
+}
+
+/// Nanoseconds on `clock` (the monotonic clock, or a process's or thread's CPU-time clock).
+pub fn read_ns(clock: ClockId) -> Option<u64> {
+    let now = clock_gettime(clock).ok()?;
+    Some(now.tv_sec() as u64 * 1_000_000_000 + now.tv_nsec() as u64)
 }
 
 /// Milliseconds elapsed since `stamp_ns`, saturating at zero.

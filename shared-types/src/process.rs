@@ -556,9 +556,7 @@ impl Watched {
 /// coarse for an idle process over a few seconds.
 pub fn cpu_time_ns(pid: u32) -> Option<u64> {
     let pid = nix::unistd::Pid::from_raw(i32::try_from(pid).ok()?);
-    let clock = nix::time::clock_getcpuclockid(pid).ok()?;
-    let time = nix::time::clock_gettime(clock).ok()?;
-    Some(time.tv_sec() as u64 * 1_000_000_000 + time.tv_nsec() as u64)
+    crate::clock::read_ns(nix::time::clock_getcpuclockid(pid).ok()?)
 }
 
 /// Pids of the direct children of `pid`.
@@ -664,8 +662,8 @@ mod tests {
         let before = cpu_time_ns(me).expect("this process's CPU clock");
         // Until this thread has had 20 ms of CPU, however busy the machine is.
         let thread_ns = || {
-            let t = nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID).unwrap();
-            t.tv_sec() as u64 * 1_000_000_000 + t.tv_nsec() as u64
+            crate::clock::read_ns(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
+                .expect("thread clock")
         };
         let (start, deadline) = (thread_ns(), Instant::now() + Duration::from_secs(60));
         let mut x = 0u64;

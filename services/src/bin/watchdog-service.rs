@@ -58,8 +58,8 @@ impl Safety {
 
 /// Which processes of the set are alive. A full iceoryx2 node list costs about a
 /// millisecond of CPU, too much for every check on an idle robot; between lists the
-/// processes it found are watched through pidfds (one `poll` for all of them), and any that
-/// ended triggers a new list at once.
+/// processes it found are watched through pidfds (one `poll` each), and any that ended
+/// triggers a new list at once.
 struct Liveness {
     robot: String,
     prefix: String,
