@@ -282,8 +282,8 @@ fn main() {
 
     let (ticks, period_ns) = match clock {
         Clock::Realtime => (
-            Ticks::OnTime(Duration::from_millis(config.run.period_ms)),
-            config.run.period_ms * 1_000_000,
+            Ticks::OnTime(config.run.period()),
+            config.run.period().as_nanos() as u64,
         ),
         // Often enough to take the frame when a drive ends, and to reconnect.
         Clock::Lockstep => (Ticks::Every(Duration::from_millis(2)), 0),

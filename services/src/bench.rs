@@ -309,6 +309,10 @@ const IN_FLIGHT: u32 = phototaxis_types::config::MAX_IN_FLIGHT;
 /// what the fifth costs on its own.
 const SET_PROCESSES: usize = 5;
 const PROCESS_TIMEOUT: Duration = Duration::from_secs(120);
+/// The real-time period of the paced blocking sets: 7,143 steps/s, the blocking target's
+/// rate. A set at full speed keeps every vCPU busy, so its wake-ups are cheap; paced, the
+/// processes sleep between steps and each wake-up may have to rouse an idle vCPU.
+const PACED_PERIOD_MS: f64 = 0.14;
 
 /// One measured configuration: its name, its latency rows and CPU % per process.
 #[derive(Debug, Clone)]
@@ -317,6 +321,7 @@ struct Measured {
     rows: Vec<LatencyRow>,
     cpu: Vec<(String, f64)>,
     rss_kib: Vec<(String, u64)>,
+    /// Steps over the episodes' own time (real-time runs: the episodes that ended).
     steps_per_s: Option<f64>,
     /// CPU time (user + system) per step of each process, over its whole life.
     cpu_us_per_step: Vec<(String, f64)>,
@@ -488,7 +493,7 @@ fn last_cpu() -> usize {
 }
 
 /// A set run by `phototaxis run` with `args`; real-time runs are measured for `window` (CPU
-/// sampled from /proc over the window's second half) and then interrupted.
+/// from each process's CPU-time clock over the window's second half) and then interrupted.
 fn set_run(
     me: &Path,
     out: &Path,
@@ -567,7 +572,7 @@ fn set_run(
             .collect(),
         rows,
         cpu,
-        steps_per_s: (window.is_none() && seconds > 0.0).then(|| steps as f64 / seconds),
+        steps_per_s: (seconds > 0.0).then(|| steps as f64 / seconds),
         cpu_us_per_step: usage
             .iter()
             .filter(|_| steps > 0)
@@ -812,6 +817,41 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         push_csv("realtime", &m);
         realtime.push((period, wait, m));
     }
+    println!(
+        "\nblocking sets paced at {:.0} steps/s (real time, {PACED_PERIOD_MS} ms period)",
+        1e3 / PACED_PERIOD_MS
+    );
+    let mut paced = Vec::new();
+    for waiting in [
+        block(Wake::Futex),
+        block(Wake::Futex).on(one_cpu),
+        block(Wake::Event),
+    ] {
+        let label = format!("{} paced", waiting.label());
+        let name = format!("paced-{}", waiting.label().replace(['/', '@'], "-"));
+        let period = PACED_PERIOD_MS.to_string();
+        let mut run_args = [
+            "--clock",
+            "realtime",
+            "--period-ms",
+            &period,
+            "--episodes",
+            "100000",
+        ]
+        .map(String::from)
+        .to_vec();
+        run_args.extend(waiting.run_args());
+        let run_args: Vec<&str> = run_args.iter().map(String::as_str).collect();
+        let m = set_run(me, &out, &name, &run_args, Some(window))?;
+        println!(
+            "{:<34} {:.0} steps/s; cpu: {}",
+            label,
+            m.steps_per_s.unwrap_or(0.0),
+            fmt_cpu(&m.cpu)
+        );
+        push_csv("paced", &m);
+        paced.push((waiting, m));
+    }
     let idle = set_run(
         me,
         &out,
@@ -908,16 +948,25 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     {
         let rate = m.steps_per_s.unwrap_or(0.0);
         let worst = m.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
-        // A blocking set's CPU grows with its speed, so the cost of a step says how busy it
-        // would be at the target's rate (start and stop of the set included, so a little high).
         let (busiest, us) = largest(&m.cpu_us_per_step, 0.0);
         target(
             rate >= 7000.0 && worst < 25.0,
             format!(
-                "{}: {rate:.0} steps/s, busiest service {worst:.0}% of a core (target >= 7000 and < 25%); \
-                 its CPU per step: {us:.1} us ({busiest}), {:.0}% of a core at 7000 steps/s",
+                "{} at full speed: {rate:.0} steps/s, busiest service {worst:.0}% of a core (target >= 7000 and < 25%); \
+                 its CPU per step: {us:.1} us ({busiest})",
                 waiting.label(),
-                us * 7000.0 / 1e4
+            ),
+        );
+    }
+    for (waiting, m) in &paced {
+        let rate = m.steps_per_s.unwrap_or(0.0);
+        let (busiest, worst) = largest(&m.cpu, 0.0);
+        target(
+            // All five measured: a process left out must not pass for an idle one.
+            m.cpu.len() == Role::SERVICE_SET.len() && rate >= 7000.0 && worst < 25.0,
+            format!(
+                "{} paced at {PACED_PERIOD_MS} ms: {rate:.0} steps/s, busiest service {worst:.0}% of a core ({busiest}) (target >= 7000 and < 25%)",
+                waiting.label(),
             ),
         );
     }
@@ -960,13 +1009,24 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
             usage_csv += &format!("{},{role},{cpu:.2},{rss},{per_step:.2}\n", m.name);
         }
     }
-    for (role, cpu) in &idle.cpu {
-        usage_csv += &format!("{},{role},{cpu:.2},0,\n", idle.name);
+    for m in paced.iter().map(|(_, m)| m).chain([&idle]) {
+        for (role, cpu) in &m.cpu {
+            usage_csv += &format!("{},{role},{cpu:.2},0,\n", m.name);
+        }
     }
     let mut throughput_csv = String::from("path,wait,wake,cpu,in_flight,steps_per_s\n");
     for (waiting, in_flight, m) in &sets {
         throughput_csv += &format!(
             "process-set,{},{},{},{in_flight},{:.0}\n",
+            waiting.wait,
+            waiting.wake,
+            waiting.cpu.map_or("any".to_string(), |c| c.to_string()),
+            m.steps_per_s.unwrap_or(0.0)
+        );
+    }
+    for (waiting, m) in &paced {
+        throughput_csv += &format!(
+            "process-set-paced-{PACED_PERIOD_MS}ms,{},{},{},1,{:.0}\n",
             waiting.wait,
             waiting.wake,
             waiting.cpu.map_or("any".to_string(), |c| c.to_string()),

@@ -9,6 +9,7 @@
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use crate::names;
 use crate::payloads::CHANNEL_NAMES;
@@ -65,6 +66,10 @@ impl fmt::Display for Clock {
     }
 }
 
+/// The shortest real-time control period, in ms: 50 us, about what one step takes through
+/// a blocking set.
+pub const MIN_PERIOD_MS: f64 = 0.05;
+
 /// The most runs a set takes at once (`run.in_flight`); the lockstep streams are sized for
 /// one sample per run in flight.
 pub const MAX_IN_FLIGHT: u32 = 8;
@@ -85,14 +90,28 @@ pub struct RunConfig {
     /// Seeds every random choice of the run (world noise, learner init and exploration).
     pub seed: u64,
     pub clock: Clock,
-    /// Control period in real-time mode (the paper's actions take 450 ms).
-    pub period_ms: u64,
+    /// Control period in real-time mode (the paper's actions take 450 ms); a fraction of a
+    /// millisecond is allowed, down to [`MIN_PERIOD_MS`].
+    pub period_ms: f64,
     /// An episode that has not reached the goal after this many steps ends as capped.
     pub max_steps_per_episode: u32,
     /// Lockstep: the bridge publishes its current frame again when it is not answered within
     /// this time (a sample lost while a process was being respawned); every service answers
     /// a repeated frame with its earlier answer.
     pub lockstep_resend_ms: u64,
+}
+
+impl RunConfig {
+    /// The real-time control period.
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(self.period_ms / 1e3)
+    }
+
+    /// The control period in whole milliseconds, rounded up: what the millisecond timeouts
+    /// derived from it (command validity, no-action timeout, stale samples) count in.
+    fn period_whole_ms(&self) -> u64 {
+        self.period_ms.ceil() as u64
+    }
 }
 
 impl Default for RunConfig {
@@ -103,7 +122,7 @@ impl Default for RunConfig {
             in_flight: 1,
             seed: 1,
             clock: Clock::Lockstep,
-            period_ms: 450,
+            period_ms: 450.0,
             max_steps_per_episode: 1000,
             lockstep_resend_ms: 100,
         }
@@ -768,7 +787,7 @@ impl RobotConfig {
     /// Command validity in ms (resolved default).
     pub fn command_validity_ms(&self) -> u64 {
         match self.actuator.command_validity_ms {
-            0 => 2 * self.actuator.action_ms.max(self.run.period_ms),
+            0 => 2 * self.actuator.action_ms.max(self.run.period_whole_ms()),
             v => v,
         }
     }
@@ -776,7 +795,7 @@ impl RobotConfig {
     /// Actuator's no-action timeout in ms (resolved default).
     pub fn action_timeout_ms(&self) -> u64 {
         match self.actuator.action_timeout_ms {
-            0 => 2 * self.run.period_ms,
+            0 => 2 * self.run.period_whole_ms(),
             v => v,
         }
     }
@@ -785,7 +804,10 @@ impl RobotConfig {
     pub fn sample_stale_ms(&self) -> u64 {
         match self.run.clock {
             Clock::Lockstep => self.watchdog.lockstep_stale_ms,
-            Clock::Realtime => self.watchdog.realtime_stale_periods as u64 * self.run.period_ms,
+            Clock::Realtime => {
+                let periods = self.watchdog.realtime_stale_periods as f64 * self.run.period_ms;
+                periods.ceil() as u64
+            }
         }
     }
 
@@ -811,10 +833,10 @@ impl RobotConfig {
             &format!("must be 1 to {MAX_IN_FLIGHT} (the lockstep streams hold that many samples)"),
         )?;
         check(
-            run.period_ms >= 1,
+            run.period_ms.is_finite() && run.period_ms >= MIN_PERIOD_MS,
             "run.period_ms",
             run.period_ms,
-            "must be at least 1",
+            &format!("must be a number of ms, at least {MIN_PERIOD_MS} (50 us)"),
         )?;
         check(
             run.max_steps_per_episode >= 1,
@@ -1160,6 +1182,31 @@ mod tests {
         )
         .unwrap();
         assert_eq!(config.bridge.kind, BridgeKind::Replay);
+    }
+
+    #[test]
+    fn a_period_may_be_a_fraction_of_a_millisecond_and_its_timeouts_round_up() {
+        let parse = |text: &str| RobotConfig::parse(text, Path::new("p.toml"));
+        // Whole milliseconds, as every config before fractions were allowed wrote them.
+        let whole = parse("[run]\nclock = \"realtime\"\nperiod_ms = 450\n").unwrap();
+        assert_eq!(whole.run.period(), Duration::from_millis(450));
+        assert_eq!(whole.sample_stale_ms(), 1350);
+        let fine = parse("[run]\nclock = \"realtime\"\nperiod_ms = 0.14\n").unwrap();
+        assert_eq!(fine.run.period(), Duration::from_micros(140));
+        // Three periods of 140 us: a stale stream is one whole millisecond.
+        assert_eq!(fine.sample_stale_ms(), 1);
+        assert_eq!(fine.action_timeout_ms(), 2);
+        let back = RobotConfig::parse(&fine.to_toml(), Path::new("p.toml")).unwrap();
+        assert_eq!(back.run.period_ms, 0.14);
+        for bad in ["0.01", "0", "-1", "nan", "inf"] {
+            let msg = parse(&format!("[run]\nperiod_ms = {bad}\n"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                msg.contains("p.toml") && msg.contains("run.period_ms") && msg.contains("0.05"),
+                "{bad}: {msg}"
+            );
+        }
     }
 
     #[test]

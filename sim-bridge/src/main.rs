@@ -174,12 +174,12 @@ fn main() {
     }
 
     let ticks = match clock {
-        Clock::Realtime => Ticks::OnTime(Duration::from_millis(config.run.period_ms)),
+        Clock::Realtime => Ticks::OnTime(config.run.period()),
         Clock::Lockstep => Ticks::Every(Duration::from_millis(config.run.lockstep_resend_ms)),
     };
     let resend_ns = config.run.lockstep_resend_ms * 1_000_000;
     let period_ns = match clock {
-        Clock::Realtime => config.run.period_ms * 1_000_000,
+        Clock::Realtime => config.run.period().as_nanos() as u64,
         Clock::Lockstep => 0,
     };
     let mut timer = LoopTimer::default();

@@ -103,10 +103,14 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         );
         assert!(usage.iter().all(|u| u.peak_rss_kib > 0 && u.wall_s > 0.0));
     }
+    let pinned_paced = pinned("set", "paced-block-futex-cpu");
     for name in [
         "realtime-1ms-adaptive",
         "realtime-1ms-yield",
         "realtime-10ms-adaptive",
+        "paced-block-futex",
+        &pinned_paced,
+        "paced-block-event",
     ] {
         let rows = read_latency_csv(&out.path().join("set").join(name).join("latency.csv"))
             .unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -115,7 +119,7 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         assert!(rows.iter().all(|r| r.metric != "step"), "{name}: {rows:?}");
     }
     let targets = std::fs::read_to_string(out.path().join("targets.txt")).unwrap();
-    assert_eq!(targets.lines().count(), 16, "{targets}");
+    assert_eq!(targets.lines().count(), 19, "{targets}");
     assert!(targets
         .lines()
         .all(|l| l.starts_with("[met] ") || l.starts_with("[missed] ")));
@@ -131,7 +135,16 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         assert!(per_step.is_finite() && per_step > 0.0, "{line}");
     }
     let throughput = std::fs::read_to_string(out.path().join("throughput.csv")).unwrap();
-    assert_eq!(throughput.lines().count(), 11, "{throughput}");
+    assert_eq!(throughput.lines().count(), 14, "{throughput}");
+    // One row per paced set (its rate is the bench's to judge: a debug build may end no
+    // episode within the window).
+    let paced: Vec<f64> = throughput
+        .lines()
+        .filter(|l| l.starts_with("process-set-paced-0.14ms,block,"))
+        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(paced.len(), 3, "{throughput}");
+    assert!(paced.iter().all(|rate| rate.is_finite()), "{throughput}");
     // The rings' and sets' shared memory is gone (their names carry the bench's pid).
     let left: Vec<_> = ipc::leftover_files("px_bench")
         .into_iter()

@@ -11,7 +11,7 @@ use phototaxis_services::chaos::{self, Chaos};
 use phototaxis_services::inspect::{self, state_name};
 use phototaxis_services::launcher;
 use phototaxis_types::config::{
-    BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, Wake, WeightInit,
+    BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, Wake, WeightInit, MIN_PERIOD_MS,
 };
 use phototaxis_types::ipc::{robot_nodes, RobotIpc};
 use phototaxis_types::payloads::SetStatus;
@@ -157,9 +157,9 @@ struct RunArgs {
     seed: Option<u64>,
     #[arg(long, value_enum)]
     clock: Option<Clock>,
-    /// Control period in real-time mode.
+    /// Control period in real-time mode, in ms (fractions allowed, e.g. 0.14 for 7,143 steps/s).
     #[arg(long, value_name = "MS")]
-    period_ms: Option<u64>,
+    period_ms: Option<f64>,
     /// How the set's processes wait for samples (default: the config's `ipc.wait`).
     #[arg(long, value_enum)]
     wait: Option<WaitMode>,
@@ -328,15 +328,15 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
                 "--speed {speed}: paces a real-time replay (add --clock realtime); a lockstep replay goes as fast as the set answers"
             );
         }
-        let period_ms = (config.run.period_ms as f64 / speed).round();
-        if period_ms < 1.0 {
+        let period_ms = config.run.period_ms / speed;
+        if period_ms < MIN_PERIOD_MS {
             anyhow::bail!(
-                "--speed {speed}: the recorded {} ms period would be {period_ms} ms; the shortest period is 1 ms (--speed {} at most)",
+                "--speed {speed}: the recorded {} ms period would be {period_ms} ms; the shortest period is {MIN_PERIOD_MS} ms (--speed {} at most)",
                 config.run.period_ms,
-                config.run.period_ms as f64 / 0.5
+                config.run.period_ms / MIN_PERIOD_MS
             );
         }
-        config.run.period_ms = period_ms as u64;
+        config.run.period_ms = period_ms;
     }
     config
         .validate()
