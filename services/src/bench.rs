@@ -309,10 +309,16 @@ const IN_FLIGHT: u32 = phototaxis_types::config::MAX_IN_FLIGHT;
 /// what the fifth costs on its own.
 const SET_PROCESSES: usize = 5;
 const PROCESS_TIMEOUT: Duration = Duration::from_secs(120);
-/// The real-time period of the paced blocking sets: 7,143 steps/s, the blocking target's
-/// rate. A set at full speed keeps every vCPU busy, so its wake-ups are cheap; paced, the
-/// processes sleep between steps and each wake-up may have to rouse an idle vCPU.
-const PACED_PERIOD_MS: f64 = 0.14;
+/// The real-time period of the paced blocking sets: 8,000 frames/s. A step is a frame that
+/// follows an action; each episode also has its placement frame (one in about 40), and a
+/// frame whose answer came after the next period is idle, so a set that keeps pace delivers
+/// the blocking target's 7,000 steps/s. A set at full speed keeps every vCPU busy, so its
+/// wake-ups are cheap; paced, the processes sleep between steps and every hop is a wake-up.
+const PACED_PERIOD_MS: f64 = 0.125;
+/// How long the paced sets' samples may be late before the watchdog stops the robot: the
+/// same wall time as at a 1 ms period (three periods), not three periods of 0.14 ms, which a
+/// millisecond's hiccup of this shared host would turn into a safe stop.
+const PACED_STALE_MS: f64 = 3.0;
 
 /// One measured configuration: its name, its latency rows and CPU % per process.
 #[derive(Debug, Clone)]
@@ -325,6 +331,10 @@ struct Measured {
     steps_per_s: Option<f64>,
     /// CPU time (user + system) per step of each process, over its whole life.
     cpu_us_per_step: Vec<(String, f64)>,
+    /// Safe stops the watchdog commanded during the episodes.
+    safe_stops: u64,
+    /// Frames of the episodes after which no action was executed.
+    idle_frames: u64,
 }
 
 impl Measured {
@@ -413,6 +423,8 @@ fn ring(
         rss_kib: Vec::new(),
         steps_per_s: None,
         cpu_us_per_step: Vec::new(),
+        safe_stops: 0,
+        idle_frames: 0,
     })
 }
 
@@ -573,6 +585,8 @@ fn set_run(
         rows,
         cpu,
         steps_per_s: (seconds > 0.0).then(|| steps as f64 / seconds),
+        safe_stops: episodes.iter().map(|e| e.safe_stops as u64).sum(),
+        idle_frames: episodes.iter().map(|e| e.idle_steps as u64).sum(),
         cpu_us_per_step: usage
             .iter()
             .filter(|_| steps > 0)
@@ -818,9 +832,16 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         realtime.push((period, wait, m));
     }
     println!(
-        "\nblocking sets paced at {:.0} steps/s (real time, {PACED_PERIOD_MS} ms period)",
+        "\nblocking sets paced at {:.0} frames/s (real time, {PACED_PERIOD_MS} ms period; samples stale after {PACED_STALE_MS} ms)",
         1e3 / PACED_PERIOD_MS
     );
+    let paced_config = out.join("set").join("paced.toml");
+    let stale_periods = (PACED_STALE_MS / PACED_PERIOD_MS).ceil();
+    std::fs::write(
+        &paced_config,
+        format!("[watchdog]\nrealtime_stale_periods = {stale_periods}\n"),
+    )
+    .with_context(|| format!("cannot write {}", paced_config.display()))?;
     let mut paced = Vec::new();
     for waiting in [
         block(Wake::Futex),
@@ -840,13 +861,16 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         ]
         .map(String::from)
         .to_vec();
+        run_args.extend(["--config".to_string(), paced_config.display().to_string()]);
         run_args.extend(waiting.run_args());
         let run_args: Vec<&str> = run_args.iter().map(String::as_str).collect();
         let m = set_run(me, &out, &name, &run_args, Some(window))?;
         println!(
-            "{:<34} {:.0} steps/s; cpu: {}",
+            "{:<34} {:.0} steps/s, {} idle frames, {} safe stops; cpu: {}",
             label,
             m.steps_per_s.unwrap_or(0.0),
+            m.idle_frames,
+            m.safe_stops,
             fmt_cpu(&m.cpu)
         );
         push_csv("paced", &m);

@@ -140,7 +140,7 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
     // episode within the window).
     let paced: Vec<f64> = throughput
         .lines()
-        .filter(|l| l.starts_with("process-set-paced-0.14ms,block,"))
+        .filter(|l| l.starts_with("process-set-paced-0.125ms,block,"))
         .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
         .collect();
     assert_eq!(paced.len(), 3, "{throughput}");
