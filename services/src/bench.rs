@@ -1039,18 +1039,13 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         }
     }
     let mut throughput_csv = String::from("path,wait,wake,cpu,in_flight,steps_per_s\n");
-    for (waiting, in_flight, m) in &sets {
+    let paced_path = format!("process-set-paced-{PACED_PERIOD_MS}ms");
+    let set_rows = sets.iter().map(|(w, n, m)| ("process-set", w, *n, m));
+    for (path, waiting, in_flight, m) in
+        set_rows.chain(paced.iter().map(|(w, m)| (paced_path.as_str(), w, 1, m)))
+    {
         throughput_csv += &format!(
-            "process-set,{},{},{},{in_flight},{:.0}\n",
-            waiting.wait,
-            waiting.wake,
-            waiting.cpu.map_or("any".to_string(), |c| c.to_string()),
-            m.steps_per_s.unwrap_or(0.0)
-        );
-    }
-    for (waiting, m) in &paced {
-        throughput_csv += &format!(
-            "process-set-paced-{PACED_PERIOD_MS}ms,{},{},{},1,{:.0}\n",
+            "{path},{},{},{},{in_flight},{:.0}\n",
             waiting.wait,
             waiting.wake,
             waiting.cpu.map_or("any".to_string(), |c| c.to_string()),
