@@ -312,13 +312,15 @@ const PROCESS_TIMEOUT: Duration = Duration::from_secs(120);
 /// The real-time period of the paced blocking sets: 8,000 frames/s. A step is a frame that
 /// follows an action; each episode also has its placement frame (one in about 40), and a
 /// frame whose answer came after the next period is idle, so a set that keeps pace delivers
-/// the blocking target's 7,000 steps/s. A set at full speed keeps every vCPU busy, so its
+/// the blocking target's 7,000 steps/s and more (7,143 frames/s would give at most 6,970). A set at full speed keeps every vCPU busy, so its
 /// wake-ups are cheap; paced, the processes sleep between steps and every hop is a wake-up.
 const PACED_PERIOD_MS: f64 = 0.125;
-/// How long the paced sets' samples may be late before the watchdog stops the robot: the
-/// same wall time as at a 1 ms period (three periods), not three periods of 0.14 ms, which a
-/// millisecond's hiccup of this shared host would turn into a safe stop.
-const PACED_STALE_MS: f64 = 3.0;
+/// The paced sets' deadlines, in the wall time they have at a 1 ms period: samples stale
+/// after three periods, motors stopped after two without an action. Three periods of
+/// 0.125 ms (rounded up to 1 ms) would turn every millisecond's hiccup of this shared host
+/// into a safe stop.
+const PACED_STALE_MS: u32 = 3;
+const PACED_ACTION_TIMEOUT_MS: u32 = 2;
 
 /// One measured configuration: its name, its latency rows and CPU % per process.
 #[derive(Debug, Clone)]
@@ -832,14 +834,18 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         realtime.push((period, wait, m));
     }
     println!(
-        "\nblocking sets paced at {:.0} frames/s (real time, {PACED_PERIOD_MS} ms period; samples stale after {PACED_STALE_MS} ms)",
+        "\nblocking sets paced at {:.0} frames/s (real time, {PACED_PERIOD_MS} ms period; samples stale after {PACED_STALE_MS} ms, no action for {PACED_ACTION_TIMEOUT_MS} ms stops the motors)",
         1e3 / PACED_PERIOD_MS
     );
     let paced_config = out.join("set").join("paced.toml");
-    let stale_periods = (PACED_STALE_MS / PACED_PERIOD_MS).ceil();
+    let stale_periods = (PACED_STALE_MS as f64 / PACED_PERIOD_MS).ceil() as u32;
+    std::fs::create_dir_all(out.join("set"))?;
     std::fs::write(
         &paced_config,
-        format!("[watchdog]\nrealtime_stale_periods = {stale_periods}\n"),
+        format!(
+            "[watchdog]\nrealtime_stale_periods = {stale_periods}\n\
+             [actuator]\naction_timeout_ms = {PACED_ACTION_TIMEOUT_MS}\n"
+        ),
     )
     .with_context(|| format!("cannot write {}", paced_config.display()))?;
     let mut paced = Vec::new();
@@ -966,38 +972,46 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         library_rate >= 1_000_000.0,
         format!("library path: {library_rate:.0} steps/s (target >= 1000000)"),
     );
+    // The busiest process, and whether all five were measured: a process left out must not
+    // pass for an idle one.
+    let busiest = |m: &Measured| {
+        let (name, cpu) = largest(&m.cpu, 0.0);
+        (
+            name.to_string(),
+            cpu,
+            m.cpu.len() == Role::SERVICE_SET.len(),
+        )
+    };
     for (waiting, _, m) in sets
         .iter()
         .filter(|(w, n, _)| w.wait == WaitMode::Block && *n == 1)
     {
         let rate = m.steps_per_s.unwrap_or(0.0);
-        let worst = m.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
-        let (busiest, us) = largest(&m.cpu_us_per_step, 0.0);
+        let (_, worst, all) = busiest(m);
+        let (costliest, us) = largest(&m.cpu_us_per_step, 0.0);
         target(
-            rate >= 7000.0 && worst < 25.0,
+            all && rate >= 7000.0 && worst < 25.0,
             format!(
                 "{} at full speed: {rate:.0} steps/s, busiest service {worst:.0}% of a core (target >= 7000 and < 25%); \
-                 its CPU per step: {us:.1} us ({busiest})",
+                 its CPU per step: {us:.1} us ({costliest})",
                 waiting.label(),
             ),
         );
     }
     for (waiting, m) in &paced {
         let rate = m.steps_per_s.unwrap_or(0.0);
-        let (busiest, worst) = largest(&m.cpu, 0.0);
+        let (name, worst, all) = busiest(m);
         target(
-            // All five measured: a process left out must not pass for an idle one.
-            m.cpu.len() == Role::SERVICE_SET.len() && rate >= 7000.0 && worst < 25.0,
+            all && rate >= 7000.0 && worst < 25.0,
             format!(
-                "{} paced at {PACED_PERIOD_MS} ms: {rate:.0} steps/s, busiest service {worst:.0}% of a core ({busiest}) (target >= 7000 and < 25%)",
+                "{} paced at {PACED_PERIOD_MS} ms: {rate:.0} steps/s, busiest service {worst:.0}% of a core ({name}) (target >= 7000 and < 25%)",
                 waiting.label(),
             ),
         );
     }
-    let idle_worst = idle.cpu.iter().map(|(_, c)| *c).fold(0.0, f64::max);
+    let (_, idle_worst, all) = busiest(&idle);
     target(
-        // All five measured: a process left out must not pass for an idle one.
-        idle.cpu.len() == Role::SERVICE_SET.len() && idle_worst < 1.0,
+        all && idle_worst < 1.0,
         format!("idle robot at 450 ms: busiest process {idle_worst:.2}% of a core (target < 1%)"),
     );
     for (period, wait, m) in &realtime {

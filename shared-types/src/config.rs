@@ -69,6 +69,8 @@ impl fmt::Display for Clock {
 /// The shortest real-time control period, in ms: 50 us, about what one step takes through
 /// a blocking set.
 pub const MIN_PERIOD_MS: f64 = 0.05;
+/// The longest real-time control period, in ms: an hour.
+pub const MAX_PERIOD_MS: f64 = 3_600_000.0;
 
 /// The most runs a set takes at once (`run.in_flight`); the lockstep streams are sized for
 /// one sample per run in flight.
@@ -107,10 +109,11 @@ impl RunConfig {
         Duration::from_secs_f64(self.period_ms / 1e3)
     }
 
-    /// The control period in whole milliseconds, rounded up: what the millisecond timeouts
-    /// derived from it (command validity, no-action timeout, stale samples) count in.
-    fn period_whole_ms(&self) -> u64 {
-        self.period_ms.ceil() as u64
+    /// `periods` control periods in whole milliseconds, rounded up: what the millisecond
+    /// timeouts derived from the period (command validity, no-action timeout, stale
+    /// samples) count in. Counted in nanoseconds, so 25 x 0.28 ms is 7 ms, not 8.
+    fn periods_ms(&self, periods: u32) -> u64 {
+        (self.period().as_nanos() * periods as u128).div_ceil(1_000_000) as u64
     }
 }
 
@@ -388,7 +391,7 @@ pub struct ActuatorConfig {
     /// Commanded wheel speeds are clamped to this magnitude.
     pub max_wheel_speed_cm_s: f64,
     /// Real-time mode: without a fresh action for this long the motors are stopped
-    /// (0: two control periods).
+    /// (0: two control periods, rounded up to whole ms).
     pub action_timeout_ms: u64,
     /// A motor command is valid this long after the action it starts (0: twice the action).
     pub command_validity_ms: u64,
@@ -420,7 +423,9 @@ pub struct WatchdogConfig {
     /// Lockstep: a sample stream silent this long (wall time) is stale. Generous, so a slow
     /// shared machine does not cause false safe stops.
     pub lockstep_stale_ms: u64,
-    /// Real-time: a sample stream silent for this many periods is stale.
+    /// Real-time: a sample stream silent for this many periods (rounded up to whole ms) is
+    /// stale. Below a millisecond per period, three periods are shorter than a shared
+    /// host's hiccups: raise it.
     pub realtime_stale_periods: u32,
     /// How often the watchdog checks that every process of the set is alive.
     pub liveness_check_ms: u64,
@@ -787,7 +792,7 @@ impl RobotConfig {
     /// Command validity in ms (resolved default).
     pub fn command_validity_ms(&self) -> u64 {
         match self.actuator.command_validity_ms {
-            0 => 2 * self.actuator.action_ms.max(self.run.period_whole_ms()),
+            0 => (2 * self.actuator.action_ms).max(self.run.periods_ms(2)),
             v => v,
         }
     }
@@ -795,7 +800,7 @@ impl RobotConfig {
     /// Actuator's no-action timeout in ms (resolved default).
     pub fn action_timeout_ms(&self) -> u64 {
         match self.actuator.action_timeout_ms {
-            0 => 2 * self.run.period_whole_ms(),
+            0 => self.run.periods_ms(2),
             v => v,
         }
     }
@@ -804,10 +809,7 @@ impl RobotConfig {
     pub fn sample_stale_ms(&self) -> u64 {
         match self.run.clock {
             Clock::Lockstep => self.watchdog.lockstep_stale_ms,
-            Clock::Realtime => {
-                let periods = self.watchdog.realtime_stale_periods as f64 * self.run.period_ms;
-                periods.ceil() as u64
-            }
+            Clock::Realtime => self.run.periods_ms(self.watchdog.realtime_stale_periods),
         }
     }
 
@@ -833,10 +835,13 @@ impl RobotConfig {
             &format!("must be 1 to {MAX_IN_FLIGHT} (the lockstep streams hold that many samples)"),
         )?;
         check(
-            run.period_ms.is_finite() && run.period_ms >= MIN_PERIOD_MS,
+            (MIN_PERIOD_MS..=MAX_PERIOD_MS).contains(&run.period_ms),
             "run.period_ms",
             run.period_ms,
-            &format!("must be a number of ms, at least {MIN_PERIOD_MS} (50 us)"),
+            &format!(
+                "must be a number of ms from {MIN_PERIOD_MS} ({} us) to {MAX_PERIOD_MS} (an hour)",
+                MIN_PERIOD_MS * 1e3
+            ),
         )?;
         check(
             run.max_steps_per_episode >= 1,
@@ -1195,10 +1200,16 @@ mod tests {
         assert_eq!(fine.run.period(), Duration::from_micros(140));
         // Three periods of 140 us: a stale stream is one whole millisecond.
         assert_eq!(fine.sample_stale_ms(), 1);
-        assert_eq!(fine.action_timeout_ms(), 2);
+        assert_eq!(fine.action_timeout_ms(), 1);
+        // 25 x 0.28 ms is 7 ms (in floating point 7.000000000000001).
+        let odd = parse(
+            "[run]\nclock = \"realtime\"\nperiod_ms = 0.28\n[watchdog]\nrealtime_stale_periods = 25\n",
+        )
+        .unwrap();
+        assert_eq!(odd.sample_stale_ms(), 7);
         let back = RobotConfig::parse(&fine.to_toml(), Path::new("p.toml")).unwrap();
         assert_eq!(back.run.period_ms, 0.14);
-        for bad in ["0.01", "0", "-1", "nan", "inf"] {
+        for bad in ["0.01", "0", "-1", "nan", "inf", "1e23"] {
             let msg = parse(&format!("[run]\nperiod_ms = {bad}\n"))
                 .unwrap_err()
                 .to_string();

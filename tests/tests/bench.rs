@@ -136,15 +136,22 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
     }
     let throughput = std::fs::read_to_string(out.path().join("throughput.csv")).unwrap();
     assert_eq!(throughput.lines().count(), 14, "{throughput}");
-    // One row per paced set (its rate is the bench's to judge: a debug build may end no
-    // episode within the window).
-    let paced: Vec<f64> = throughput
+    // One row per paced set, and one printed line with its idle frames and safe stops (the
+    // rate is the bench's to judge: a debug build may end no episode within the window).
+    let paced = throughput
         .lines()
         .filter(|l| l.starts_with("process-set-paced-0.125ms,block,"))
-        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
-        .collect();
-    assert_eq!(paced.len(), 3, "{throughput}");
-    assert!(paced.iter().all(|rate| rate.is_finite()), "{throughput}");
+        .count();
+    assert_eq!(paced, 3, "{throughput}");
+    for set in ["block/futex paced", "block/futex@cpu", "block/event paced"] {
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(set) && l.contains("paced "));
+        assert!(
+            line.is_some_and(|l| l.contains("idle frames") && l.contains("safe stops")),
+            "{set}: {stdout}"
+        );
+    }
     // The rings' and sets' shared memory is gone (their names carry the bench's pid).
     let left: Vec<_> = ipc::leftover_files("px_bench")
         .into_iter()

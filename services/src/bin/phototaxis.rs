@@ -11,7 +11,8 @@ use phototaxis_services::chaos::{self, Chaos};
 use phototaxis_services::inspect::{self, state_name};
 use phototaxis_services::launcher;
 use phototaxis_types::config::{
-    BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, Wake, WeightInit, MIN_PERIOD_MS,
+    BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, Wake, WeightInit, MAX_PERIOD_MS,
+    MIN_PERIOD_MS,
 };
 use phototaxis_types::ipc::{robot_nodes, RobotIpc};
 use phototaxis_types::payloads::SetStatus;
@@ -157,7 +158,7 @@ struct RunArgs {
     seed: Option<u64>,
     #[arg(long, value_enum)]
     clock: Option<Clock>,
-    /// Control period in real-time mode, in ms (fractions allowed, e.g. 0.14 for 7,143 steps/s).
+    /// Control period in real-time mode, in ms (fractions allowed, e.g. 0.125 for 8,000 frames/s).
     #[arg(long, value_name = "MS")]
     period_ms: Option<f64>,
     /// How the set's processes wait for samples (default: the config's `ipc.wait`).
@@ -329,10 +330,11 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
             );
         }
         let period_ms = config.run.period_ms / speed;
-        if period_ms < MIN_PERIOD_MS {
+        if !(MIN_PERIOD_MS..=MAX_PERIOD_MS).contains(&period_ms) {
             anyhow::bail!(
-                "--speed {speed}: the recorded {} ms period would be {period_ms} ms; the shortest period is {MIN_PERIOD_MS} ms (--speed {} at most)",
+                "--speed {speed}: the recorded {} ms period would be {period_ms} ms; periods go from {MIN_PERIOD_MS} to {MAX_PERIOD_MS} ms (--speed {:.3} to {:.3})",
                 config.run.period_ms,
+                config.run.period_ms / MAX_PERIOD_MS,
                 config.run.period_ms / MIN_PERIOD_MS
             );
         }
