@@ -2,7 +2,8 @@
 //!
 //! Baselines: a ring of four processes passing the project's frame payload over iceoryx2
 //! (the same streams and wait loop the set uses, with no service logic) and over Unix
-//! datagram sockets; in the polling modes also a ring of five, as many as the set's loop.
+//! datagram sockets; in the polling modes also a ring of five, as many as the set's loop,
+//! and the set's own shape (a ring of four with the fifth process beside it).
 //! Then the service set itself in lockstep in each wait mode (every hop timed by the bridge,
 //! see [`phototaxis_types::measure`]), one run at a time and with [`IN_FLIGHT`] runs in
 //! flight (`run.in_flight`: the experiment's throughput), the library path without IPC, the
@@ -75,6 +76,12 @@ pub struct RingNode {
     /// The one CPU this node runs on (default: any).
     #[arg(long)]
     pub cpu: Option<usize>,
+    /// The set's shape: the last of the `nodes` is a branch beside the ring, reading what
+    /// node 1 sends to node 2 and answering node 0, which starts a loop only when both the
+    /// ring and the branch have answered the last (as the watchdog's verdict beside the
+    /// learner and the actuator).
+    #[arg(long)]
+    pub fork: bool,
 }
 
 /// A frame whose `seq` is `u64::MAX` tells the ring to end.
@@ -109,6 +116,9 @@ struct RingLogic {
     done: u64,
     timer: Distribution,
     last_kick: Instant,
+    /// Node 0 of a forked ring: whether the branch answered the current loop.
+    branch_pending: Option<bool>,
+    ring_back: bool,
 }
 
 impl RingLogic {
@@ -123,6 +133,26 @@ impl RingLogic {
         if frame.seq != self.done {
             return (None, false); // a warm-up kick coming round late
         }
+        self.ring_back = true;
+        self.complete(frame)
+    }
+
+    /// Node 0 of a forked ring: the branch's answer.
+    fn on_branch(&mut self, frame: &RawFrame) -> (Option<RawFrame>, bool) {
+        if frame.seq != self.done || self.branch_pending.is_none() {
+            return (None, false);
+        }
+        self.branch_pending = Some(false);
+        self.complete(frame)
+    }
+
+    /// Node 0: the loop is done once the ring (and the branch, if any) answered it.
+    fn complete(&mut self, frame: &RawFrame) -> (Option<RawFrame>, bool) {
+        if !self.ring_back || self.branch_pending == Some(true) {
+            return (None, false);
+        }
+        self.ring_back = false;
+        self.branch_pending = self.branch_pending.map(|_| true);
         if self.done >= self.warmup {
             self.timer
                 .record_ns(monotonic_ns().saturating_sub(frame.stamp_ns));
@@ -148,8 +178,22 @@ impl RingNode {
         ring_prefix(&self.tag)
     }
 
+    /// Nodes in the ring itself (a branch is beside it).
+    fn ring_nodes(&self) -> usize {
+        self.nodes - self.fork as usize
+    }
+
+    fn is_branch(&self) -> bool {
+        self.fork && self.index == self.nodes - 1
+    }
+
     fn hop(&self, hop: usize) -> String {
-        format!("{}-h{}", self.tag, hop % self.nodes)
+        format!("{}-h{}", self.tag, hop % self.ring_nodes())
+    }
+
+    /// The stream from the branch back to node 0.
+    fn branch_hop(&self) -> String {
+        format!("{}-branch", self.tag)
     }
 
     fn socket(&self, hop: usize) -> PathBuf {
@@ -167,7 +211,12 @@ impl RingNode {
             done: 0,
             timer: Distribution::default(),
             last_kick: Instant::now() - KICK,
+            branch_pending: (self.fork && self.index == 0).then_some(true),
+            ring_back: false,
         };
+        if self.fork && (self.transport != Transport::Iceoryx2 || self.nodes < 3) {
+            bail!("a forked ring needs iceoryx2 and at least three nodes");
+        }
         match self.transport {
             Transport::Iceoryx2 => self.run_iceoryx(&mut logic)?,
             Transport::Unix => self.run_unix(&mut logic)?,
@@ -182,24 +231,49 @@ impl RingNode {
 
     fn run_iceoryx(&self, logic: &mut RingLogic) -> Result<()> {
         let prefix = self.prefix();
-        let inside = RobotIpc::open_tool(&self.hop(self.index), &prefix, "ring")?;
-        let outside = RobotIpc::open_tool(&self.hop(self.index + 1), &prefix, "ring")?;
+        // The branch reads what node 1 sends to node 2 and answers node 0.
+        let (from, to) = match self.is_branch() {
+            true => (self.hop(2), self.branch_hop()),
+            false => (self.hop(self.index), self.hop(self.index + 1)),
+        };
+        let inside = RobotIpc::open_tool(&from, &prefix, "ring")?;
+        let outside = RobotIpc::open_tool(&to, &prefix, "ring")?;
         let inbox = inside.inbox::<RawFrame>()?;
         let outbox = outside.outbox::<RawFrame>()?;
+        let branch_ipc = (self.fork && self.index == 0)
+            .then(|| RobotIpc::open_tool(&self.branch_hop(), &prefix, "ring"))
+            .transpose()?;
+        let branch = branch_ipc
+            .as_ref()
+            .map(|ipc| ipc.inbox::<RawFrame>())
+            .transpose()?;
         let wait = WaitSettings {
             mode: self.wait,
             spin: Duration::from_micros(self.spin_us),
             wake: self.wake,
         };
         let mut failure = None;
-        let end = wait_loop(&[&inbox], Ticks::Every(KICK), wait, |_| {
+        let mut inboxes: Vec<&dyn phototaxis_types::ipc::Wakeable> = vec![&inbox];
+        inboxes.extend(
+            branch
+                .iter()
+                .map(|b| b as &dyn phototaxis_types::ipc::Wakeable),
+        );
+        let end = wait_loop(&inboxes, Ticks::Every(KICK), wait, |_| {
             let mut finished = false;
             let mut to_send = logic.kick().into_iter().collect::<Vec<_>>();
-            let drained = inbox.drain(|frame| {
+            let mut drained = inbox.drain(|frame| {
                 let (next, end) = logic.on_frame(frame);
                 to_send.extend(next);
                 finished |= end;
             });
+            if let (Some(branch), Ok(_)) = (&branch, &drained) {
+                drained = branch.drain(|frame| {
+                    let (next, end) = logic.on_branch(frame);
+                    to_send.extend(next);
+                    finished |= end;
+                });
+            }
             for frame in to_send {
                 if let Err(e) = outbox.send(frame) {
                     failure = Some(e.to_string());
@@ -369,15 +443,45 @@ fn wait_child(child: &mut std::process::Child, what: &str, interrupted_ok: bool)
     }
 }
 
+/// How a baseline's processes are connected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Shape {
+    /// A ring of this many processes.
+    Ring(usize),
+    /// The set's shape: a ring of four with a fifth process beside it that reads what the
+    /// second sends the third and answers the first, which waits for both (the watchdog's
+    /// verdict beside the learner and the actuator).
+    Fork,
+}
+
+impl Shape {
+    fn processes(self) -> usize {
+        match self {
+            Shape::Ring(n) => n,
+            Shape::Fork => SET_PROCESSES,
+        }
+    }
+
+    /// Nothing for the ring of four, `-5proc` for other rings, `-fork`.
+    fn suffix(self) -> String {
+        match self {
+            Shape::Ring(RING_NODES) => String::new(),
+            Shape::Ring(n) => format!("-{n}proc"),
+            Shape::Fork => "-fork".to_string(),
+        }
+    }
+}
+
 fn ring(
     me: &Path,
     out: &Path,
     transport: Transport,
     waiting: Waiting,
-    nodes: usize,
+    shape: Shape,
     loops: u64,
 ) -> Result<Measured> {
-    let name = waiting.ring_name(transport, nodes);
+    let name = waiting.ring_name(transport, shape);
+    let nodes = shape.processes();
     let dir = out.join("ring").join(&name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
@@ -397,6 +501,7 @@ fn ring(
             .args(["--loops", &loops.to_string(), "--tag", &tag])
             .args(["--wake", &waiting.wake.to_string()])
             .args(waiting.cpu.map(|cpu| format!("--cpu={cpu}")))
+            .args((shape == Shape::Fork).then_some("--fork"))
             .arg("--dir")
             .arg(&dir)
             .stdout(Stdio::null())
@@ -466,18 +571,13 @@ impl Waiting {
 
     /// `iceoryx2-block` (woken by iceoryx2's events: the baseline), `iceoryx2+futex-block`,
     /// `iceoryx2+futex-block@cpu1`; a ring of other than four processes says how many
-    /// (`iceoryx2-yield-5proc`).
-    fn ring_name(&self, transport: Transport, nodes: usize) -> String {
+    /// (`iceoryx2-yield-5proc`), the set's shape says so (`iceoryx2-yield-fork`).
+    fn ring_name(&self, transport: Transport, shape: Shape) -> String {
         let name = match (transport, self.wake) {
             (Transport::Iceoryx2, Wake::Futex) => format!("iceoryx2+futex-{}", self.wait),
             _ => format!("{}-{}", transport.as_str(), self.wait),
         };
-        let size = if nodes == RING_NODES {
-            String::new()
-        } else {
-            format!("-{nodes}proc")
-        };
-        name + &size + &self.cpu_suffix()
+        name + &shape.suffix() + &self.cpu_suffix()
     }
 
     /// `@cpu<N>` when kept on one CPU, else nothing.
@@ -700,7 +800,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     };
 
     println!(
-        "ring of {RING_NODES} processes ({SET_PROCESSES}, as in the set's loop, where named -{SET_PROCESSES}proc), {}-byte frame, {} loops",
+        "ring of {RING_NODES} processes ({SET_PROCESSES}, as in the set's loop, where named -{SET_PROCESSES}proc; -fork: the set's shape, four in the ring, the fifth beside it), {}-byte frame, {} loops",
         std::mem::size_of::<RawFrame>(),
         args.loops
     );
@@ -711,7 +811,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     let adaptive = |wake| Waiting::new(WaitMode::Adaptive, wake);
     let polling = Waiting::new(WaitMode::Yield, Wake::Event);
     // Polling never waits on a wake-up: the yield rings need no futex twin.
-    for (transport, waiting, nodes) in [
+    for (transport, waiting, shape) in [
         (Transport::Iceoryx2, block(Wake::Event)),
         (Transport::Iceoryx2, polling),
         (Transport::Iceoryx2, adaptive(Wake::Event)),
@@ -721,19 +821,24 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         (Transport::Unix, block(Wake::Event)),
         (Transport::Unix, polling),
     ]
-    .map(|(transport, waiting)| (transport, waiting, RING_NODES))
+    .map(|(transport, waiting)| (transport, waiting, Shape::Ring(RING_NODES)))
     .into_iter()
-    // The polling rings again with as many processes as the set's loop.
-    .chain([
-        (Transport::Iceoryx2, polling, SET_PROCESSES),
-        (Transport::Iceoryx2, adaptive(Wake::Futex), SET_PROCESSES),
-    ]) {
-        let m = ring(me, &out, transport, waiting, nodes, args.loops)?;
+    // The polling rings again with as many processes as the set's loop, in a ring and in
+    // the set's shape.
+    .chain(
+        [polling, adaptive(Wake::Futex)]
+            .into_iter()
+            .flat_map(|waiting| {
+                [Shape::Ring(SET_PROCESSES), Shape::Fork]
+                    .map(|shape| (Transport::Iceoryx2, waiting, shape))
+            }),
+    ) {
+        let m = ring(me, &out, transport, waiting, shape, args.loops)?;
         if let Some(r) = m.p("loop") {
             println!("{}   cpu: {}", fmt_row(&m.name, r), fmt_cpu(&m.cpu));
         }
         push_csv("ring", &m);
-        rings.push((transport, waiting, nodes, m));
+        rings.push((transport, waiting, shape, m));
     }
 
     println!(
@@ -903,10 +1008,10 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
     push_csv("idle", &idle);
 
     // Judged by ratios and limits from this run only.
-    let ring_p50 = |waiting: Waiting, nodes: usize| {
+    let ring_p50 = |waiting: Waiting, shape: Shape| {
         rings
             .iter()
-            .find(|(t, w, n, _)| *t == Transport::Iceoryx2 && *w == waiting && *n == nodes)
+            .find(|(t, w, s, _)| *t == Transport::Iceoryx2 && *w == waiting && *s == shape)
             .and_then(|(_, _, _, m)| m.p("loop"))
             .map(|r| r.p50_us)
     };
@@ -915,33 +1020,37 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         targets.push(format!("[{}] {text}", if met { "met" } else { "missed" }));
     };
     // The baseline is the ring of four woken by iceoryx2's own events on any CPU. Beside it:
-    // the ring that waits the same way (futex-woken or pinned), and the one of as many
-    // processes as the set's loop.
+    // the ring that waits the same way (futex-woken or pinned), the one of as many
+    // processes as the set's loop, and the bare set's shape.
     // With runs in flight a step waits for the others' hops: only the sets of one run at a
     // time are compared with the rings.
     for (waiting, _, m) in sets.iter().filter(|(_, n, _)| *n == 1) {
         let loop_p50 = m.p("sense->act").map_or(f64::NAN, |r| r.p50_us);
         let baseline_way = Waiting::new(waiting.wait, Wake::Event);
-        let baseline = ring_p50(baseline_way, RING_NODES).unwrap_or(f64::NAN);
+        let baseline = ring_p50(baseline_way, Shape::Ring(RING_NODES)).unwrap_or(f64::NAN);
         let ratio = loop_p50 / baseline;
         // Polling never waits on a wake-up: one yield ring stands for both.
         let same_way = match waiting.wait {
             WaitMode::Yield => baseline_way,
             _ => *waiting,
         };
-        let beside: String = [RING_NODES, SET_PROCESSES]
-            .into_iter()
-            .filter(|&nodes| nodes != RING_NODES || same_way != baseline_way)
-            .filter_map(|nodes| {
-                ring_p50(same_way, nodes).map(|p50| {
-                    format!(
-                        "; {:.2} x the {} ring",
-                        loop_p50 / p50,
-                        same_way.ring_name(Transport::Iceoryx2, nodes)
-                    )
-                })
+        let beside: String = [
+            Shape::Ring(RING_NODES),
+            Shape::Ring(SET_PROCESSES),
+            Shape::Fork,
+        ]
+        .into_iter()
+        .filter(|&shape| shape != Shape::Ring(RING_NODES) || same_way != baseline_way)
+        .filter_map(|shape| {
+            ring_p50(same_way, shape).map(|p50| {
+                format!(
+                    "; {:.2} x the {} ring",
+                    loop_p50 / p50,
+                    same_way.ring_name(Transport::Iceoryx2, shape)
+                )
             })
-            .collect();
+        })
+        .collect();
         target(
             ratio <= 1.3,
             format!(

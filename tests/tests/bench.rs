@@ -45,6 +45,8 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         "unix-datagram-yield",
         "iceoryx2-yield-5proc",
         "iceoryx2+futex-adaptive-5proc",
+        "iceoryx2-yield-fork",
+        "iceoryx2+futex-adaptive-fork",
     ];
     for ring in rings {
         let rows = read_latency_csv(&out.path().join("ring").join(ring).join("latency.csv"))
