@@ -20,7 +20,7 @@ use anyhow::{bail, Context, Result};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{RobotConfig, SeedStream, WaitMode, WaitSettings, Wake};
 use phototaxis_types::exit;
-use phototaxis_types::ipc::RobotIpc;
+use phototaxis_types::ipc::{RobotIpc, Wakeable};
 use phototaxis_types::measure::{self, Distribution, LatencyRow, Usage};
 use phototaxis_types::payloads::RawFrame;
 use phototaxis_types::process::{
@@ -76,8 +76,8 @@ pub struct RingNode {
     /// The one CPU this node runs on (default: any).
     #[arg(long)]
     pub cpu: Option<usize>,
-    /// The set's shape: the last of the `nodes` is a branch beside the ring, reading what
-    /// node 1 sends to node 2 and answering node 0, which starts a loop only when both the
+    /// The set's shape (at least five nodes): the last of the `nodes` is a branch beside the
+    /// ring, reading what node 1 sends to node 2 and answering node 0, which starts a loop only when both the
     /// ring and the branch have answered the last (as the watchdog's verdict beside the
     /// learner and the actuator).
     #[arg(long)]
@@ -116,9 +116,11 @@ struct RingLogic {
     done: u64,
     timer: Distribution,
     last_kick: Instant,
-    /// Node 0 of a forked ring: whether the branch answered the current loop.
-    branch_pending: Option<bool>,
+    /// Node 0 of a forked ring: a loop is done only once the branch answered it too.
+    has_branch: bool,
+    /// Node 0: whether the ring, and the branch, answered the current loop.
     ring_back: bool,
+    branch_back: bool,
 }
 
 impl RingLogic {
@@ -139,20 +141,19 @@ impl RingLogic {
 
     /// Node 0 of a forked ring: the branch's answer.
     fn on_branch(&mut self, frame: &RawFrame) -> (Option<RawFrame>, bool) {
-        if frame.seq != self.done || self.branch_pending.is_none() {
+        if frame.seq != self.done || !self.has_branch {
             return (None, false);
         }
-        self.branch_pending = Some(false);
+        self.branch_back = true;
         self.complete(frame)
     }
 
     /// Node 0: the loop is done once the ring (and the branch, if any) answered it.
     fn complete(&mut self, frame: &RawFrame) -> (Option<RawFrame>, bool) {
-        if !self.ring_back || self.branch_pending == Some(true) {
+        if !(self.ring_back && (self.branch_back || !self.has_branch)) {
             return (None, false);
         }
-        self.ring_back = false;
-        self.branch_pending = self.branch_pending.map(|_| true);
+        (self.ring_back, self.branch_back) = (false, false);
         if self.done >= self.warmup {
             self.timer
                 .record_ns(monotonic_ns().saturating_sub(frame.stamp_ns));
@@ -187,6 +188,11 @@ impl RingNode {
         self.fork && self.index == self.nodes - 1
     }
 
+    /// Node 0 of a forked ring.
+    fn waits_for_branch(&self) -> bool {
+        self.fork && self.index == 0
+    }
+
     fn hop(&self, hop: usize) -> String {
         format!("{}-h{}", self.tag, hop % self.ring_nodes())
     }
@@ -203,6 +209,12 @@ impl RingNode {
     /// Runs this node; node 0 writes `<dir>/latency.csv`, every node its usage file.
     pub fn run(&self) -> Result<()> {
         let started = Instant::now();
+        if self.fork && (self.transport != Transport::Iceoryx2 || self.nodes < RING_NODES + 1) {
+            bail!(
+                "a forked ring needs iceoryx2 and at least {} nodes",
+                RING_NODES + 1
+            );
+        }
         phototaxis_types::process::run_on_cpus(self.cpu.as_slice()).map_err(anyhow::Error::msg)?;
         let mut logic = RingLogic {
             index: self.index,
@@ -211,12 +223,10 @@ impl RingNode {
             done: 0,
             timer: Distribution::default(),
             last_kick: Instant::now() - KICK,
-            branch_pending: (self.fork && self.index == 0).then_some(true),
+            has_branch: self.waits_for_branch(),
             ring_back: false,
+            branch_back: false,
         };
-        if self.fork && (self.transport != Transport::Iceoryx2 || self.nodes < 3) {
-            bail!("a forked ring needs iceoryx2 and at least three nodes");
-        }
         match self.transport {
             Transport::Iceoryx2 => self.run_iceoryx(&mut logic)?,
             Transport::Unix => self.run_unix(&mut logic)?,
@@ -225,7 +235,11 @@ impl RingNode {
             let row = logic.timer.summary("loop");
             measure::write_latency_csv(&measure::latency_path(&self.dir), &[row])?;
         }
-        Usage::of_this_process(&format!("ring{}", self.index), started).write(&self.dir)?;
+        let name = match self.is_branch() {
+            true => "branch".to_string(),
+            false => format!("ring{}", self.index),
+        };
+        Usage::of_this_process(&name, started).write(&self.dir)?;
         Ok(())
     }
 
@@ -240,7 +254,8 @@ impl RingNode {
         let outside = RobotIpc::open_tool(&to, &prefix, "ring")?;
         let inbox = inside.inbox::<RawFrame>()?;
         let outbox = outside.outbox::<RawFrame>()?;
-        let branch_ipc = (self.fork && self.index == 0)
+        let branch_ipc = self
+            .waits_for_branch()
             .then(|| RobotIpc::open_tool(&self.branch_hop(), &prefix, "ring"))
             .transpose()?;
         let branch = branch_ipc
@@ -253,12 +268,8 @@ impl RingNode {
             wake: self.wake,
         };
         let mut failure = None;
-        let mut inboxes: Vec<&dyn phototaxis_types::ipc::Wakeable> = vec![&inbox];
-        inboxes.extend(
-            branch
-                .iter()
-                .map(|b| b as &dyn phototaxis_types::ipc::Wakeable),
-        );
+        let mut inboxes: Vec<&dyn Wakeable> = vec![&inbox];
+        inboxes.extend(branch.iter().map(|b| b as &dyn Wakeable));
         let end = wait_loop(&inboxes, Ticks::Every(KICK), wait, |_| {
             let mut finished = false;
             let mut to_send = logic.kick().into_iter().collect::<Vec<_>>();
@@ -382,6 +393,8 @@ const IN_FLIGHT: u32 = phototaxis_types::config::MAX_IN_FLIGHT;
 /// The set's loop has five processes (the bridge and four services): rings of five show
 /// what the fifth costs on its own.
 const SET_PROCESSES: usize = 5;
+// The set's shape is a ring of four with the fifth beside it.
+const _: () = assert!(SET_PROCESSES == RING_NODES + 1);
 const PROCESS_TIMEOUT: Duration = Duration::from_secs(120);
 /// The real-time period of the paced blocking sets: 8,000 frames/s. A step is a frame that
 /// follows an action; each episode also has its placement frame (one in about 40), and a
