@@ -609,6 +609,11 @@ impl Waiting {
         args.extend(self.cpu.map(|cpu| format!("--cpus={cpu}")));
         args
     }
+
+    /// The label as part of a file name: `block-futex-cpu1`.
+    fn file_label(&self) -> String {
+        self.label().replace(['/', '@'], "-")
+    }
 }
 
 /// The highest CPU this process may run on: where the bench keeps a set or ring on one CPU.
@@ -619,13 +624,23 @@ fn last_cpu() -> usize {
         .unwrap_or(0)
 }
 
+/// `phototaxis run` options for a real-time set at `period_ms` that runs until the bench
+/// interrupts it.
+fn realtime_args(period_ms: f64) -> Vec<String> {
+    ["--clock", "realtime", "--period-ms"]
+        .map(String::from)
+        .into_iter()
+        .chain([period_ms.to_string(), "--episodes".into(), "100000".into()])
+        .collect()
+}
+
 /// A set run by `phototaxis run` with `args`; real-time runs are measured for `window` (CPU
 /// from each process's CPU-time clock over the window's second half) and then interrupted.
 fn set_run(
     me: &Path,
     out: &Path,
     name: &str,
-    args: &[&str],
+    args: &[String],
     window: Option<Duration>,
 ) -> Result<Measured> {
     let dir = out.join("set").join(name);
@@ -880,14 +895,10 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
             1 => (waiting.label(), String::new()),
             n => (format!("{} x{n}", waiting.label()), format!("x{n}-")),
         };
-        let name = format!(
-            "lockstep-{prefix}{}",
-            waiting.label().replace(['/', '@'], "-")
-        );
+        let name = format!("lockstep-{prefix}{}", waiting.file_label());
         let mut run_args = vec!["--runs".to_string(), args.runs.to_string()];
         run_args.extend(["--in-flight".to_string(), in_flight.to_string()]);
         run_args.extend(waiting.run_args());
-        let run_args: Vec<&str> = run_args.iter().map(String::as_str).collect();
         let m = set_run(me, &out, &name, &run_args, None)?;
         for r in &m.rows {
             println!("{}", fmt_row(&format!("{label} {}", r.metric), r));
@@ -928,23 +939,9 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         (10, WaitMode::Adaptive),
     ] {
         let name = format!("realtime-{period}ms-{wait}");
-        let p = period.to_string();
-        let m = set_run(
-            me,
-            &out,
-            &name,
-            &[
-                "--clock",
-                "realtime",
-                "--period-ms",
-                &p,
-                "--episodes",
-                "100000",
-                "--wait",
-                &wait.to_string(),
-            ],
-            Some(window),
-        )?;
+        let mut run_args = realtime_args(period as f64);
+        run_args.extend(["--wait".to_string(), wait.to_string()]);
+        let m = set_run(me, &out, &name, &run_args, Some(window))?;
         if let Some(r) = m.p("period-deviation") {
             println!("{}   cpu: {}", fmt_row(&name, r), fmt_cpu(&m.cpu));
         }
@@ -973,21 +970,10 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         block(Wake::Event),
     ] {
         let label = format!("{} paced", waiting.label());
-        let name = format!("paced-{}", waiting.label().replace(['/', '@'], "-"));
-        let period = PACED_PERIOD_MS.to_string();
-        let mut run_args = [
-            "--clock",
-            "realtime",
-            "--period-ms",
-            &period,
-            "--episodes",
-            "100000",
-        ]
-        .map(String::from)
-        .to_vec();
+        let name = format!("paced-{}", waiting.file_label());
+        let mut run_args = realtime_args(PACED_PERIOD_MS);
         run_args.extend(["--config".to_string(), paced_config.display().to_string()]);
         run_args.extend(waiting.run_args());
-        let run_args: Vec<&str> = run_args.iter().map(String::as_str).collect();
         let m = set_run(me, &out, &name, &run_args, Some(window))?;
         println!(
             "{:<34} {:.0} steps/s, {} idle frames, {} safe stops; cpu: {}",
@@ -1004,14 +990,7 @@ pub fn run(args: &BenchArgs, me: &Path) -> Result<()> {
         me,
         &out,
         "idle-450ms",
-        &[
-            "--clock",
-            "realtime",
-            "--period-ms",
-            "450",
-            "--episodes",
-            "100000",
-        ],
+        &realtime_args(450.0),
         Some(Duration::from_secs_f64(args.idle_s)),
     )?;
     println!(
