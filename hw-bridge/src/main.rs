@@ -21,18 +21,18 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use hw_bridge::link::{LinkError, RobotLink, Scan};
-use phototaxis_types::bridge::{
+use phototaxis_runtime::bridge::{
     log_complete, log_step, wind_up, Answer, BridgeInboxes, BridgeProcess, Held, Phase, Step,
 };
+use phototaxis_runtime::measure::LoopTimer;
+use phototaxis_runtime::motor_log::{MotorEvent, MotorLog};
+use phototaxis_runtime::process::{requested_end, wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{BridgeConfig, Clock};
-use phototaxis_types::measure::LoopTimer;
-use phototaxis_types::motor_log::{MotorEvent, MotorLog};
 use phototaxis_types::payloads::bridge_to_sensor::{
     FRAME_IDLE, FRAME_PLACED, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,
 };
 use phototaxis_types::payloads::RawFrame;
-use phototaxis_types::process::{requested_end, wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 
 #[derive(Debug, Parser)]
 #[command(about = "phototaxis hw-bridge: a real robot through its ev3-agent")]

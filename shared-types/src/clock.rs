@@ -1,17 +1,12 @@
 //! The one clock every sample is stamped with: `CLOCK_MONOTONIC`, which all processes on the
 //! machine share, so a timestamp from one process can be compared with another's.
 
-use nix::time::{clock_gettime, ClockId};
+use rustix::time::{clock_gettime, ClockId};
 
 /// Nanoseconds on the system-wide monotonic clock.
 pub fn monotonic_ns() -> u64 {
-    read_ns(ClockId::CLOCK_MONOTONIC).expect("CLOCK_MONOTONIC is always available")
-}
-
-/// Nanoseconds on `clock` (the monotonic clock, or a process's or thread's CPU-time clock).
-pub fn read_ns(clock: ClockId) -> Option<u64> {
-    let now = clock_gettime(clock).ok()?;
-    Some(now.tv_sec() as u64 * 1_000_000_000 + now.tv_nsec() as u64)
+    let now = clock_gettime(ClockId::Monotonic);
+    now.tv_sec as u64 * 1_000_000_000 + now.tv_nsec as u64
 }
 
 /// Milliseconds elapsed since `stamp_ns`, saturating at zero.

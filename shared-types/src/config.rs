@@ -47,7 +47,8 @@ impl Default for RobotConfig {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Clock {
     /// Frame n+1 is produced only once frame n is answered: as fast as the processes go,
@@ -320,7 +321,8 @@ impl Default for SensorConfig {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum WeightInit {
     /// U[0, 1) per weight, like the paper.
@@ -333,7 +335,8 @@ pub enum WeightInit {
 }
 
 /// How the learner picks its action from the predicted values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Policy {
     /// The paper's: a uniformly random action with probability `epsilon`, else the best.
@@ -499,7 +502,8 @@ impl SupervisorConfig {
 
 /// How a process of the set waits for its next sample. On two cores the way processes wait,
 /// not copying, is what a step costs (see the README's performance section).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum WaitMode {
     /// Block in an iceoryx2 WaitSet until notified: no CPU while idle, one kernel wake-up per
@@ -524,7 +528,8 @@ impl fmt::Display for WaitMode {
 }
 
 /// What wakes a blocked process when a sample is sent to it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Wake {
     /// iceoryx2's event services: the process sleeps in a WaitSet on its inboxes'
@@ -610,7 +615,8 @@ impl IpcConfig {
 
 /// Which bridge drives the robot: both publish and take the same samples under the same
 /// service names, so the rest of the set does not know which one runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum BridgeKind {
     /// `sim-bridge`: the simulated reference world (`[world]`).

@@ -8,22 +8,17 @@
 //! - [`names`]: the one function that builds every service and node name from the robot name.
 //! - [`config`]: the one config schema (TOML), its defaults (the paper's reference world) and
 //!   its validation.
-//! - [`ipc`]: the one place that builds the iceoryx2 config (prefix per robot) and opens the
-//!   streams with their sizes.
 //! - [`exit`]: what each process's exit status means to the supervisor.
-//! - [`measure`]: what a run measures about itself (hop latencies, CPU, peak memory).
+//! - [`clock`]: the monotonic clock every sample is stamped with.
+//!
+//! The runtime that moves these payloads (ports, wait loops, process life cycle) is the
+//! `phototaxis-runtime` crate; their JSON form for files and the wire is
+//! `phototaxis-recording`.
 
-pub mod bridge;
 pub mod clock;
 pub mod config;
 pub mod exit;
-pub mod ipc;
-pub mod measure;
-pub mod motor_log;
 pub mod names;
 pub mod payloads;
-pub mod process;
-pub mod resume;
-pub mod send_count;
 
 pub use names::{Role, Stream};

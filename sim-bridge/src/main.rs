@@ -17,20 +17,20 @@
 use std::time::Duration;
 
 use clap::Parser;
-use phototaxis_types::bridge::{
+use phototaxis_runtime::bridge::{
     log_complete, log_step, wind_up, wind_up_for_good, Answer, BridgeProcess, Held, Phase, Step,
 };
+use phototaxis_runtime::ipc::Outbox;
+use phototaxis_runtime::measure::LoopTimer;
+use phototaxis_runtime::motor_log::MotorEvent;
+use phototaxis_runtime::process::fail;
+use phototaxis_runtime::process::{wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{BridgeKind, RobotConfig};
 use phototaxis_types::config::{Clock, SeedStream};
 use phototaxis_types::exit;
-use phototaxis_types::ipc::Outbox;
-use phototaxis_types::measure::LoopTimer;
-use phototaxis_types::motor_log::MotorEvent;
 use phototaxis_types::names::Role;
 use phototaxis_types::payloads::RawFrame;
-use phototaxis_types::process::fail;
-use phototaxis_types::process::{wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
 use sim_bridge::{Playback, SimStepper};
 
 /// How long a real-time replay out of frames waits for the verdict that ends its run.

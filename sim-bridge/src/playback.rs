@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use phototaxis_types::payloads::json::frame_of;
+use phototaxis_recording::json::frame_of;
 use phototaxis_types::payloads::RawFrame;
 
 #[derive(Debug)]

@@ -15,8 +15,8 @@ use std::time::{Duration, Instant};
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use phototaxis_services::inspect::ToolSession;
-use phototaxis_types::ipc;
+use phototaxis_runtime::ipc;
+use phototaxis_tools::inspect::ToolSession;
 use phototaxis_types::names;
 
 /// Folder holding the workspace's binaries.
@@ -75,7 +75,7 @@ pub fn assert_no_leftovers(robot: &str) {
     );
 }
 
-pub use phototaxis_types::process::{children_of, exe_name, is_alive};
+pub use phototaxis_runtime::process::{children_of, exe_name, is_alive};
 
 /// A `phototaxis` launcher started by a test; dropping it interrupts it (then kills it) and
 /// removes the robot's files, so a failing test leaves nothing behind.
@@ -197,8 +197,7 @@ impl LauncherGuard {
     pub fn wait_up(&self, timeout: Duration) {
         let prefix = names::default_prefix(&self.robot);
         let up = wait_until(timeout, || {
-            phototaxis_services::launcher::alive_nodes(&self.robot, &prefix)
-                .is_ok_and(|n| n.len() == 6)
+            phototaxis_runtime::ipc::alive_nodes(&self.robot, &prefix).is_ok_and(|n| n.len() == 6)
         });
         assert!(
             up,
@@ -265,7 +264,7 @@ impl LauncherGuard {
     }
 
     pub fn episodes_csv(&self) -> PathBuf {
-        phototaxis_services::launcher::episodes_path(self.out.path())
+        phototaxis_launcher::episodes_path(self.out.path())
     }
 }
 
@@ -285,11 +284,11 @@ impl Drop for LauncherGuard {
     }
 }
 
-pub use phototaxis_services::launcher::EpisodeRow;
+pub use phototaxis_launcher::EpisodeRow;
 
 /// Reads episodes.csv, checking its header; panics with the reason when it cannot.
 pub fn read_episodes(path: &Path) -> Vec<EpisodeRow> {
-    phototaxis_services::launcher::read_episodes(path).unwrap_or_else(|e| panic!("{e}"))
+    phototaxis_launcher::read_episodes(path).unwrap_or_else(|e| panic!("{e}"))
 }
 
 /// Watches a running robot from the test process, as `phototaxis status` does: taps on the

@@ -1,9 +1,9 @@
 //! `phototaxis bench` end to end, small: every measurement runs and is written, consistent
 //! with what was asked (the figures themselves are judged by the bench, not by tests).
 
+use phototaxis_runtime::ipc;
+use phototaxis_runtime::measure::read_latency_csv;
 use phototaxis_system_tests::*;
-use phototaxis_types::ipc;
-use phototaxis_types::measure::read_latency_csv;
 
 #[test]
 fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() {
@@ -97,7 +97,7 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         }
         // One sense->act loop per executed action, and the placements' frames besides.
         assert!(rows[4].count >= steps, "{wait}: {rows:?} for {steps} steps");
-        let usage = phototaxis_types::measure::read_usage(&set);
+        let usage = phototaxis_runtime::measure::read_usage(&set);
         assert_eq!(
             usage.len(),
             5,

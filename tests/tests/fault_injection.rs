@@ -6,11 +6,11 @@
 use std::time::Duration;
 
 use nix::sys::signal::Signal;
+use phototaxis_runtime::motor_log::{self, MotorEvent};
+use phototaxis_runtime::resume;
 use phototaxis_system_tests::*;
-use phototaxis_types::motor_log::{self, MotorEvent};
 use phototaxis_types::payloads::bridge_to_sensor::FRAME_PLACED;
 use phototaxis_types::payloads::{ProcessState, RawFrame};
-use phototaxis_types::resume;
 use phototaxis_types::Role;
 
 const PERIOD_MS: u64 = 20;
@@ -121,7 +121,7 @@ fn kill_and_recover(role: Role, bridge: Bridge) {
         // from is the last one its predecessor published (the launcher's resume file), at
         // most one step after the last one this test saw, and it publishes it again first.
         let resume: RawFrame =
-            phototaxis_types::resume::read(&resume::path(set.out.path(), Role::Bridge))
+            phototaxis_runtime::resume::read(&resume::path(set.out.path(), Role::Bridge))
                 .expect("the launcher wrote the bridge's resume file");
         let first_new = obs
             .frame_log

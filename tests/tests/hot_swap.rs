@@ -5,8 +5,9 @@ use std::time::Duration;
 
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use phototaxis_services::actuator::ActionCounters;
-use phototaxis_services::{checkpoint, inprocess};
+use phototaxis_actuator::ActionCounters;
+use phototaxis_experiment::inprocess;
+use phototaxis_learner::checkpoint;
 use phototaxis_system_tests::*;
 use phototaxis_types::config::RobotConfig;
 use phototaxis_types::payloads::{Handover, HandoverKind, LearnerState};
@@ -16,7 +17,7 @@ use rand::{Rng, SeedableRng};
 const BOUND: Duration = Duration::from_secs(60);
 
 fn counters(set: &LauncherGuard) -> ActionCounters {
-    phototaxis_types::resume::read(&set.out.path().join("actuator-counters.toml"))
+    phototaxis_runtime::resume::read(&set.out.path().join("actuator-counters.toml"))
         .expect("actuator counters")
 }
 

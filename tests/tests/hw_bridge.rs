@@ -10,9 +10,9 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use nix::sys::signal::Signal;
+use phototaxis_runtime::motor_log::{self, MotorEvent};
 use phototaxis_system_tests::*;
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::motor_log::{self, MotorEvent};
 
 const BOUND: Duration = Duration::from_secs(60);
 

@@ -6,7 +6,7 @@
 
 use std::time::Duration;
 
-use phototaxis_services::actuator::ActionCounters;
+use phototaxis_actuator::ActionCounters;
 use phototaxis_system_tests::*;
 
 const BOUND: Duration = Duration::from_secs(60);
@@ -36,7 +36,7 @@ fn real_time_swaps_hand_over_every_sample_exactly_once() {
         episodes.len()
     );
     let c: ActionCounters =
-        phototaxis_types::resume::read(&set.out.path().join("actuator-counters.toml"))
+        phototaxis_runtime::resume::read(&set.out.path().join("actuator-counters.toml"))
             .expect("actuator counters");
     assert_eq!(
         (c.duplicates, c.gaps, c.highest_generation),

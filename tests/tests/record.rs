@@ -125,7 +125,7 @@ fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
     }
     // The late episodes head for the lamp: each path ends near it, in fewer steps than the
     // first episode took.
-    let recorded = phototaxis_services::recording::read(&file).expect("read the recording");
+    let recorded = phototaxis_tools::plot::read(&file).expect("read the recording");
     let lamp = (121.0, 0.0);
     let first = recorded.paths[&(0, 1)].len();
     for episode in 8..=10 {

@@ -4,8 +4,8 @@ use std::collections::BTreeSet;
 use std::time::Duration;
 
 use nix::sys::signal::Signal;
-use phototaxis_services::inprocess;
-use phototaxis_services::launcher::alive_nodes;
+use phototaxis_experiment::inprocess;
+use phototaxis_runtime::ipc::alive_nodes;
 use phototaxis_system_tests::*;
 use phototaxis_types::config::RobotConfig;
 use phototaxis_types::names;

@@ -8,7 +8,6 @@
 
 pub mod actuator_to_bridge;
 pub mod bridge_to_sensor;
-pub mod json;
 pub mod launcher_to_all;
 pub mod learner_to_actuator;
 pub mod learner_to_all;

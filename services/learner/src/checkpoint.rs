@@ -1,0 +1,140 @@
+//! The learner's checkpoint: its state in the run folder, written atomically (temporary file,
+//! fsync, rename) so a kill at any instant leaves either the previous checkpoint or the new
+//! one, never a torn file. A checkpoint that cannot be used is moved aside under a new name,
+//! never overwritten.
+
+use std::path::{Path, PathBuf};
+
+use phototaxis_types::payloads::LearnerState;
+use serde::{Deserialize, Serialize};
+
+/// The file's format tag; a checkpoint of another format is incompatible.
+pub const FORMAT: &str = "phototaxis-learner-checkpoint/1";
+
+pub fn path(run_dir: &Path) -> PathBuf {
+    run_dir.join("state").join("learner.checkpoint.toml")
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct CheckpointFile {
+    format: String,
+    robot: String,
+    state: LearnerState,
+}
+
+/// Writes the checkpoint of `robot`'s learner.
+pub fn save(path: &Path, robot: &str, state: &LearnerState) -> std::io::Result<()> {
+    let file = CheckpointFile {
+        format: FORMAT.into(),
+        robot: robot.into(),
+        state: *state,
+    };
+    phototaxis_runtime::resume::write(path, &file)
+}
+
+/// Reads the checkpoint of `robot`'s learner: `Ok(None)` when there is none, an error that
+/// names the file and the problem when it is corrupt or belongs to something else.
+pub fn load(path: &Path, robot: &str) -> Result<Option<LearnerState>, String> {
+    if !path.exists() {
+        return Ok(None);
+    }
+    let file: CheckpointFile = phototaxis_runtime::resume::read(path)?;
+    if file.format != FORMAT {
+        return Err(format!(
+            "checkpoint {}: format {:?}, this learner reads {FORMAT:?}",
+            path.display(),
+            file.format
+        ));
+    }
+    if file.robot != robot {
+        return Err(format!(
+            "checkpoint {}: belongs to robot {:?}, not {robot:?}",
+            path.display(),
+            file.robot
+        ));
+    }
+    if file.state.weights.iter().any(|w| !w.is_finite()) {
+        return Err(format!(
+            "checkpoint {}: weights are not finite",
+            path.display()
+        ));
+    }
+    Ok(Some(file.state))
+}
+
+/// Milliseconds since 1970: the stamp that names what is set aside, so nothing is replaced.
+pub fn unix_ms() -> u128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis())
+}
+
+/// Moves a checkpoint aside as `<name>.<why>-<unix ms>.toml`; returns the new path.
+pub fn set_aside(path: &Path, why: &str) -> std::io::Result<PathBuf> {
+    let ms = unix_ms();
+    let stem = path
+        .file_stem()
+        .map_or("checkpoint".into(), |s| s.to_string_lossy().into_owned());
+    let aside = path.with_file_name(format!("{stem}.{why}-{ms}.toml"));
+    std::fs::rename(path, &aside)?;
+    Ok(aside)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Learner;
+    use phototaxis_types::config::LearnerConfig;
+
+    fn dir() -> PathBuf {
+        let d = std::env::temp_dir().join(format!(
+            "px-ckpt-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_nanos()
+        ));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn round_trip_and_missing() {
+        let d = dir();
+        let p = path(&d);
+        assert_eq!(load(&p, "r").unwrap(), None);
+        let state = Learner::new(&LearnerConfig::default(), 3).state(2, 7);
+        save(&p, "r", &state).unwrap();
+        let back = load(&p, "r").unwrap().unwrap();
+        assert_eq!(back.weights, state.weights);
+        assert_eq!(back.generation, 2);
+        std::fs::remove_dir_all(d).unwrap();
+    }
+
+    #[test]
+    fn corrupt_or_foreign_checkpoints_are_named_and_set_aside() {
+        let d = dir();
+        let p = path(&d);
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(
+            &p,
+            "format = \"phototaxis-learner-checkpoint/1\"\nrobot = \"r\"\n[state\n",
+        )
+        .unwrap();
+        let err = load(&p, "r").unwrap_err();
+        assert!(err.contains("learner.checkpoint.toml"), "{err}");
+        let aside = set_aside(&p, "corrupt").unwrap();
+        assert!(!p.exists() && aside.exists());
+        assert!(aside
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .starts_with("learner.checkpoint.corrupt-"));
+
+        let state = Learner::new(&LearnerConfig::default(), 3).state(1, 0);
+        save(&p, "other", &state).unwrap();
+        assert!(load(&p, "r").unwrap_err().contains("robot \"other\""));
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}

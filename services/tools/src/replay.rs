@@ -1,0 +1,186 @@
+//! `phototaxis replay`: feeds the sensor samples of a recording (`phototaxis run --record`)
+//! to a fresh learner, built from the recorded config exactly as `learner-service` builds
+//! it, and checks that it reproduces the recorded actions and learner states (weights bit
+//! for bit, counters, and the exploration generator's position). [`replay_set`] is the
+//! other way to replay: the config of a set that plays a recording's frames into live
+//! services (`phototaxis run --replay`).
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use anyhow::{anyhow, bail, Context, Result};
+use phototaxis_recording::json::{sample_of, state_of, u64_of};
+use phototaxis_types::config::{RobotConfig, SeedStream};
+use phototaxis_types::payloads::LearnerState;
+
+use phototaxis_learner::Learner;
+
+/// The MCAP metadata record that holds the run's resolved config.
+pub const CONFIG_METADATA: &str = "phototaxis";
+pub const CONFIG_KEY: &str = "config.toml";
+
+/// What a replay compared.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ReplayReport {
+    pub samples: u64,
+    pub actions_equal: u64,
+    pub states_equal: u64,
+    /// The first difference, if any: the replay did not reproduce the recording.
+    pub mismatch: Option<String>,
+}
+
+/// What of two states must be equal: weights to the bit, counters, the generator.
+fn same_learning(a: &LearnerState, b: &LearnerState) -> bool {
+    a.weights.map(f64::to_bits) == b.weights.map(f64::to_bits)
+        && (a.updates, a.decisions, a.explorations) == (b.updates, b.decisions, b.explorations)
+        && (a.rng_seed, a.rng_word_pos) == (b.rng_seed, b.rng_word_pos)
+        && a.last_answered_seq == b.last_answered_seq
+}
+
+/// The config recorded in an MCAP file's metadata, if it holds one.
+fn recorded_config(bytes: &[u8], path: &Path) -> Result<Option<String>> {
+    let mut recorded = None;
+    for record in mcap::read::LinearReader::new(bytes)
+        .with_context(|| format!("{}: not an MCAP file", path.display()))?
+    {
+        let record = record.with_context(|| format!("{}: not an MCAP file", path.display()))?;
+        if let mcap::records::Record::Metadata(m) = record {
+            if m.name == CONFIG_METADATA {
+                recorded = m.metadata.get(CONFIG_KEY).cloned();
+            }
+        }
+    }
+    Ok(recorded)
+}
+
+/// The config of the recording at `path`: `config` if given, else the one it holds.
+fn config_of(bytes: &[u8], path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
+    match config {
+        Some(file) => Ok(RobotConfig::load(file)?),
+        None => {
+            let text = recorded_config(bytes, path)?.ok_or_else(|| {
+                anyhow!(
+                    "{} holds no config (record with `phototaxis run --record`, or pass --config RUN_DIR/config.toml)",
+                    path.display()
+                )
+            })?;
+            Ok(RobotConfig::parse(&text, path)?)
+        }
+    }
+}
+
+/// The config of a set that plays the recording at `path` into live services: the
+/// recorded config (or `config`), its bridge playing the file, and as many runs and
+/// episodes as the recording holds finished — all its runs if each was finished, else the
+/// finished episodes of its first run.
+pub fn replay_set(path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut config = config_of(&bytes, path, config)?;
+    // Per run: its finished episodes, and whether the run was finished.
+    let mut runs: std::collections::BTreeMap<u64, (u32, bool)> = Default::default();
+    let unreadable = || format!("{}: not an MCAP file", path.display());
+    for message in mcap::MessageStream::new(&bytes).with_context(unreadable)? {
+        let message = message.with_context(unreadable)?;
+        if !message.channel.topic.ends_with("/summary") {
+            continue;
+        }
+        let value: serde_json::Value = serde_json::from_slice(&message.data)
+            .with_context(|| format!("{}: {}: not JSON", path.display(), message.channel.topic))?;
+        let run = runs.entry(u64_of(&value, "run")?).or_default();
+        run.0 += 1;
+        run.1 |= u64_of(&value, "run_complete")? != 0;
+    }
+    let finished: Vec<u32> = runs
+        .values()
+        .take_while(|(_, finished)| *finished)
+        .map(|(episodes, _)| *episodes)
+        .collect();
+    let (count, episodes) = match (finished.first(), runs.get(&0)) {
+        (Some(&episodes), _) => (finished.len() as u32, episodes),
+        (None, Some(&(episodes, _))) => (1, episodes),
+        (None, None) => bail!("{}: no finished episode to replay", path.display()),
+    };
+    if let Some(other) = finished.iter().find(|&&e| e != episodes) {
+        bail!(
+            "{}: its runs finished {episodes} and {other} episodes; a set runs the same number in each",
+            path.display()
+        );
+    }
+    config.run.runs = count;
+    config.run.episodes = episodes;
+    let absolute =
+        std::path::absolute(path).with_context(|| format!("cannot resolve {}", path.display()))?;
+    config.bridge.kind = phototaxis_types::config::BridgeKind::Replay;
+    config.bridge.recording = absolute.display().to_string();
+    Ok(config)
+}
+
+/// Replays the recording at `path`; `config` overrides the config recorded in it.
+pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut samples = Vec::new();
+    // Per step (numbers count on across the set's runs): the first action and learner
+    // state recorded for it.
+    let mut actions: HashMap<u64, u32> = HashMap::new();
+    let mut states: HashMap<u64, LearnerState> = HashMap::new();
+    let unreadable = || format!("{}: not an MCAP file", path.display());
+    for message in mcap::MessageStream::new(&bytes).with_context(unreadable)? {
+        let message = message.with_context(unreadable)?;
+        let topic = &message.channel.topic;
+        let value: serde_json::Value = serde_json::from_slice(&message.data)
+            .with_context(|| format!("{}: {topic}: not JSON", path.display()))?;
+        if topic.ends_with("/sample") {
+            samples.push(sample_of(&value).with_context(|| topic.clone())?);
+        } else if topic.ends_with("/action") {
+            let seq = u64_of(&value, "seq")?;
+            actions
+                .entry(seq)
+                .or_insert(u64_of(&value, "action")? as u32);
+        } else if topic.ends_with("/learner-state") {
+            let state = state_of(&value).with_context(|| topic.clone())?;
+            states.entry(state.last_answered_seq).or_insert(state);
+        }
+    }
+    let config = config_of(&bytes, path, config)?;
+    if samples.is_empty() {
+        bail!("{}: no sensor samples to replay", path.display());
+    }
+    let seed_for_run = |run: u32| config.run.seed_for_run(SeedStream::Learner, run);
+    let mut learner = Learner::new(&config.learner, seed_for_run(0));
+    let mut report = ReplayReport::default();
+    for sample in &samples {
+        if sample.run < learner.run() {
+            continue;
+        }
+        if sample.run > learner.run() {
+            learner = Learner::for_run(&config.learner, seed_for_run(sample.run), sample.run);
+        }
+        let Some(decision) = learner.on_sample(sample) else {
+            continue;
+        };
+        report.samples += 1;
+        let key = sample.seq;
+        if let Some(&recorded) = actions.get(&key) {
+            if recorded != decision.action {
+                report.mismatch = Some(format!(
+                    "run {} step {}: the replay chose action {}, the recording has {recorded}",
+                    sample.run, sample.seq, decision.action
+                ));
+                break;
+            }
+            report.actions_equal += 1;
+        }
+        if let Some(recorded) = states.get(&key) {
+            let replayed = learner.state(recorded.generation, recorded.stamp_ns);
+            if !same_learning(&replayed, recorded) {
+                report.mismatch = Some(format!(
+                    "run {} step {}: the learner state differs: replayed {replayed:?}, recorded {recorded:?}",
+                    sample.run, sample.seq
+                ));
+                break;
+            }
+            report.states_equal += 1;
+        }
+    }
+    Ok(report)
+}

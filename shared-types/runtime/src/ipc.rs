@@ -1,0 +1,661 @@
+//! The one place that builds the iceoryx2 config and opens a robot's streams.
+//!
+//! Every stream is a publish-subscribe service (the data) plus an event service of the same
+//! name and a [`SendCount`] beside it (the wake-ups): a sender publishes, adds one to the
+//! count (waking receivers asleep on it) and notifies the event service. A receiver's process
+//! polls the counts (one load from shared memory each, instead of asking iceoryx2's
+//! subscriber), blocks in one futex wait on them or in a WaitSet on the listeners (see
+//! [`phototaxis_types::config::WaitMode`] and [`phototaxis_types::config::Wake`]), and drains the subscriber when
+//! there is something. Sizes of every stream are set here, once, so that all processes open
+//! each service with the same settings.
+//!
+//! Hot path (per step): [`Outbox::send`] and [`Inbox::drain`] allocate nothing.
+
+use iceoryx2::config::Config;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::path::Path as StdPath;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use crate::send_count::SendCount;
+use phototaxis_types::config::MAX_IN_FLIGHT;
+use phototaxis_types::names::{self, Role, Stream};
+use phototaxis_types::payloads::Message;
+
+/// An iceoryx2 operation failed; the message says which and on what.
+#[derive(Debug, thiserror::Error)]
+#[error("{what}: {detail}")]
+pub struct IpcError {
+    pub what: String,
+    pub detail: String,
+}
+
+pub(crate) fn ipc_error(what: impl Into<String>, detail: impl core::fmt::Debug) -> IpcError {
+    IpcError {
+        what: what.into(),
+        detail: format!("{detail:?}"),
+    }
+}
+
+/// How a stream's services are sized.
+#[derive(Debug, Clone, Copy)]
+pub struct StreamSettings {
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub buffer_size: usize,
+    pub history_size: usize,
+}
+
+/// Sizes of every stream. Lockstep keeps one sample per run in flight on a stream of the
+/// loop, and now and then one more (a frame sent again, the actuator's stop besides its
+/// answer): buffers of twice [`MAX_IN_FLIGHT`] leave room for as many again; real-time keeps
+/// the newest. Learner-side streams allow several publishers because a learner hand-over
+/// has two learners alive at once.
+pub fn stream_settings(stream: Stream) -> StreamSettings {
+    const LOOP: usize = 2 * MAX_IN_FLIGHT as usize;
+    let (max_publishers, buffer_size, history_size) = match stream {
+        Stream::Frame | Stream::Sample | Stream::Motor | Stream::Episode => (4, LOOP, 0),
+        Stream::Action | Stream::LearnerState => (8, LOOP, 0),
+        Stream::Safety | Stream::Status => (4, 8, 1),
+        Stream::Handover | Stream::AdminRequest | Stream::AdminReply => (8, 16, 0),
+        Stream::Summary => (4, 256, 0),
+        Stream::Control => (4, 16, 1),
+        Stream::Lifecycle => (32, 64, 0),
+    };
+    StreamSettings {
+        max_publishers,
+        max_subscribers: 16,
+        buffer_size,
+        history_size,
+    }
+}
+
+/// How many samples a recorder's inbox holds.
+pub const RECORDING_BUFFER: usize = 1024;
+
+const MAX_NODES: usize = 64;
+const MAX_EVENT_PORTS: usize = 32;
+const EVENT_ID_MAX: usize = 1;
+
+/// The iceoryx2 config of a robot: defaults (not the machine's global config file, so every
+/// run behaves alike) with the robot's file prefix.
+pub fn iceoryx_config(prefix: &str) -> Result<Config, IpcError> {
+    let mut config = Config::default();
+    config.global.prefix = FileName::new(prefix.as_bytes())
+        .map_err(|e| ipc_error(format!("invalid iceoryx2 prefix {prefix:?}"), e))?;
+    Ok(config)
+}
+
+/// One process's connection to its robot's services.
+#[derive(Debug)]
+pub struct RobotIpc {
+    robot: String,
+    prefix: String,
+    node: Node<ipc::Service>,
+}
+
+impl RobotIpc {
+    /// Creates this process's node (which also cleans up nodes of dead processes).
+    pub fn open(robot: &str, prefix: &str, role: Role) -> Result<Self, IpcError> {
+        Self::with_node_name(robot, prefix, &names::node_name(robot, role))
+    }
+
+    /// A node for a command-line tool looking at `robot` (not counted as part of the set).
+    pub fn open_tool(robot: &str, prefix: &str, tool: &str) -> Result<Self, IpcError> {
+        let node_name = format!("phototaxis-tool/{robot}/{tool}-{}", std::process::id());
+        Self::with_node_name(robot, prefix, &node_name)
+    }
+
+    fn with_node_name(robot: &str, prefix: &str, node_name: &str) -> Result<Self, IpcError> {
+        let config = iceoryx_config(prefix)?;
+        let name = NodeName::new(node_name)
+            .map_err(|e| ipc_error(format!("invalid node name {node_name:?}"), e))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_error(format!("cannot create node {node_name:?}"), e))?;
+        Ok(Self {
+            robot: robot.to_owned(),
+            prefix: prefix.to_owned(),
+            node,
+        })
+    }
+
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    pub fn robot(&self) -> &str {
+        &self.robot
+    }
+
+    fn service_name(&self, stream: Stream) -> Result<ServiceName, IpcError> {
+        let name = names::service_name(&self.robot, stream);
+        ServiceName::new(&name).map_err(|e| ipc_error(format!("invalid service name {name:?}"), e))
+    }
+
+    fn pubsub<T: Message>(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        IpcError,
+    > {
+        let s = stream_settings(T::STREAM);
+        self.node
+            .service_builder(&self.service_name(T::STREAM)?)
+            .publish_subscribe::<T>()
+            .max_publishers(s.max_publishers)
+            .max_subscribers(s.max_subscribers)
+            // The set's own subscribers keep `buffer_size`; a recorder may hold more.
+            .subscriber_max_buffer_size(s.buffer_size.max(RECORDING_BUFFER))
+            .history_size(s.history_size)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| {
+                ipc_error(
+                    format!(
+                        "cannot open stream {:?}",
+                        names::service_name(&self.robot, T::STREAM)
+                    ),
+                    e,
+                )
+            })
+    }
+
+    fn event(
+        &self,
+        stream: Stream,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+        self.node
+            .service_builder(&self.service_name(stream)?)
+            .event()
+            // One event id is used (the default, 0); a listener drains a counter per id.
+            .event_id_max_value(EVENT_ID_MAX)
+            .max_notifiers(MAX_EVENT_PORTS)
+            .max_listeners(MAX_EVENT_PORTS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| {
+                ipc_error(
+                    format!(
+                        "cannot open event {:?}",
+                        names::service_name(&self.robot, stream)
+                    ),
+                    e,
+                )
+            })
+    }
+
+    /// The sending end of the stream of `T`.
+    pub fn outbox<T: Message>(&self) -> Result<Outbox<T>, IpcError> {
+        let what = || format!("{} publisher", T::STREAM.as_str());
+        let publisher = self
+            .pubsub::<T>()?
+            .publisher_builder()
+            .create()
+            .map_err(|e| ipc_error(what(), e))?;
+        let notifier = self
+            .event(T::STREAM)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_error(what(), e))?;
+        Ok(Outbox {
+            publisher,
+            notifier,
+            sent: self.send_count(T::STREAM)?,
+        })
+    }
+
+    fn subscriber<T: Message>(&self) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+        self.subscriber_with_buffer(stream_settings(T::STREAM).buffer_size)
+    }
+
+    fn subscriber_with_buffer<T: Message>(
+        &self,
+        buffer: usize,
+    ) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+        self.pubsub::<T>()?
+            .subscriber_builder()
+            .buffer_size(buffer)
+            .create()
+            .map_err(|e| ipc_error(format!("{} subscriber", T::STREAM.as_str()), e))
+    }
+
+    /// The receiving end of the stream of `T`.
+    pub fn inbox<T: Message>(&self) -> Result<Inbox<T>, IpcError> {
+        self.inbox_with_buffer(stream_settings(T::STREAM).buffer_size)
+    }
+
+    /// An inbox that holds [`RECORDING_BUFFER`] samples, for a recorder that must not lose
+    /// any while it writes (a lockstep set runs tens of thousands of steps a second).
+    pub fn recording_inbox<T: Message>(&self) -> Result<Inbox<T>, IpcError> {
+        self.inbox_with_buffer(RECORDING_BUFFER)
+    }
+
+    fn inbox_with_buffer<T: Message>(&self, buffer: usize) -> Result<Inbox<T>, IpcError> {
+        let what = || format!("{} subscriber", T::STREAM.as_str());
+        let subscriber = self.subscriber_with_buffer::<T>(buffer)?;
+        let listener = self
+            .event(T::STREAM)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_error(what(), e))?;
+        let sent = self.send_count(T::STREAM)?;
+        // Samples sent before this inbox existed (its history) count as not yet seen. The
+        // count is read first: a sample sent after it changes it.
+        let count = sent.read();
+        let waiting = subscriber.has_samples().unwrap_or(true);
+        let seen = AtomicU32::new(if waiting {
+            count.wrapping_sub(1)
+        } else {
+            count
+        });
+        Ok(Inbox {
+            subscriber,
+            listener,
+            sent,
+            seen,
+        })
+    }
+
+    fn send_count(&self, stream: Stream) -> Result<SendCount, IpcError> {
+        SendCount::open(&names::send_count_name(&self.prefix, &self.robot, stream))
+    }
+}
+
+/// Publishes samples of one stream and wakes its receivers.
+#[derive(Debug)]
+pub struct Outbox<T: Message> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    sent: SendCount,
+}
+
+impl<T: Message> Outbox<T> {
+    pub fn send(&self, value: T) -> Result<(), IpcError> {
+        self.publisher
+            .send_copy(value)
+            .map_err(|e| ipc_error(format!("send on {}", T::STREAM.as_str()), e))?;
+        // Counted after the sample is out, so a receiver that sees the count finds it.
+        self.sent.add_one();
+        self.notifier
+            .notify()
+            .map_err(|e| ipc_error(format!("notify on {}", T::STREAM.as_str()), e))?;
+        Ok(())
+    }
+}
+
+/// Receives samples of one stream; its listener is what a WaitSet waits on.
+#[derive(Debug)]
+pub struct Inbox<T: Message> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    sent: SendCount,
+    /// The stream's send count when this inbox last began to drain.
+    seen: AtomicU32,
+}
+
+/// What a wait loop watches: a listener or a send count to block on, and the send count to
+/// poll.
+///
+/// A listener's wake-ups are consumed only by a loop about to block on it or just woken
+/// ([`Wakeable::consume_wakeups`]). While a receiver polls (or sleeps on futexes), its
+/// listener stays notified, and iceoryx2 then skips the notifier's system call: senders wake
+/// only a receiver that may be blocked.
+pub trait Wakeable {
+    fn listener(&self) -> &Listener<ipc::Service>;
+    /// True when a sample waits (or the check failed: the next drain reports why).
+    fn has_pending(&self) -> bool;
+    /// Consumes the listener's wake-ups (a system call when it holds any).
+    fn consume_wakeups(&self) -> Result<(), IpcError>;
+    /// The stream's send count and the value this inbox read before its last drain: a
+    /// futex wait sleeps until they differ.
+    fn send_count(&self) -> (&SendCount, u32);
+    /// False while a sample here alone should not wake the loop ([`Lazy`]).
+    fn wanted(&self) -> bool {
+        true
+    }
+    /// True when [`Wakeable::wanted`] can be false: the loop keeps a wait without it.
+    fn is_lazy(&self) -> bool {
+        false
+    }
+}
+
+/// An inbox that wakes its loop only while it is wanted, for a stream whose samples usually
+/// come before the one the loop really waits for: they are taken when that one wakes it.
+/// While unwanted its wake-ups are left unconsumed, so its senders skip the notifier's
+/// system call as well.
+#[derive(Debug)]
+pub struct Lazy<T: Message> {
+    inbox: Inbox<T>,
+    wanted: std::cell::Cell<bool>,
+}
+
+impl<T: Message> Lazy<T> {
+    /// Wanted until [`Lazy::set_wanted`] says otherwise.
+    pub fn new(inbox: Inbox<T>) -> Self {
+        Self {
+            inbox,
+            wanted: std::cell::Cell::new(true),
+        }
+    }
+
+    pub fn set_wanted(&self, wanted: bool) {
+        self.wanted.set(wanted);
+    }
+}
+
+impl<T: Message> std::ops::Deref for Lazy<T> {
+    type Target = Inbox<T>;
+    fn deref(&self) -> &Inbox<T> {
+        &self.inbox
+    }
+}
+
+impl<T: Message> Wakeable for Lazy<T> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        self.inbox.listener()
+    }
+    fn has_pending(&self) -> bool {
+        self.inbox.has_pending()
+    }
+    fn consume_wakeups(&self) -> Result<(), IpcError> {
+        self.inbox.consume_wakeups()
+    }
+    fn send_count(&self) -> (&SendCount, u32) {
+        self.inbox.send_count()
+    }
+    fn wanted(&self) -> bool {
+        self.wanted.get()
+    }
+    fn is_lazy(&self) -> bool {
+        true
+    }
+}
+
+impl<T: Message> Wakeable for Inbox<T> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+
+    fn has_pending(&self) -> bool {
+        self.sent.read() != self.seen.load(Ordering::Relaxed)
+    }
+
+    fn consume_wakeups(&self) -> Result<(), IpcError> {
+        self.listener
+            .try_wait(|_| {})
+            .map(|_| ())
+            .map_err(|e| ipc_error(format!("wake-up on {}", T::STREAM.as_str()), e))
+    }
+
+    fn send_count(&self) -> (&SendCount, u32) {
+        (&self.sent, self.seen.load(Ordering::Relaxed))
+    }
+}
+
+impl Inbox<phototaxis_types::payloads::ControlCommand> {
+    /// Drains the launcher's commands; true when one of them was `Stop`.
+    pub fn stop_requested(&self) -> Result<bool, IpcError> {
+        use phototaxis_types::payloads::ControlKind;
+        let mut stop = false;
+        self.drain(|c| stop |= ControlKind::from_u32(c.kind) == Some(ControlKind::Stop))?;
+        Ok(stop)
+    }
+}
+
+impl<T: Message> Inbox<T> {
+    /// Hands every received sample, oldest first, to `on_sample`; returns how many there were.
+    pub fn drain(&self, mut on_sample: impl FnMut(&T)) -> Result<usize, IpcError> {
+        // Read before receiving: a sample sent meanwhile changes the count again.
+        self.seen.store(self.sent.read(), Ordering::Relaxed);
+        let mut count = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| ipc_error(format!("receive on {}", T::STREAM.as_str()), e))?
+        {
+            count += 1;
+            on_sample(&sample);
+        }
+        Ok(count)
+    }
+}
+
+/// Removes every file of `prefix` that iceoryx2 left in `/dev/shm` or its root folder:
+/// the last step of a shutdown, after every process of the robot has ended. Returns the
+/// paths removed.
+pub fn remove_leftover_files(prefix: &str) -> Vec<std::path::PathBuf> {
+    leftover_files(prefix)
+        .into_iter()
+        .filter(|path| std::fs::remove_file(path).is_ok())
+        .collect()
+}
+
+/// Files of `prefix` that are still present (for tests and for `status`).
+pub fn leftover_files(prefix: &str) -> Vec<std::path::PathBuf> {
+    let mut found = Vec::new();
+    let root = Config::default().global.root_path().to_string();
+    for dir in ["/dev/shm".to_string(), root] {
+        collect_matching(StdPath::new(&dir), prefix, &mut found);
+    }
+    found
+}
+
+fn collect_matching(dir: &StdPath, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
+        if is_dir {
+            collect_matching(&path, prefix, found);
+        } else if entry.file_name().to_string_lossy().starts_with(prefix) {
+            found.push(path);
+        }
+    }
+}
+
+/// One iceoryx2 node of a robot, as `Node::list` sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RobotNode {
+    pub name: String,
+    /// The set's role, when the node is one of the set's processes.
+    pub role: Option<Role>,
+    pub pid: u32,
+    pub alive: bool,
+}
+
+/// Every node of `robot` under `prefix`, alive or dead.
+pub fn robot_nodes(robot: &str, prefix: &str) -> Result<Vec<RobotNode>, IpcError> {
+    use iceoryx2::node::NodeView;
+    let config = iceoryx_config(prefix)?;
+    let wanted = format!("phototaxis/{robot}/");
+    let mut nodes = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        let (view_details, alive) = match &state {
+            NodeState::Alive(view) => (view.details().clone(), true),
+            NodeState::Dead(view) => (view.details().clone(), false),
+            _ => (None, false),
+        };
+        if let Some(details) = view_details {
+            let name = details.name().as_str().to_string();
+            if let Some(role) = name.strip_prefix(&wanted) {
+                nodes.push(RobotNode {
+                    role: role.parse().ok(),
+                    name,
+                    pid: details.process_id().value() as u32,
+                    alive,
+                });
+            }
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_error("cannot list iceoryx2 nodes", e))?;
+    Ok(nodes)
+}
+
+/// The name and pid of each of the robot's nodes that is alive.
+pub fn alive_nodes(robot: &str, prefix: &str) -> Result<Vec<(String, u32)>, IpcError> {
+    Ok(robot_nodes(robot, prefix)?
+        .into_iter()
+        .filter(|n| n.alive)
+        .map(|n| (n.name, n.pid))
+        .collect())
+}
+
+/// Reads a stream without being woken by it: the launcher keeps the newest sample of each
+/// process's output stream this way (for status ages and resume files) at no cost to the
+/// hot path, since no listener is notified for it.
+#[derive(Debug)]
+pub struct Tap<T: Message> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    latest: Option<T>,
+}
+
+impl<T: Message> Tap<T> {
+    /// Takes in what arrived since the last poll; returns the newest sample seen so far.
+    pub fn poll(&mut self) -> Option<&T> {
+        self.poll_each(|_| {})
+    }
+
+    pub fn latest(&self) -> Option<&T> {
+        self.latest.as_ref()
+    }
+
+    /// Like [`Tap::poll`], handing every new sample to `on_sample`, oldest first.
+    pub fn poll_each(&mut self, mut on_sample: impl FnMut(&T)) -> Option<&T> {
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            on_sample(&sample);
+            self.latest = Some(*sample);
+        }
+        self.latest.as_ref()
+    }
+}
+
+impl RobotIpc {
+    /// A [`Tap`] on the stream of `T`.
+    pub fn tap<T: Message>(&self) -> Result<Tap<T>, IpcError> {
+        let subscriber = self.subscriber::<T>()?;
+        Ok(Tap {
+            subscriber,
+            latest: None,
+        })
+    }
+
+    /// A [`Tap`] that holds [`RECORDING_BUFFER`] samples between polls, for an observer that
+    /// keeps every sample (a test's log of frames and learner states).
+    pub fn recording_tap<T: Message>(&self) -> Result<Tap<T>, IpcError> {
+        Ok(Tap {
+            subscriber: self.subscriber_with_buffer::<T>(RECORDING_BUFFER)?,
+            latest: None,
+        })
+    }
+}
+
+/// Names of the alive nodes under `prefix`, whatever they are (set processes or tools).
+pub fn alive_node_names(prefix: &str) -> Result<Vec<String>, IpcError> {
+    use iceoryx2::node::NodeView;
+    let config = iceoryx_config(prefix)?;
+    let mut names = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        if let NodeState::Alive(view) = &state {
+            names.push(
+                view.details()
+                    .as_ref()
+                    .map_or(String::new(), |d| d.name().as_str().to_string()),
+            );
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_error("cannot list iceoryx2 nodes", e))?;
+    Ok(names)
+}
+
+/// Removes what dead processes of `prefix` left: their nodes through iceoryx2 and then any
+/// file of the prefix — the latter only when no process at all uses the prefix any more, so
+/// a tool looking at the robot is never pulled from under its feet. Returns the files removed.
+pub fn clean_up_after_dead(prefix: &str) -> Vec<std::path::PathBuf> {
+    if let Ok(config) = iceoryx_config(prefix) {
+        let _ = Node::<ipc::Service>::list(&config, |state| {
+            if let NodeState::Dead(view) = state {
+                let _ = view.try_remove_stale_resources();
+            }
+            CallbackProgression::Continue
+        });
+    }
+    match alive_node_names(prefix) {
+        Ok(alive) if alive.is_empty() => remove_leftover_files(prefix),
+        _ => Vec::new(),
+    }
+}
+
+/// The machine-wide registry of running robots: every launcher keeps a node under this
+/// prefix while its set runs, so `phototaxis list` finds every robot over iceoryx2 (robot
+/// names have no `_`, so no robot's own prefix can be this one).
+pub const REGISTRY_PREFIX: &str = "px__robots_";
+const REGISTRY_NODE: &str = "phototaxis-robot/";
+
+/// A launcher's entry in the registry; dropping it takes the entry away.
+#[derive(Debug)]
+pub struct Registration {
+    _node: Node<ipc::Service>,
+}
+
+/// Registers `robot`, whose services live under `prefix`, for as long as the result lives.
+pub fn register_robot(robot: &str, prefix: &str) -> Result<Registration, IpcError> {
+    let config = iceoryx_config(REGISTRY_PREFIX)?;
+    let node_name = format!("{REGISTRY_NODE}{robot}@{prefix}");
+    let name = NodeName::new(&node_name)
+        .map_err(|e| ipc_error(format!("invalid node name {node_name:?}"), e))?;
+    let node = NodeBuilder::new()
+        .name(&name)
+        .config(&config)
+        .create::<ipc::Service>()
+        .map_err(|e| ipc_error("cannot register the robot", e))?;
+    Ok(Registration { _node: node })
+}
+
+/// A robot found in the registry.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RegisteredRobot {
+    pub robot: String,
+    pub prefix: String,
+    pub launcher_pid: u32,
+    /// False when its launcher died without taking the entry away.
+    pub alive: bool,
+}
+
+/// Every robot in the registry, sorted by name.
+pub fn registered_robots() -> Result<Vec<RegisteredRobot>, IpcError> {
+    use iceoryx2::node::NodeView;
+    let config = iceoryx_config(REGISTRY_PREFIX)?;
+    let mut robots = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        let (details, alive) = match &state {
+            NodeState::Alive(view) => (view.details().clone(), true),
+            NodeState::Dead(view) => (view.details().clone(), false),
+            _ => (None, false),
+        };
+        let entry = details.and_then(|d| {
+            let name = d.name().as_str().to_string();
+            let (robot, prefix) = name.strip_prefix(REGISTRY_NODE)?.split_once('@')?;
+            Some(RegisteredRobot {
+                robot: robot.to_string(),
+                prefix: prefix.to_string(),
+                launcher_pid: d.process_id().value() as u32,
+                alive,
+            })
+        });
+        robots.extend(entry);
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_error("cannot list the robot registry", e))?;
+    robots.sort_by(|a, b| a.robot.cmp(&b.robot));
+    Ok(robots)
+}

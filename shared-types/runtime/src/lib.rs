@@ -1,0 +1,23 @@
+//! What every phototaxis process runs on: the iceoryx2 ports of a robot's streams and how a
+//! process waits on them, the process life cycle every service shares, and what a run
+//! measures and keeps about itself.
+//!
+//! - [`ipc`]: the iceoryx2 config of a robot (prefix per robot), its streams with their
+//!   sizes, the ports ([`ipc::Inbox`], [`ipc::Outbox`]), the robot registry and the clean-up
+//!   of what a dead process left.
+//! - [`send_count`]: the 64-byte shared-memory counter beside each stream that polling
+//!   loops read and futex waits sleep on.
+//! - [`process`]: a service process's start-up, its wait loop (wait modes), the exit-status
+//!   contract, CPU placement, and liveness of other processes.
+//! - [`resume`]: the files a respawned process resumes from.
+//! - [`measure`]: hop latencies, CPU and peak memory of a run.
+//! - [`motor_log`]: what the bridge drove, when, for how long.
+//! - [`bridge`]: the loop both bridges (simulated and real) share.
+
+pub mod bridge;
+pub mod ipc;
+pub mod measure;
+pub mod motor_log;
+pub mod process;
+pub mod resume;
+pub mod send_count;
