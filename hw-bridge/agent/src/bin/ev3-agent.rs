@@ -1,6 +1,7 @@
 //! ev3-agent: serves the robot link on a TCP port, one bridge at a time; the motors stop
 //! whenever a link ends (and by themselves after each timed drive if the agent dies).
 
+use std::ffi::OsString;
 use std::net::TcpListener;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -11,91 +12,124 @@ use ev3_agent::robot::{serve, Robot, RobotConfig};
 const USAGE: &str = "usage: ev3-agent [--listen ADDR:PORT] [--root DIR] [--light PORT[,PORT,PORT]]
                  [--touch-front PORT|none] [--touch-rear PORT|none] [--left PORT] [--right PORT]
                  [--counts-per-cm N] [--scan-turn-ms MS] [--place-timeout-s S] [--fake DIR]
+       ev3-agent --help | -h
 defaults: --listen 0.0.0.0:7010 --root /sys/class --light in1 --touch-front in2
           --touch-rear in3 --left outA --right outB --counts-per-cm 20.5 --scan-turn-ms 300
           --place-timeout-s 600
+a value follows its flag as the next argument or after an '=' (--listen=127.0.0.1:7010).
 --fake DIR: no robot: a fake ev3dev brick in DIR (with a simulated operator who places the
             robot when asked), for trying the hardware path on a PC. With three --light
             ports the fake brick has three light sensors (in1,in2,in3) and a front touch
             sensor at in4.";
 
 /// What the command line asks for.
+#[derive(Debug, PartialEq)]
+enum Command {
+    /// Print the usage and exit.
+    Help,
+    /// Serve the robot link.
+    Serve(Box<Options>),
+}
+
+/// How to serve the robot link.
+#[derive(Debug, PartialEq)]
 struct Options {
     listen: String,
     config: RobotConfig,
     fake: Option<PathBuf>,
 }
 
+/// The value of `flag` as text; an error names the flag.
+fn text(parser: &mut lexopt::Parser, flag: &str) -> Result<String, lexopt::Error> {
+    parser
+        .value()?
+        .into_string()
+        .map_err(|v| format!("{flag} {v:?}: not valid UTF-8").into())
+}
+
+/// The value of `flag` as a number that passes `valid`; an error names the flag and value.
 fn number<T: std::str::FromStr>(
+    parser: &mut lexopt::Parser,
     flag: &str,
-    v: &str,
     valid: impl Fn(&T) -> bool,
-) -> Result<T, String> {
+) -> Result<T, lexopt::Error> {
+    let v = text(parser, flag)?;
     v.parse()
         .ok()
         .filter(valid)
-        .ok_or_else(|| format!("{flag} {v:?}: not a valid value"))
+        .ok_or_else(|| format!("{flag} {v:?}: not a valid value").into())
 }
 
-fn parse(args: &[String]) -> Result<Options, String> {
+/// Reads the arguments after the program name.
+fn parse<I>(args: I) -> Result<Command, lexopt::Error>
+where
+    I: IntoIterator,
+    I::Item: Into<OsString>,
+{
+    use lexopt::Arg::{Long, Short};
     let mut listen = "0.0.0.0:7010".to_string();
     let mut config = RobotConfig::default();
     let mut fake = None;
-    let mut it = args.iter();
-    while let Some(flag) = it.next() {
-        let mut value = || {
-            it.next()
-                .cloned()
-                .ok_or_else(|| format!("{flag} needs a value"))
-        };
-        let optional = |v: String| (v != "none").then_some(v);
-        match flag.as_str() {
-            "--listen" => listen = value()?,
-            "--root" => config.root = PathBuf::from(value()?),
-            "--light" => {
-                config.light = value()?.split(',').map(String::from).collect();
+    let optional = |v: String| (v != "none").then_some(v);
+    let mut parser = lexopt::Parser::from_args(args);
+    while let Some(arg) = parser.next()? {
+        match arg {
+            Long("help") | Short('h') => return Ok(Command::Help),
+            Long("listen") => listen = text(&mut parser, "--listen")?,
+            Long("root") => config.root = parser.value()?.into(),
+            Long("light") => {
+                config.light = text(&mut parser, "--light")?
+                    .split(',')
+                    .map(String::from)
+                    .collect();
                 if ![1, 3].contains(&config.light.len()) {
-                    return Err(format!(
-                        "--light takes one port or three, got {:?}",
-                        config.light
-                    ));
+                    return Err(
+                        format!("--light takes one port or three, got {:?}", config.light).into(),
+                    );
                 }
             }
-            "--touch-front" => config.touch_front = optional(value()?),
-            "--touch-rear" => config.touch_rear = optional(value()?),
-            "--left" => config.left_motor = value()?,
-            "--right" => config.right_motor = value()?,
-            "--counts-per-cm" => {
-                config.counts_per_cm =
-                    number(flag, &value()?, |c: &f64| c.is_finite() && *c > 0.0)?;
+            Long("touch-front") => {
+                config.touch_front = optional(text(&mut parser, "--touch-front")?)
             }
-            "--scan-turn-ms" => config.scan_turn_ms = number(flag, &value()?, |ms: &u32| *ms > 0)?,
-            "--place-timeout-s" => {
-                config.place_timeout =
-                    Duration::from_secs(number(flag, &value()?, |s: &u64| *s > 0)?);
+            Long("touch-rear") => config.touch_rear = optional(text(&mut parser, "--touch-rear")?),
+            Long("left") => config.left_motor = text(&mut parser, "--left")?,
+            Long("right") => config.right_motor = text(&mut parser, "--right")?,
+            Long("counts-per-cm") => {
+                config.counts_per_cm = number(&mut parser, "--counts-per-cm", |c: &f64| {
+                    c.is_finite() && *c > 0.0
+                })?;
             }
-            "--fake" => fake = Some(PathBuf::from(value()?)),
-            "--help" | "-h" => return Err(USAGE.to_string()),
-            other => return Err(format!("unknown option {other:?}\n{USAGE}")),
+            Long("scan-turn-ms") => {
+                config.scan_turn_ms = number(&mut parser, "--scan-turn-ms", |ms: &u32| *ms > 0)?;
+            }
+            Long("place-timeout-s") => {
+                let seconds = number(&mut parser, "--place-timeout-s", |s: &u64| *s > 0)?;
+                config.place_timeout = Duration::from_secs(seconds);
+            }
+            Long("fake") => fake = Some(parser.value()?.into()),
+            _ => return Err(arg.unexpected()),
         }
     }
-    Ok(Options {
+    Ok(Command::Serve(Box::new(Options {
         listen,
         config,
         fake,
-    })
+    })))
 }
 
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).collect();
     let Options {
         listen,
         mut config,
         fake,
-    } = match parse(&args) {
-        Ok(parsed) => parsed,
-        Err(message) => {
-            eprintln!("ev3-agent: {message}");
+    } = match parse(std::env::args_os().skip(1)) {
+        Ok(Command::Serve(options)) => *options,
+        Ok(Command::Help) => {
+            println!("{USAGE}");
+            return;
+        }
+        Err(e) => {
+            eprintln!("ev3-agent: {e}\n{USAGE}");
             std::process::exit(2);
         }
     };
@@ -154,5 +188,139 @@ fn main() {
             }
             Err(e) => eprintln!("ev3-agent: accept failed: {e}"),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn options(args: &[&str]) -> Options {
+        match parse(args) {
+            Ok(Command::Serve(options)) => *options,
+            other => panic!("{args:?}: expected options, got {other:?}"),
+        }
+    }
+
+    fn error(args: &[&str]) -> String {
+        match parse(args) {
+            Err(e) => e.to_string(),
+            Ok(command) => panic!("{args:?}: expected an error, got {command:?}"),
+        }
+    }
+
+    #[test]
+    fn no_arguments_give_the_defaults() {
+        assert_eq!(
+            options(&[]),
+            Options {
+                listen: "0.0.0.0:7010".into(),
+                config: RobotConfig::default(),
+                fake: None,
+            }
+        );
+    }
+
+    #[test]
+    fn every_flag_sets_its_field() {
+        let o = options(&[
+            "--listen",
+            "127.0.0.1:0",
+            "--root",
+            "/tmp/ev3",
+            "--light",
+            "in1,in2,in3",
+            "--touch-front",
+            "in4",
+            "--touch-rear",
+            "none",
+            "--left",
+            "outC",
+            "--right",
+            "outD",
+            "--counts-per-cm",
+            "18.25",
+            "--scan-turn-ms",
+            "20",
+            "--place-timeout-s",
+            "5",
+            "--fake",
+            "/tmp/fake",
+        ]);
+        assert_eq!(o.listen, "127.0.0.1:0");
+        assert_eq!(o.config.root, PathBuf::from("/tmp/ev3"));
+        assert_eq!(o.config.light, ["in1", "in2", "in3"]);
+        assert_eq!(o.config.touch_front.as_deref(), Some("in4"));
+        assert_eq!(o.config.touch_rear, None);
+        assert_eq!(o.config.left_motor, "outC");
+        assert_eq!(o.config.right_motor, "outD");
+        assert_eq!(o.config.counts_per_cm, 18.25);
+        assert_eq!(o.config.scan_turn_ms, 20);
+        assert_eq!(o.config.place_timeout, Duration::from_secs(5));
+        assert_eq!(o.fake, Some(PathBuf::from("/tmp/fake")));
+    }
+
+    #[test]
+    fn a_value_may_follow_an_equals_sign() {
+        let o = options(&["--listen=127.0.0.1:7011", "--scan-turn-ms=40"]);
+        assert_eq!(o.listen, "127.0.0.1:7011");
+        assert_eq!(o.config.scan_turn_ms, 40);
+    }
+
+    #[test]
+    fn either_help_flag_asks_for_the_usage() {
+        assert_eq!(parse(["--help"]).unwrap(), Command::Help);
+        assert_eq!(parse(["-h"]).unwrap(), Command::Help);
+        assert_eq!(parse(["--listen", "x", "--help"]).unwrap(), Command::Help);
+    }
+
+    #[test]
+    fn bad_numbers_name_the_flag_and_the_value() {
+        for (flag, bad) in [
+            ("--counts-per-cm", "x"),
+            ("--counts-per-cm", "0"),
+            ("--counts-per-cm", "-3"),
+            ("--counts-per-cm", "inf"),
+            ("--counts-per-cm", "NaN"),
+            ("--scan-turn-ms", "0"),
+            ("--scan-turn-ms", "1.5"),
+            ("--place-timeout-s", "0"),
+            ("--place-timeout-s", "-1"),
+        ] {
+            assert_eq!(
+                error(&[flag, bad]),
+                format!("{flag} {bad:?}: not a valid value")
+            );
+        }
+    }
+
+    #[test]
+    fn light_takes_one_port_or_three() {
+        assert_eq!(
+            error(&["--light", "in1,in2"]),
+            r#"--light takes one port or three, got ["in1", "in2"]"#
+        );
+        assert_eq!(options(&["--light", "in3"]).config.light, ["in3"]);
+    }
+
+    #[test]
+    fn paths_may_be_any_bytes_and_other_values_must_be_utf8() {
+        use std::os::unix::ffi::OsStringExt;
+        let bytes = || OsString::from_vec(b"/tmp/\xff".to_vec());
+        let Ok(Command::Serve(o)) = parse([OsString::from("--root"), bytes()]) else {
+            panic!("a non-UTF-8 --root is a path like any other");
+        };
+        assert_eq!(o.config.root, PathBuf::from(bytes()));
+        let e = parse([OsString::from("--left"), bytes()]).unwrap_err();
+        assert_eq!(e.to_string(), r#"--left "/tmp/\xFF": not valid UTF-8"#);
+    }
+
+    #[test]
+    fn unknown_flags_missing_values_and_stray_arguments_are_named() {
+        assert!(error(&["--bogus"]).contains("--bogus"));
+        assert!(error(&["-x"]).contains("-x"));
+        assert!(error(&["--listen"]).contains("--listen"));
+        assert!(error(&["--root", "/tmp", "--fake"]).contains("--fake"));
+        assert!(error(&["stray"]).contains("stray"));
     }
 }

@@ -1,0 +1,72 @@
+//! The `ev3-agent` binary's command line: help, unknown flags and bad values.
+
+use std::process::{Command, Output};
+
+fn agent(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ev3-agent"))
+        .args(args)
+        .output()
+        .expect("run ev3-agent")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+#[test]
+fn help_prints_the_usage_on_stdout_and_succeeds() {
+    for flag in ["--help", "-h"] {
+        let out = agent(&[flag]);
+        assert_eq!(out.status.code(), Some(0), "{flag}: {out:?}");
+        let stdout = text(&out.stdout);
+        assert!(stdout.starts_with("usage: ev3-agent "), "{flag}: {stdout}");
+        for option in ["--listen", "--counts-per-cm", "--place-timeout-s", "--fake"] {
+            assert!(stdout.contains(option), "{flag}: no {option} in {stdout}");
+        }
+        assert!(out.stderr.is_empty(), "{flag}: {}", text(&out.stderr));
+    }
+}
+
+#[test]
+fn an_unknown_flag_is_named_on_stderr_with_the_usage() {
+    let out = agent(&["--bogus"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let stderr = text(&out.stderr);
+    assert!(stderr.starts_with("ev3-agent: "), "{stderr}");
+    assert!(
+        stderr.lines().next().unwrap().contains("--bogus"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("usage: ev3-agent "), "{stderr}");
+    assert!(out.stdout.is_empty(), "{}", text(&out.stdout));
+}
+
+#[test]
+fn a_missing_value_names_its_flag() {
+    let out = agent(&["--scan-turn-ms", "20", "--listen"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let stderr = text(&out.stderr);
+    assert!(
+        stderr.lines().next().unwrap().contains("--listen"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("usage: ev3-agent "), "{stderr}");
+}
+
+#[test]
+fn a_bad_number_names_the_flag_and_the_value() {
+    let out = agent(&["--counts-per-cm", "x"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let stderr = text(&out.stderr);
+    assert!(
+        stderr.starts_with("ev3-agent: --counts-per-cm \"x\": not a valid value\n"),
+        "{stderr}"
+    );
+    let out = agent(&["--place-timeout-s=0"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(
+        text(&out.stderr).starts_with("ev3-agent: --place-timeout-s \"0\": not a valid value\n"),
+        "{}",
+        text(&out.stderr)
+    );
+}
