@@ -141,3 +141,38 @@ fn echo_of_a_robot_that_is_not_running_says_so() {
         "{stderr}"
     );
 }
+
+/// `status` asked over and over while a set ends: whichever moment a `status` opens the
+/// robot's streams (the set running, shutting down or gone), nothing of the robot stays in
+/// shared memory once both have ended.
+#[test]
+fn status_racing_the_end_of_a_set_leaves_no_shared_memory() {
+    let robot = unique_robot("race");
+    let mut set = LauncherGuard::run(
+        &robot,
+        &["--clock", "realtime", "--period-ms", "5", "--episodes", "8"],
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let (mut asked, mut answered) = (0, 0);
+    // Until the launcher has ended, then a few more that find no robot.
+    let mut after_end = 0;
+    while after_end < 5 {
+        assert!(
+            Instant::now() < deadline,
+            "the set of {robot} did not end within 120 s ({asked} status calls)"
+        );
+        if !is_alive(set.pid()) {
+            after_end += 1;
+        }
+        let out = Command::new(bin("phototaxis"))
+            .args(["status", "--robot", &robot])
+            .output()
+            .expect("run phototaxis status");
+        asked += 1;
+        answered += usize::from(out.status.success());
+    }
+    let (status, stdout, stderr) = set.wait(BOUND);
+    assert!(status.success(), "{status}\n{stdout}\n{stderr}");
+    assert!(answered > 0, "no status call of {asked} was answered");
+    assert_no_leftovers(&robot);
+}

@@ -60,14 +60,13 @@ pub fn launcher_alive(robot: &str, prefix: &str) -> Result<bool> {
     Ok(alive.iter().any(|(name, _)| name.ends_with("/launcher")))
 }
 
-/// A tool looking at a running robot (`echo`, `record`, `view`): its iceoryx2 node.
-/// A tool that ends after the robot's set (which removed the robot's files while this node
-/// still held some) removes what its node kept, as the launcher would have.
+/// A tool looking at a running robot (`echo`, `record`, `view`): its iceoryx2 node, which
+/// removes the robot's files when it is the last node to go ([`RobotIpc::open_tool`]).
 #[derive(Debug)]
 pub struct ToolSession {
     pub robot: String,
     pub prefix: String,
-    ipc: Option<RobotIpc>,
+    ipc: RobotIpc,
 }
 
 impl ToolSession {
@@ -81,26 +80,17 @@ impl ToolSession {
         Ok(Self {
             robot: robot.to_string(),
             prefix,
-            ipc: Some(ipc),
+            ipc,
         })
     }
 
     pub fn ipc(&self) -> &RobotIpc {
-        self.ipc.as_ref().expect("open until dropped")
+        &self.ipc
     }
 
     /// False once the robot's launcher has gone (its set ended or it died).
     pub fn robot_running(&self) -> bool {
         launcher_alive(&self.robot, &self.prefix).unwrap_or(false)
-    }
-}
-
-impl Drop for ToolSession {
-    fn drop(&mut self) {
-        drop(self.ipc.take());
-        if !self.robot_running() {
-            px_ipc::clean_up_after_dead(&self.prefix);
-        }
     }
 }
 

@@ -94,22 +94,35 @@ pub fn iceoryx_config(prefix: &str) -> Result<Config, IpcError> {
 pub struct RobotIpc {
     robot: String,
     prefix: String,
-    node: Node<ipc::Service>,
+    /// Taken only when a tool's node is dropped (see [`Drop`]).
+    node: Option<Node<ipc::Service>>,
+    /// A tool's node: the last node of the prefix to go removes the robot's files.
+    tool: bool,
 }
 
 impl RobotIpc {
     /// Creates this process's node (which also cleans up nodes of dead processes).
     pub fn open(robot: &str, prefix: &str, role: Role) -> Result<Self, IpcError> {
-        Self::with_node_name(robot, prefix, &names::node_name(robot, role))
+        Self::with_node_name(robot, prefix, &names::node_name(robot, role), false)
     }
 
     /// A node for a command-line tool looking at `robot` (not counted as part of the set).
+    ///
+    /// A set that ends while a tool looks at it leaves its files to the tool (its launcher
+    /// removes them only when no process uses the prefix any more), and a tool that opens a
+    /// stream after the set removed them creates them anew: so a tool's node, when it goes,
+    /// removes whatever the prefix still holds if it was the last node there.
     pub fn open_tool(robot: &str, prefix: &str, tool: &str) -> Result<Self, IpcError> {
         let node_name = format!("phototaxis-tool/{robot}/{tool}-{}", std::process::id());
-        Self::with_node_name(robot, prefix, &node_name)
+        Self::with_node_name(robot, prefix, &node_name, true)
     }
 
-    fn with_node_name(robot: &str, prefix: &str, node_name: &str) -> Result<Self, IpcError> {
+    fn with_node_name(
+        robot: &str,
+        prefix: &str,
+        node_name: &str,
+        tool: bool,
+    ) -> Result<Self, IpcError> {
         let config = iceoryx_config(prefix)?;
         let name = NodeName::new(node_name)
             .map_err(|e| ipc_error(format!("invalid node name {node_name:?}"), e))?;
@@ -121,12 +134,13 @@ impl RobotIpc {
         Ok(Self {
             robot: robot.to_owned(),
             prefix: prefix.to_owned(),
-            node,
+            node: Some(node),
+            tool,
         })
     }
 
     pub fn node(&self) -> &Node<ipc::Service> {
-        &self.node
+        self.node.as_ref().expect("present until dropped")
     }
 
     pub fn robot(&self) -> &str {
@@ -145,7 +159,7 @@ impl RobotIpc {
         IpcError,
     > {
         let s = stream_settings(T::STREAM);
-        self.node
+        self.node()
             .service_builder(&self.service_name(T::STREAM)?)
             .publish_subscribe::<T>()
             .max_publishers(s.max_publishers)
@@ -170,7 +184,7 @@ impl RobotIpc {
         &self,
         stream: Stream,
     ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
-        self.node
+        self.node()
             .service_builder(&self.service_name(stream)?)
             .event()
             // One event id is used (the default, 0); a listener drains a counter per id.
@@ -264,6 +278,15 @@ impl RobotIpc {
 
     fn send_count(&self, stream: Stream) -> Result<SendCount, IpcError> {
         SendCount::open(&names::send_count_name(&self.prefix, &self.robot, stream))
+    }
+}
+
+impl Drop for RobotIpc {
+    fn drop(&mut self) {
+        drop(self.node.take());
+        if self.tool {
+            clean_up_after_dead(&self.prefix);
+        }
     }
 }
 
