@@ -461,3 +461,28 @@ fn a_second_launcher_for_a_running_robot_is_refused() {
     drop(first);
     assert_no_leftovers(&robot);
 }
+
+/// Every process of the set logs to the launcher's stderr; written to a pipe (or a file) the
+/// log is plain text, without a terminal's colour codes.
+#[test]
+fn a_log_written_to_a_pipe_has_no_colour_codes() {
+    let robot = unique_robot("plainlog");
+    let out = tempfile::tempdir().expect("temp dir");
+    let run = std::process::Command::new(bin("phototaxis"))
+        .args(["run", "--robot", &robot, "--episodes", "1", "--out"])
+        .arg(out.path())
+        .env("PHOTOTAXIS_LOG", "info")
+        .output()
+        .expect("run phototaxis");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{}\n{stderr}", run.status);
+    assert!(
+        stderr.lines().count() > 3,
+        "the set logged almost nothing at info: {stderr}"
+    );
+    assert!(
+        !stderr.contains('\u{1b}'),
+        "escape sequences in the log: {stderr}"
+    );
+    assert_no_leftovers(&robot);
+}

@@ -36,12 +36,15 @@ impl ServiceArgs {
 }
 
 /// Logs go to stderr through tracing (iceoryx2's own logs included); `PHOTOTAXIS_LOG` takes
-/// an env-filter (e.g. `debug`, `phototaxis=debug,iceoryx2=warn`).
+/// an env-filter (e.g. `debug`, `phototaxis=debug,iceoryx2=warn`). Colours only on a
+/// terminal: a log written to a file or a pipe carries no escape sequences.
 pub fn init_logging(default_filter: &str) {
+    use std::io::IsTerminal;
     let filter = tracing_subscriber::EnvFilter::try_from_env("PHOTOTAXIS_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
         .with_writer(std::io::stderr)
         .try_init();
 }
