@@ -1,4 +1,4 @@
-//! The simulated arena and robot of `shared/paper/REFERENCE-MODEL.md`.
+//! The simulated arena and robot of the reference world (`docs/paper.md`).
 //!
 //! [`World`] is the model: pose, light, three-reading scan, differential-drive motion with
 //! noise, contacts. [`SimStepper`] is the bridge's step logic over it (place or drive, then

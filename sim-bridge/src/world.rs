@@ -206,7 +206,7 @@ impl World {
 
 #[cfg(test)]
 mod tests {
-    //! The checks of REFERENCE-MODEL.md's light and motion sections.
+    //! The checks of the reference world's light and motion (docs/paper.md).
     use super::*;
 
     fn world() -> World {

@@ -1,6 +1,6 @@
 //! Learner hand-overs in real time: every swap hands over, no sample is answered twice or
 //! skipped. Whether a swap misses a control period is a timing figure, measured by
-//! `phototaxis swap-learner --repeat N` against a release build (README), not asserted here:
+//! `phototaxis swap-learner --repeat N` against a release build (docs/safety.md), not asserted here:
 //! a debug build's process start on two shared cores can starve the loop by itself. Alone in
 //! its test binary so that no other test competes for the cores.
 

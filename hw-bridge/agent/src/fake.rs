@@ -345,7 +345,7 @@ impl Drop for FakeEv3 {
 }
 
 /// The mean light a sensor looking `off_deg` left of the heading sees from `pose`: the
-/// reference model's lamp (`paper/REFERENCE-MODEL.md`: ambient 25, gain 4.5, intensity 5370,
+/// reference model's lamp (`docs/paper.md`: ambient 25, gain 4.5, intensity 5370,
 /// a 20 degree cone, the sensor 8 cm ahead of the axle), so what the learner learns on the
 /// simulated world carries over to the fake brick.
 fn light_at(pose: (f64, f64, f64), off_deg: f64) -> f64 {

@@ -1,6 +1,6 @@
 //! The paper's experiment: three cases (no fault; left sensor x 0.1 from the start; from
 //! episode 4), N runs each, aggregated per episode, and the 12 criteria of
-//! `shared/paper/REFERENCE-MODEL.md` that say whether Fig. 3 and Fig. 4 are reproduced.
+//! the reference world (`docs/paper.md`) that say whether Fig. 3 and Fig. 4 are reproduced.
 //!
 //! This module only aggregates and judges; the runs themselves go through the process set
 //! (`phototaxis experiment paper`) or, for fast statistics in tests, the in-process path.
@@ -194,7 +194,7 @@ impl Results {
     }
 }
 
-/// One criterion of REFERENCE-MODEL.md and whether it holds.
+/// One criterion of the reference world (docs/paper.md) and whether it holds.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Criterion {
     pub number: u32,
@@ -341,7 +341,7 @@ pub fn criteria(results: &Results) -> Vec<Criterion> {
 pub fn criteria_text(criteria: &[Criterion], runs: u32) -> String {
     let held = criteria.iter().filter(|c| c.holds).count();
     let mut out = format!(
-        "{held} of {} criteria of shared/paper/REFERENCE-MODEL.md hold at {runs} runs per case\n",
+        "{held} of {} criteria of docs/paper.md hold at {runs} runs per case\n",
         criteria.len()
     );
     if runs < 200 {

@@ -1,4 +1,4 @@
-//! The reference model reproduces the paper: all 12 criteria of REFERENCE-MODEL.md at 200
+//! The reference model reproduces the paper: all 12 criteria of docs/paper.md at 200
 //! runs per case, on the library path (the same code the processes run; the experiment
 //! command runs the same through the process set).
 
