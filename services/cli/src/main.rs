@@ -8,9 +8,9 @@ use clap::{Args, Parser, Subcommand};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_launcher as launcher;
-use phototaxis_launcher::chaos::{self, Chaos};
 use phototaxis_runtime::ipc::{robot_nodes, RobotIpc};
 use phototaxis_runtime::process::init_logging;
+use phototaxis_tools::chaos::{self, Chaos};
 use phototaxis_tools::inspect::{self, state_name};
 use phototaxis_types::config::{
     BridgeKind, Clock, ConfigError, Policy, RobotConfig, WaitMode, Wake, WeightInit, MAX_PERIOD_MS,
@@ -350,7 +350,7 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
 const CHAOS_BACKOFF_MAX_MS: u64 = 50;
 /// Without `--episodes`, chaos runs this many episodes per planned kill, so the kills fit in
 /// the run (each recovery lets some steps through).
-const CHAOS_EPISODES_PER_KILL: u32 = 6;
+const CHAOS_EPISODES_PER_KILL: u32 = chaos::EPISODES_PER_KILL;
 
 fn error(message: impl std::fmt::Display) -> i32 {
     eprintln!("phototaxis: error: {message}");
@@ -420,7 +420,13 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
         }
     );
     let (episodes, prefix) = (config.run.episodes, config.prefix());
-    let report = match launcher::run(config, &out, args.quiet, chaos, args.record.as_deref()) {
+    let mut chaos = chaos;
+    let options = launcher::RunOptions {
+        quiet: args.quiet,
+        record: args.record.as_deref(),
+        observer: chaos.as_mut().map(|c| c as &mut dyn launcher::SetObserver),
+    };
+    let report = match launcher::run(config, &out, options) {
         Ok(report) => report,
         Err(e) => return error(format!("{e:#}")),
     };
@@ -442,7 +448,7 @@ fn run(args: RunArgs, chaos: Option<(u32, u64)>) -> i32 {
         steps as f64 / seconds.max(1e-9),
         report.run_dir.display()
     );
-    let Some(chaos) = &report.chaos else {
+    let Some(chaos) = &chaos else {
         return report.exit_code();
     };
     let (lines, invariants) = chaos::evaluate(chaos, &report, episodes, &prefix);

@@ -15,13 +15,14 @@ pub struct RecorderProcess {
 }
 
 impl RecorderProcess {
-    /// Starts `exe record --robot ROBOT --out FILE` (in its own process group, so a
+    /// Starts `phototaxis record --robot ROBOT --out FILE` (the launcher's own executable) (in its own process group, so a
     /// terminal's Ctrl-C reaches only the launcher, which then ends it after the set) and
     /// waits until it is subscribed.
-    pub fn start(exe: &Path, robot: &str, out: &Path, config: &Path) -> Result<Self> {
+    pub fn start(robot: &str, out: &Path, config: &Path) -> Result<Self> {
         use std::io::BufRead;
         use std::os::unix::process::CommandExt;
-        let mut child = std::process::Command::new(exe)
+        let exe = std::env::current_exe().context("cannot find the launcher's own executable")?;
+        let mut child = std::process::Command::new(&exe)
             .args(["record", "--robot", robot, "--out"])
             .arg(out)
             .arg("--config")

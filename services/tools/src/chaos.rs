@@ -1,10 +1,13 @@
 //! Chaos mode: kill random processes of a running set at random times, then check the
 //! invariants a robot runtime must keep whatever dies.
 //!
-//! Kills are spaced: the next one comes a random gap after the set recovered from the last
-//! (the victim respawned, reported ready, and samples flow again), so every kill is measured
-//! on its own: detection (kill → the bridge stopped the motors, from the motor log) and
-//! recovery (kill → the first sample after the victim's respawn).
+//! Chaos watches the set as a [`SetObserver`] of the launcher's supervisor. Kills are
+//! spaced: the next one comes a random gap after the set recovered from the last (the victim
+//! respawned, reported ready, and samples flow again), so every kill is measured on its own:
+//! detection (kill → the bridge stopped the motors, from the motor log) and recovery (kill →
+//! the first sample after the victim's respawn). A gap never outlasts the episode after the
+//! recovery: however fast the set runs, the planned kills fit in a run of
+//! [`EPISODES_PER_KILL`] episodes per kill.
 
 use std::time::{Duration, Instant};
 
@@ -18,7 +21,11 @@ use phototaxis_types::Role;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use crate::{RunReport, ServiceSet};
+use phototaxis_launcher::{RunReport, ServiceSet, SetObserver, Tick};
+
+/// The episodes a chaos run needs per planned kill: the victim's episode, the one the
+/// recovery may end, the one the next gap may take, and some to spare.
+pub const EPISODES_PER_KILL: u32 = 6;
 
 /// One kill and what followed it.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,6 +45,9 @@ pub struct Chaos {
     rng: StdRng,
     gap_ms: (u64, u64),
     next_kill_at: Option<Instant>,
+    /// Episodes finished when the last kill recovered: the next kill is due once one more
+    /// has, whatever is left of the gap.
+    recovered_at_episode: Option<usize>,
     pub kills: Vec<KillRecord>,
 }
 
@@ -49,6 +59,7 @@ impl Chaos {
             rng: StdRng::seed_from_u64(seed),
             gap_ms,
             next_kill_at: None,
+            recovered_at_episode: None,
             kills: Vec::new(),
         }
     }
@@ -60,19 +71,26 @@ impl Chaos {
     fn gap(&mut self) -> Duration {
         Duration::from_millis(self.rng.random_range(self.gap_ms.0..=self.gap_ms.1))
     }
+}
 
-    /// One supervisor tick: follow the last kill's recovery, or make the next kill.
-    pub(crate) fn step(&mut self, set: &mut ServiceSet, ready: &[(Role, u64)]) -> Result<()> {
+impl SetObserver for Chaos {
+    /// Follows the last kill's recovery, or makes the next kill.
+    fn tick(&mut self, set: &mut ServiceSet, tick: &Tick) -> Result<()> {
         let now = Instant::now();
         if let Some(last) = self.kills.last_mut() {
             if last.recovered_ns.is_none() {
                 if last.ready_ns.is_none() {
-                    last.ready_ns = ready.iter().find(|(r, _)| *r == last.role).map(|(_, t)| *t);
+                    last.ready_ns = tick
+                        .ready
+                        .iter()
+                        .find(|(r, _)| *r == last.role)
+                        .map(|(_, t)| *t);
                 }
                 if let Some(ready_ns) = last.ready_ns {
-                    let newest = set.ports().samples.latest().map(|s| s.stamp_ns);
+                    let newest = set.newest_sample_ns();
                     if let Some(stamp) = newest.filter(|s| *s > ready_ns.max(last.at_ns)) {
                         last.recovered_ns = Some(stamp);
+                        self.recovered_at_episode = Some(tick.episodes_done);
                         let gap = self.gap();
                         self.next_kill_at = Some(now + gap);
                     }
@@ -84,12 +102,16 @@ impl Chaos {
             let gap = self.gap();
             self.next_kill_at = Some(now + gap);
         }
-        let due = self.next_kill_at.is_some_and(|t| now >= t);
+        let gap_over = self.next_kill_at.is_some_and(|t| now >= t);
+        let episode_over = self
+            .recovered_at_episode
+            .is_some_and(|done| tick.episodes_done > done);
+        let due = gap_over || episode_over;
         if self.kills.len() as u32 >= self.planned || !due || !set.all_running() {
             return Ok(());
         }
         let role = Role::SERVICE_SET[self.rng.random_range(0..Role::SERVICE_SET.len())];
-        let pid = set.process(role).pid;
+        let pid = set.pid_of(role);
         let at_ns = monotonic_ns();
         kill(Pid::from_raw(pid as i32), Signal::SIGKILL)?;
         tracing::info!(%role, pid, kill = self.kills.len() + 1, "chaos: killed");

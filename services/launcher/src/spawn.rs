@@ -1,0 +1,193 @@
+//! Starting the set's processes: which executable each role runs, how a child is spawned
+//! (its own process group, SIGTERM when the launcher dies), and one supervised process's
+//! record (pid, state, restarts, what a respawn runs).
+
+use std::collections::VecDeque;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::config::BridgeKind;
+use phototaxis_types::payloads::{ProcessState, ProcessStatus};
+use phototaxis_types::{exit, Role};
+
+/// The executable of each role (the bridge's from `bridge.kind`), found beside the
+/// launcher's own.
+pub fn executable_name(role: Role, bridge: BridgeKind) -> &'static str {
+    match role {
+        Role::Bridge => match bridge {
+            BridgeKind::Sim | BridgeKind::Replay => "sim-bridge",
+            BridgeKind::Hw => "hw-bridge",
+        },
+        Role::Sensor => "sensor-service",
+        Role::Learner => "learner-service",
+        Role::Actuator => "actuator-service",
+        Role::Watchdog => "watchdog-service",
+        Role::Launcher => "phototaxis",
+    }
+}
+
+pub(crate) fn executable(role: Role, bridge: BridgeKind) -> Result<PathBuf> {
+    let me = std::env::current_exe().context("cannot find the launcher's own executable")?;
+    let path = me.with_file_name(executable_name(role, bridge));
+    if !path.exists() {
+        bail!(
+            "cannot find {} beside {} (build the whole workspace: cargo build --release --workspace)",
+            path.display(),
+            me.display()
+        );
+    }
+    Ok(path)
+}
+
+/// Starts one child in its own process group (so a terminal's Ctrl-C reaches only the
+/// launcher, which then stops the set in order) that gets SIGTERM when the launcher dies.
+pub(crate) fn spawn(
+    role: Role,
+    exe: &Path,
+    config_file: &Path,
+    resume_file: Option<&Path>,
+    extra: &[String],
+) -> Result<Child> {
+    let mut command = Command::new(exe);
+    command
+        .arg("--config")
+        .arg(config_file)
+        .args(extra)
+        .process_group(0);
+    if let Some(file) = resume_file {
+        command.arg("--resume").arg(file);
+    }
+    let launcher = nix::unistd::getpid();
+    #[allow(unsafe_code)]
+    // SAFETY: prctl and getppid are async-signal-safe and touch no memory of the parent.
+    unsafe {
+        command.pre_exec(move || {
+            nix::sys::prctl::set_pdeathsig(Signal::SIGTERM).map_err(std::io::Error::from)?;
+            // A launcher that died before the line above sends no signal: go now.
+            if nix::unistd::getppid() != launcher {
+                return Err(std::io::Error::other("the launcher has ended"));
+            }
+            Ok(())
+        });
+    }
+    let child = command
+        .spawn()
+        .with_context(|| format!("cannot start {}", exe.display()))?;
+    tracing::debug!(%role, pid = child.id(), "started");
+    Ok(child)
+}
+
+/// An exit status as a number: the code, or minus the signal that killed the process.
+pub(crate) fn status_code(status: ExitStatus) -> i32 {
+    status
+        .code()
+        .unwrap_or_else(|| -status.signal().unwrap_or(0))
+}
+
+pub fn describe_status(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit status {code} ({})", exit::describe(code)),
+        (None, Some(signal)) => format!("killed by signal {signal}"),
+        _ => status.to_string(),
+    }
+}
+
+/// One supervised process of the set.
+#[derive(Debug)]
+pub(crate) struct Supervised {
+    pub role: Role,
+    pub(crate) child: Option<Child>,
+    pub pid: u32,
+    pub state: ProcessState,
+    pub restarts: u32,
+    pub(crate) restart_times: VecDeque<Instant>,
+    pub(crate) last_exit: i32,
+    pub(crate) ready_ns: u64,
+    /// Respawned after an exit and not ready yet.
+    pub(crate) respawned: bool,
+    pub(crate) respawn_at: Option<Instant>,
+    pub(crate) resume_file: Option<PathBuf>,
+    /// What a (re)spawn of this role runs: its executable, config and extra arguments (the
+    /// learner's generation).
+    pub(crate) exe: PathBuf,
+    pub(crate) config_file: PathBuf,
+    pub(crate) extra_args: Vec<String>,
+    /// Every pid this role ever had, to check none is left over.
+    pub all_pids: Vec<u32>,
+}
+
+impl Supervised {
+    pub(crate) fn start(
+        role: Role,
+        exe: PathBuf,
+        config_file: &Path,
+        extra_args: Vec<String>,
+    ) -> Result<Self> {
+        let child = spawn(role, &exe, config_file, None, &extra_args)?;
+        let pid = child.id();
+        Ok(Self {
+            role,
+            child: Some(child),
+            pid,
+            state: ProcessState::Starting,
+            restarts: 0,
+            restart_times: VecDeque::new(),
+            last_exit: 0,
+            ready_ns: 0,
+            respawned: false,
+            respawn_at: None,
+            resume_file: None,
+            exe,
+            config_file: config_file.to_path_buf(),
+            extra_args,
+            all_pids: vec![pid],
+        })
+    }
+
+    /// The executable's file name, for messages.
+    pub(crate) fn program(&self) -> String {
+        self.exe
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+    }
+
+    /// Sends `signal`, waits up to `grace` for the exit, then kills.
+    pub(crate) fn end(&mut self, signal: Signal, grace: Duration) {
+        let Some(mut child) = self.child.take() else {
+            return;
+        };
+        if !matches!(child.try_wait(), Ok(Some(_))) {
+            let _ = kill(Pid::from_raw(child.id() as i32), signal);
+            let deadline = Instant::now() + grace;
+            while Instant::now() < deadline && !matches!(child.try_wait(), Ok(Some(_))) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            if !matches!(child.try_wait(), Ok(Some(_))) {
+                tracing::warn!(role = %self.role, "did not end within {grace:?}: killing it");
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+        }
+        self.state = ProcessState::Stopped;
+        self.pid = 0;
+    }
+
+    pub(crate) fn status(&self, last_sample_stamp_ns: Option<u64>) -> ProcessStatus {
+        ProcessStatus {
+            last_sample_age_ms: last_sample_stamp_ns.map_or(f64::NAN, |stamp| {
+                monotonic_ns().saturating_sub(stamp) as f64 / 1e6
+            }),
+            ready_stamp_ns: self.ready_ns,
+            pid: self.pid,
+            state: self.state as u32,
+            restarts: self.restarts,
+            last_exit: self.last_exit,
+        }
+    }
+}

@@ -1,0 +1,233 @@
+//! The learner hand-over: a swap request from `phototaxis swap-learner` starts the next
+//! generation beside the running learner, which hands its state over and retires; the
+//! request is answered once the successor reported ready (or died trying).
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::payloads::tool_to_launcher::{get_str, put_str, MAX_MESSAGE};
+use phototaxis_types::payloads::{
+    AdminKind, AdminReply, AdminRequest, HandoverKind, ProcessState, StartMode,
+};
+use phototaxis_types::Role;
+
+use crate::spawn::{executable, spawn};
+use crate::supervision::ServiceSet;
+
+/// A learner hand-over in progress.
+pub(crate) struct PendingSwap {
+    pub(crate) request: AdminRequest,
+    pub(crate) received_ns: u64,
+    pub(crate) new_pid: u32,
+    pub(crate) generation: u64,
+    /// What the new learner started from, from its ready report.
+    pub(crate) mode: StartMode,
+}
+
+impl ServiceSet {
+    pub(crate) fn reply(
+        &self,
+        request: &AdminRequest,
+        ok: bool,
+        generation: u64,
+        handover_ns: u64,
+        mode: u32,
+        message: &str,
+    ) {
+        let mut reply = AdminReply {
+            id: request.id,
+            stamp_ns: monotonic_ns(),
+            generation,
+            handover_ns,
+            ok: ok as u32,
+            mode,
+            message_len: 0,
+            reserved: 0,
+            message: [0; MAX_MESSAGE],
+        };
+        reply.message_len = put_str(&mut reply.message, message);
+        if let Some(ports) = &self.ports {
+            if let Err(e) = ports.admin_reply.send(reply) {
+                tracing::warn!("cannot reply to request {}: {e}", request.id);
+            }
+        }
+    }
+
+    /// Starts a learner hand-over: the successor (next generation, possibly another
+    /// executable or other learner options) takes over from the running learner.
+    pub(crate) fn handle_admin(&mut self, request: &AdminRequest) {
+        if request.kind != AdminKind::SwapLearner as u32 {
+            return self.reply(
+                request,
+                false,
+                0,
+                0,
+                0,
+                &format!("unknown request kind {}", request.kind),
+            );
+        }
+        match self.start_swap(request) {
+            Ok(()) => {}
+            Err(e) => self.reply(
+                request,
+                false,
+                self.learner_generation,
+                0,
+                0,
+                &format!("{e:#}"),
+            ),
+        }
+    }
+
+    pub(crate) fn start_swap(&mut self, request: &AdminRequest) -> Result<()> {
+        if self.config.run.lanes() > 1 {
+            bail!(
+                "the learner holds {} runs in flight (run.in_flight); a hand-over carries one",
+                self.config.run.lanes()
+            );
+        }
+        if !self.started {
+            bail!("the run has not started yet");
+        }
+        if self.swap.is_some() {
+            bail!("a learner hand-over is already in progress");
+        }
+        if self.process(Role::Learner).state != ProcessState::Running {
+            bail!(
+                "the learner is not running ({})",
+                self.process(Role::Learner).state.as_str()
+            );
+        }
+        let options = get_str(&request.options, request.options_len);
+        let exe = get_str(&request.exe, request.exe_len);
+        let exe = (!exe.is_empty()).then(|| PathBuf::from(exe));
+        if let Some(path) = &exe {
+            if !path.is_file() {
+                bail!("learner executable {} does not exist", path.display());
+            }
+        }
+        let generation = self.learner_generation + 1;
+        let mut config = self.config.clone();
+        let mut learner = toml::Value::try_from(&config.learner).context("learner config")?;
+        let changes: toml::Table =
+            toml::from_str(&options).map_err(|e| anyhow!("learner options {options:?}: {e}"))?;
+        if let Some(table) = learner.as_table_mut() {
+            table.extend(changes);
+        }
+        config.learner = learner.try_into().map_err(|e: toml::de::Error| {
+            anyhow!("learner options {options:?}: {}", e.to_string().trim())
+        })?;
+        config.learner.generation = generation;
+        config
+            .validate()
+            .map_err(|e| anyhow!("learner options: {e}"))?;
+        let config_file = self
+            .run_dir
+            .join(format!("config.learner-{generation}.toml"));
+        std::fs::write(&config_file, config.to_toml())
+            .with_context(|| format!("cannot write {}", config_file.display()))?;
+        let extra = vec![
+            "--generation".to_string(),
+            generation.to_string(),
+            "--takeover".to_string(),
+        ];
+        let exe = match exe {
+            Some(path) => path,
+            None => executable(Role::Learner, config.bridge.kind)?,
+        };
+        let child = spawn(Role::Learner, &exe, &config_file, None, &extra)?;
+        let new_pid = child.id();
+        let timeout =
+            Duration::from_millis(config.learner.handover_timeout_ms) + Duration::from_secs(5);
+        let learner = self
+            .processes
+            .iter_mut()
+            .find(|p| p.role == Role::Learner)
+            .expect("learner");
+        if let Some(old) = learner.child.replace(child) {
+            self.retiring.push((old, Instant::now() + timeout));
+        }
+        learner.pid = new_pid;
+        learner.all_pids.push(new_pid);
+        learner.state = ProcessState::Starting;
+        learner.exe = exe;
+        learner.config_file = config_file;
+        learner.extra_args = vec!["--generation".to_string(), generation.to_string()];
+        self.learner_generation = generation;
+        self.swap = Some(PendingSwap {
+            request: *request,
+            received_ns: monotonic_ns(),
+            new_pid,
+            generation,
+            mode: StartMode::Fresh,
+        });
+        tracing::info!(generation, pid = new_pid, "learner hand-over started");
+        Ok(())
+    }
+
+    /// Replies to the swap once its new learner reported ready.
+    pub(crate) fn finish_swap(&mut self, ready: &[(Role, u64)]) {
+        let Some(swap) = &self.swap else { return };
+        let learner = self.process(Role::Learner);
+        if learner.pid != swap.new_pid {
+            // The successor died before it was ready; its respawn carries on the generation.
+            if learner.state == ProcessState::Running {
+                let (request, generation) = (swap.request, swap.generation);
+                self.swap = None;
+                self.reply(
+                    &request,
+                    false,
+                    generation,
+                    0,
+                    0,
+                    "the new learner died during the hand-over",
+                );
+            }
+            return;
+        }
+        let Some((_, ready_ns)) = ready.iter().find(|(r, _)| *r == Role::Learner) else {
+            return;
+        };
+        let mut handover_ns = 0;
+        if let Some(ports) = self.ports.as_mut() {
+            let mut request_ns = None;
+            let mut final_ns = None;
+            ports.handovers.poll_each(|h| {
+                if h.to_generation == swap.generation {
+                    match HandoverKind::from_u32(h.kind) {
+                        Some(HandoverKind::Request) => request_ns = Some(h.stamp_ns),
+                        Some(HandoverKind::Final) => final_ns = Some(h.stamp_ns),
+                        _ => {}
+                    }
+                }
+            });
+            if let (Some(a), Some(b)) = (request_ns, final_ns) {
+                handover_ns = b.saturating_sub(a);
+            }
+        }
+        let mode = swap.mode;
+        let total_ms = ready_ns.saturating_sub(swap.received_ns) as f64 / 1e6;
+        let message = format!(
+            "{}; active {total_ms:.1} ms after the request",
+            mode.as_str()
+        );
+        let (request, generation) = (swap.request, swap.generation);
+        self.swap = None;
+        self.reply(
+            &request,
+            true,
+            generation,
+            handover_ns,
+            mode as u32,
+            &message,
+        );
+        tracing::info!(
+            generation,
+            ?mode,
+            handover_us = handover_ns / 1000,
+            "learner hand-over done"
+        );
+    }
+}
