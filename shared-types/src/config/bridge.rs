@@ -1,0 +1,63 @@
+//! `[bridge]`: which bridge drives the robot (simulated world, real robot or a
+//! recording) and the real robot's link timeouts.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// Which bridge drives the robot: both publish and take the same samples under the same
+/// service names, so the rest of the set does not know which one runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum BridgeKind {
+    /// `sim-bridge`: the simulated reference world (`[world]`).
+    Sim,
+    /// `hw-bridge`: a real robot through its `ev3-agent`, over the robot link.
+    Hw,
+    /// `sim-bridge` playing the frames of a recording (`bridge.recording`) instead of a
+    /// world: one recorded frame per step, whatever the set answers.
+    Replay,
+}
+
+impl fmt::Display for BridgeKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            BridgeKind::Sim => "sim",
+            BridgeKind::Hw => "hw",
+            BridgeKind::Replay => "replay",
+        })
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BridgeConfig {
+    pub kind: BridgeKind,
+    /// hw: the agent's address (`host:port`).
+    pub link: String,
+    /// hw: how long one connection attempt may take.
+    pub connect_timeout_ms: u64,
+    /// hw: how long the agent may take to answer a scan, drive or stop.
+    pub reply_timeout_ms: u64,
+    /// hw: how long a placement may wait for the operator (the agent's own limit should be
+    /// shorter).
+    pub place_timeout_s: u64,
+    /// hw: reconnect attempts after a lost link start at 100 ms apart and back off to this.
+    pub reconnect_max_ms: u64,
+    /// replay: the MCAP file (`phototaxis run --record`) whose frames are played.
+    pub recording: String,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        Self {
+            kind: BridgeKind::Sim,
+            link: "127.0.0.1:7010".into(),
+            connect_timeout_ms: 2000,
+            reply_timeout_ms: 5000,
+            place_timeout_s: 900,
+            reconnect_max_ms: 2000,
+            recording: String::new(),
+        }
+    }
+}

@@ -1,0 +1,66 @@
+//! `[learner]`: the NLMS learner's step size, action policy, initial weights, and how
+//! often it publishes, checkpoints and hands over.
+
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum WeightInit {
+    /// U[0, 1) per weight, like the paper.
+    Uniform,
+    Zero,
+    /// Every weight 2/3: at the start pose every action predicts about 120, more than any
+    /// reading can be, so each action is tried before the learner settles (optimism in the
+    /// face of uncertainty).
+    Optimistic,
+}
+
+/// How the learner picks its action from the predicted values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum Policy {
+    /// The paper's: a uniformly random action with probability `epsilon`, else the best.
+    EpsilonGreedy,
+    /// Boltzmann: P(a) proportional to exp(value_a / tau).
+    Softmax,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// NLMS step size: w += alpha / |s|^2 * (t - w.s) * s.
+    pub alpha: f64,
+    pub policy: Policy,
+    /// Probability of a uniformly random action (epsilon-greedy).
+    pub epsilon: f64,
+    /// Temperature in reading units (softmax).
+    pub tau: f64,
+    pub init: WeightInit,
+    /// Generation of the learner the launcher starts; a hand-over increments it.
+    pub generation: u64,
+    /// Publish the learner state every this many steps (and at every episode end).
+    pub state_every_steps: u64,
+    /// Write the checkpoint every this many steps (and on exit).
+    pub checkpoint_every_steps: u64,
+    /// A successor waits this long for the running learner's hand-over, then starts from
+    /// the last checkpoint.
+    pub handover_timeout_ms: u64,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            alpha: 0.5,
+            policy: Policy::EpsilonGreedy,
+            epsilon: 0.2,
+            tau: 1.0,
+            init: WeightInit::Uniform,
+            generation: 1,
+            state_every_steps: 1,
+            checkpoint_every_steps: 500,
+            handover_timeout_ms: 1000,
+        }
+    }
+}

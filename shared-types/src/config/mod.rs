@@ -1,0 +1,308 @@
+//! The one config schema of a robot's service set, read from TOML.
+//!
+//! Defaults are the paper's experiment on the reference world of
+//! `shared/paper/REFERENCE-MODEL.md`; every number of that model is a field here. The launcher
+//! resolves defaults, the robot's TOML file and command-line overrides into one
+//! [`RobotConfig`], writes it to the run folder, and every process of the set reads that file,
+//! so all of them see the same values.
+//!
+//! Each section of the file (`[run]`, `[world]`, `[sensor]`, ...) has its own submodule, and
+//! one more holds the checks of [`RobotConfig::validate`]. Every type is re-exported here:
+//! users name them `config::X` and need not know which section file defines them.
+
+mod actuator;
+mod bridge;
+mod ipc;
+mod learner;
+mod run;
+mod sensor;
+mod supervisor;
+mod validation;
+mod world;
+
+pub use actuator::ActuatorConfig;
+pub use bridge::{BridgeConfig, BridgeKind};
+pub use ipc::{IpcConfig, WaitMode, WaitSettings, Wake};
+pub use learner::{LearnerConfig, Policy, WeightInit};
+pub use run::{Clock, RunConfig, SeedStream, MAX_IN_FLIGHT, MAX_PERIOD_MS, MIN_PERIOD_MS};
+pub use sensor::{Channel, FaultConfig, SensorConfig};
+pub use supervisor::{RestartPolicy, SupervisorConfig, WatchdogConfig};
+pub use validation::FieldError;
+pub use world::{LampMove, LightConfig, MotionConfig, ScanConfig, WorldConfig};
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+use crate::names;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Robot name: `[A-Za-z0-9-]`, names every service and the iceoryx2 prefix.
+    pub robot: String,
+    pub run: RunConfig,
+    pub world: WorldConfig,
+    pub sensor: SensorConfig,
+    pub learner: LearnerConfig,
+    pub actuator: ActuatorConfig,
+    pub watchdog: WatchdogConfig,
+    pub supervisor: SupervisorConfig,
+    pub ipc: IpcConfig,
+    pub bridge: BridgeConfig,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            robot: "robot1".into(),
+            run: RunConfig::default(),
+            world: WorldConfig::default(),
+            sensor: SensorConfig::default(),
+            learner: LearnerConfig::default(),
+            actuator: ActuatorConfig::default(),
+            watchdog: WatchdogConfig::default(),
+            supervisor: SupervisorConfig::default(),
+            ipc: IpcConfig::default(),
+            bridge: BridgeConfig::default(),
+        }
+    }
+}
+
+/// Why a config could not be used; the message names the file, the field and the value.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("config file {path}: cannot read it: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config file {path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("config {origin}: {error}")]
+    Invalid { origin: String, error: FieldError },
+}
+
+impl RobotConfig {
+    /// Reads a TOML file; fields it does not set keep their defaults.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses TOML text that came from `path` (used in messages only).
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let config: RobotConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config.validate().map_err(|error| ConfigError::Invalid {
+            origin: format!("file {}", path.display()),
+            error,
+        })?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a RobotConfig always serialises")
+    }
+
+    /// The iceoryx2 file prefix of this robot.
+    pub fn prefix(&self) -> String {
+        self.ipc
+            .prefix
+            .clone()
+            .unwrap_or_else(|| names::default_prefix(&self.robot))
+    }
+
+    /// Command validity in ms (resolved default).
+    pub fn command_validity_ms(&self) -> u64 {
+        match self.actuator.command_validity_ms {
+            0 => (2 * self.actuator.action_ms).max(self.run.periods_ms(2)),
+            v => v,
+        }
+    }
+
+    /// Actuator's no-action timeout in ms (resolved default).
+    pub fn action_timeout_ms(&self) -> u64 {
+        match self.actuator.action_timeout_ms {
+            0 => self.run.periods_ms(2),
+            v => v,
+        }
+    }
+
+    /// How long the sample stream may be silent before the watchdog commands a safe stop.
+    pub fn sample_stale_ms(&self) -> u64 {
+        match self.run.clock {
+            Clock::Lockstep => self.watchdog.lockstep_stale_ms,
+            Clock::Realtime => self.run.periods_ms(self.watchdog.realtime_stale_periods),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn defaults_are_valid_and_round_trip() {
+        let config = RobotConfig::default();
+        config.validate().unwrap();
+        let again = RobotConfig::parse(&config.to_toml(), Path::new("x.toml")).unwrap();
+        assert_eq!(config, again);
+    }
+
+    #[test]
+    fn wait_modes_come_from_the_run_and_each_process_override() {
+        let config = RobotConfig::parse(
+            "[ipc]\nwait = \"block\"\nspin_us = 50\n[ipc.wait_overrides]\nlearner = \"yield\"\n",
+            Path::new("w.toml"),
+        )
+        .unwrap();
+        let learner = config.ipc.wait_for(crate::Role::Learner);
+        assert_eq!(learner.mode, WaitMode::Yield);
+        assert_eq!(learner.spin, std::time::Duration::from_micros(50));
+        assert_eq!(
+            config.ipc.wait_for(crate::Role::Sensor).mode,
+            WaitMode::Block
+        );
+        assert_eq!(RobotConfig::default().ipc.wait, WaitMode::Adaptive);
+        let bad = RobotConfig::parse(
+            "[ipc.wait_overrides]\nplanner = \"yield\"\n",
+            Path::new("w.toml"),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(bad.contains("ipc.wait_overrides.planner"), "{bad}");
+        let bad = RobotConfig::parse("[ipc]\nspin_us = 0\n", Path::new("w.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            bad.contains("ipc.spin_us") && bad.contains("w.toml"),
+            "{bad}"
+        );
+        let bad = RobotConfig::parse("[run]\nruns = 0\n", Path::new("w.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(bad.contains("run.runs"), "{bad}");
+        for (text, names) in [
+            ("[run]\nin_flight = 9\n", "1 to 8"),
+            ("[run]\nin_flight = 0\n", "1 to 8"),
+            ("[run]\nin_flight = 2\nclock = \"realtime\"\n", "lockstep"),
+            (
+                "[run]\nin_flight = 2\n[bridge]\nkind = \"hw\"\n",
+                "hw bridge",
+            ),
+        ] {
+            let bad = RobotConfig::parse(text, Path::new("w.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                bad.contains("run.in_flight") && bad.contains(names) && bad.contains("w.toml"),
+                "{text}: {bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn partial_file_keeps_defaults() {
+        let config = RobotConfig::parse(
+            "robot = \"r2\"\n[run]\nepisodes = 3\n",
+            Path::new("r2.toml"),
+        )
+        .unwrap();
+        assert_eq!(config.robot, "r2");
+        assert_eq!(config.run.episodes, 3);
+        assert_eq!(config.learner.alpha, 0.5);
+    }
+
+    #[test]
+    fn bad_value_names_file_field_and_value() {
+        let err =
+            RobotConfig::parse("[learner]\nepsilon = 1.5\n", Path::new("bad.toml")).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("bad.toml"), "{msg}");
+        assert!(msg.contains("learner.epsilon"), "{msg}");
+        assert!(msg.contains("1.5"), "{msg}");
+    }
+
+    #[test]
+    fn a_replay_bridge_needs_its_recording() {
+        let msg = RobotConfig::parse("[bridge]\nkind = \"replay\"\n", Path::new("r.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("bridge.recording"), "{msg}");
+        let config = RobotConfig::parse(
+            "[bridge]\nkind = \"replay\"\nrecording = \"run.mcap\"\n",
+            Path::new("r.toml"),
+        )
+        .unwrap();
+        assert_eq!(config.bridge.kind, BridgeKind::Replay);
+    }
+
+    #[test]
+    fn a_period_may_be_a_fraction_of_a_millisecond_and_its_timeouts_round_up() {
+        let parse = |text: &str| RobotConfig::parse(text, Path::new("p.toml"));
+        // Whole milliseconds, as every config before fractions were allowed wrote them.
+        let whole = parse("[run]\nclock = \"realtime\"\nperiod_ms = 450\n").unwrap();
+        assert_eq!(whole.run.period(), Duration::from_millis(450));
+        assert_eq!(whole.sample_stale_ms(), 1350);
+        let fine = parse("[run]\nclock = \"realtime\"\nperiod_ms = 0.14\n").unwrap();
+        assert_eq!(fine.run.period(), Duration::from_micros(140));
+        // Three periods of 140 us: a stale stream is one whole millisecond.
+        assert_eq!(fine.sample_stale_ms(), 1);
+        assert_eq!(fine.action_timeout_ms(), 1);
+        // 25 x 0.28 ms is 7 ms (in floating point 7.000000000000001).
+        let odd = parse(
+            "[run]\nclock = \"realtime\"\nperiod_ms = 0.28\n[watchdog]\nrealtime_stale_periods = 25\n",
+        )
+        .unwrap();
+        assert_eq!(odd.sample_stale_ms(), 7);
+        let back = RobotConfig::parse(&fine.to_toml(), Path::new("p.toml")).unwrap();
+        assert_eq!(back.run.period_ms, 0.14);
+        for bad in ["0.01", "0", "-1", "nan", "inf", "1e23"] {
+            let msg = parse(&format!("[run]\nperiod_ms = {bad}\n"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                msg.contains("p.toml") && msg.contains("run.period_ms") && msg.contains("0.05"),
+                "{bad}: {msg}"
+            );
+        }
+    }
+
+    #[test]
+    fn unknown_field_and_wrong_type_are_named() {
+        let msg = RobotConfig::parse("[run]\nepisodez = 3\n", Path::new("a.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("a.toml") && msg.contains("episodez"), "{msg}");
+        let msg = RobotConfig::parse("[run]\nepisodes = \"ten\"\n", Path::new("b.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("b.toml") && msg.contains("episodes") && msg.contains("ten"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn fault_plan_parses() {
+        let config = RobotConfig::parse(
+            "[[sensor.faults]]\nchannel = \"left\"\ngain = 0.1\nfrom_episode = 4\n",
+            Path::new("f.toml"),
+        )
+        .unwrap();
+        assert_eq!(
+            config.sensor.faults,
+            vec![FaultConfig {
+                channel: Channel::Left,
+                gain: 0.1,
+                from_episode: 4
+            }]
+        );
+    }
+}
