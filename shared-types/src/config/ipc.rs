@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// How a process of the set waits for its next sample. On two cores the way processes wait,
-/// not copying, is what a step costs (see the README's performance section).
+/// not copying, is what a step costs (see docs/performance.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
