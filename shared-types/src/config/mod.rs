@@ -1,10 +1,9 @@
 //! The one config schema of a robot's service set, read from TOML.
 //!
 //! Defaults are the paper's experiment on the reference world (`docs/paper.md`); every
-//! number of that model is a field here. The launcher
-//! resolves defaults, the robot's TOML file and command-line overrides into one
-//! [`RobotConfig`], writes it to the run folder, and every process of the set reads that file,
-//! so all of them see the same values.
+//! number of that model is a field here. The launcher resolves defaults, the robot's TOML
+//! file and command-line overrides into one [`RobotConfig`], writes it to the run folder, and
+//! every process of the set reads that file, so all of them see the same values.
 //!
 //! Each section of the file (`[run]`, `[world]`, `[sensor]`, ...) has its own submodule, and
 //! one more holds the checks of [`RobotConfig::validate`]. Every type is re-exported here:
