@@ -26,7 +26,8 @@ use phototaxis_runtime::bridge::{
 };
 use phototaxis_runtime::measure::LoopTimer;
 use phototaxis_runtime::motor_log::{MotorEvent, MotorLog};
-use phototaxis_runtime::process::{requested_end, wait_loop, LoopEnd, Next, ServiceArgs, Ticks};
+use phototaxis_runtime::process::ServiceArgs;
+use phototaxis_runtime::wait::{requested_end, wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{BridgeConfig, Clock};
 use phototaxis_types::payloads::bridge_to_sensor::{

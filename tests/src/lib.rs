@@ -75,7 +75,7 @@ pub fn assert_no_leftovers(robot: &str) {
     );
 }
 
-pub use phototaxis_runtime::process::{children_of, exe_name, is_alive};
+pub use phototaxis_runtime::liveness::{children_of, exe_name, is_alive};
 
 /// A `phototaxis` launcher started by a test; dropping it interrupts it (then kills it) and
 /// removes the robot's files, so a failing test leaves nothing behind.

@@ -1,6 +1,9 @@
 //! actuator-service logic: action → motor command, generation fencing, stops.
 //!
-//! Hot path ([`Actuator::on_action`]): no heap allocation.
+//! Hot path ([`Actuator::on_action`]): no heap allocation. The process around it is
+//! [`service`].
+
+pub mod service;
 
 use phototaxis_types::config::{ActuatorConfig, MAX_IN_FLIGHT};
 use phototaxis_types::payloads::actuator_to_bridge::{

@@ -18,10 +18,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use phototaxis_runtime::ipc::{RobotIpc, Wakeable};
+use phototaxis_runtime::liveness::{children_of, cpu_time_ns, exe_name};
 use phototaxis_runtime::measure::{self, Distribution, LatencyRow, Usage};
-use phototaxis_runtime::process::{
-    children_of, cpu_time_ns, exe_name, wait_loop, LoopEnd, Next, Ticks,
-};
+use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{RobotConfig, SeedStream, WaitMode, WaitSettings, Wake};
 use phototaxis_types::exit;

@@ -25,7 +25,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Result};
 use phototaxis_runtime::ipc::{self as px_ipc, RobotIpc, Wakeable};
-use phototaxis_runtime::process::{wait_loop, LoopEnd, Next, Ticks};
+use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::{RobotConfig, WaitSettings};
 use phototaxis_types::payloads::EpisodeSummary;
 use phototaxis_types::{exit, Role};

@@ -1,9 +1,12 @@
 //! The paper's learner: a linear Adaline, 5 actions x 3 light inputs, no bias, trained online
 //! by NLMS towards the forward reading after the action, acting epsilon-greedy.
 //!
-//! Hot path ([`Learner::on_sample`]): no heap allocation.
+//! Hot path ([`Learner::on_sample`]): no heap allocation. The process around it is
+//! [`service`], its hand-over [`handover`], its checkpoints [`checkpoint`].
 
 pub mod checkpoint;
+pub mod handover;
+pub mod service;
 
 use nalgebra::{SMatrix, SVector, Vector3};
 use phototaxis_types::config::{LearnerConfig, Policy, WeightInit};

@@ -1,6 +1,9 @@
 //! sensor-service logic: validate raw frames, calibrate, inject configured faults.
 //!
-//! Hot path ([`SensorPipeline::process`]): no heap allocation.
+//! Hot path ([`SensorPipeline::process`]): no heap allocation. The process around it is
+//! [`service`].
+
+pub mod service;
 
 use phototaxis_types::config::SensorConfig;
 use phototaxis_types::payloads::sensor_to_services::{

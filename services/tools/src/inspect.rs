@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use phototaxis_runtime::ipc::{self as px_ipc, RobotIpc};
-use phototaxis_runtime::process::{wait_loop, LoopEnd, Next, Ticks};
+use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::WaitSettings;
 use phototaxis_types::payloads::{
     Action, EpisodeEvent, LearnerState, Message, MotorCommand, ProcessState, ProcessStatus,

@@ -13,7 +13,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::{anyhow, bail, Context, Result};
 use phototaxis_runtime::ipc::{Inbox, RobotIpc, Wakeable};
-use phototaxis_runtime::process::{wait_loop, LoopEnd, Next, Ticks};
+use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::{WaitMode, WaitSettings};
 use phototaxis_types::payloads::{
     Action, EpisodeEvent, EpisodeSummary, LearnerState, Message, MotorCommand, RawFrame,

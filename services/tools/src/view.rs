@@ -15,7 +15,7 @@ use foxglove::schemas::{
     SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3,
 };
 use foxglove::{Channel, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
-use phototaxis_runtime::process::{wait_loop, LoopEnd, Next, Ticks};
+use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::{RobotConfig, WaitSettings, WorldConfig};
 use phototaxis_types::payloads::RawFrame;
 

@@ -1,7 +1,12 @@
 //! watchdog-service episode logic: goal, reset and cap per sample, counted like the paper's
 //! manual resets.
 //!
-//! Hot path ([`EpisodeJudge::judge`]): no heap allocation.
+//! Hot path ([`EpisodeJudge::judge`]): no heap allocation. The safe stop is [`safety`], the
+//! liveness of the set's other processes [`liveness`], the process around them [`service`].
+
+pub mod liveness;
+pub mod safety;
+pub mod service;
 
 use phototaxis_types::payloads::bridge_to_sensor::{
     FRAME_IDLE, FRAME_OUT_OF_BOUNDS, FRAME_TOUCH_FRONT, FRAME_TOUCH_REAR,

@@ -7,8 +7,10 @@
 //!   of what a dead process left.
 //! - [`send_count`]: the 64-byte shared-memory counter beside each stream that polling
 //!   loops read and futex waits sleep on.
-//! - [`process`]: a service process's start-up, its wait loop (wait modes), the exit-status
-//!   contract, CPU placement, and liveness of other processes.
+//! - [`process`]: a service process's start-up, ready report, CPU placement and exit status.
+//! - [`service`]: the one shape of a service and the process around it.
+//! - [`wait`]: how a process waits for its next sample (wait modes, wake-ups, ticks).
+//! - [`liveness`]: whether other processes are alive, and the CPU they used.
 //! - [`resume`]: the files a respawned process resumes from.
 //! - [`measure`]: hop latencies, CPU and peak memory of a run.
 //! - [`motor_log`]: what the bridge drove, when, for how long.
@@ -16,8 +18,11 @@
 
 pub mod bridge;
 pub mod ipc;
+pub mod liveness;
 pub mod measure;
 pub mod motor_log;
 pub mod process;
 pub mod resume;
 pub mod send_count;
+pub mod service;
+pub mod wait;

@@ -1,0 +1,210 @@
+//! watchdog-service as a [`Service`]: episode control (goal, reset, cap) on every sample,
+//! and the safe stop when a process of the set is dead or missing (iceoryx2 node states,
+//! [`Liveness`]) or the sample stream goes stale ([`Safety`]). Waits as `ipc.wait` says,
+//! with a check timer; allocates nothing per sample. The first sample of the set's next run
+//! starts its episodes afresh; with several runs in flight (`run.in_flight`) each lane (run
+//! `i` in lane `i % in_flight`) has its own episodes, and the watchdog cannot be resumed.
+
+use std::time::Duration;
+
+use phototaxis_runtime::ipc::{Inbox, IpcError, Outbox, RobotIpc, Wakeable};
+use phototaxis_runtime::process::{ServiceArgs, ServiceProcess};
+use phototaxis_runtime::service::{next_after, NoArgs, Service};
+use phototaxis_runtime::wait::{LoopEnd, Next, Ticks};
+use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::config::RobotConfig;
+use phototaxis_types::payloads::{
+    ControlCommand, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, SensorSample,
+};
+use phototaxis_types::Role;
+
+use crate::liveness::Liveness;
+use crate::safety::{LastSample, Safety};
+use crate::EpisodeJudge;
+
+/// What the watchdog receives and sends.
+#[derive(Debug)]
+pub struct WatchdogPorts {
+    pub samples: Inbox<SensorSample>,
+    pub control: Inbox<ControlCommand>,
+    pub episodes: Outbox<EpisodeEvent>,
+    pub summaries: Outbox<EpisodeSummary>,
+    pub safety: Outbox<SafetyState>,
+}
+
+/// The watchdog of one set.
+#[derive(Debug)]
+pub struct WatchdogService {
+    config: RobotConfig,
+    judges: Vec<EpisodeJudge>,
+    liveness: Liveness,
+    safety: Safety,
+    stale_ns: u64,
+    check_every: Duration,
+    last_sample: Option<LastSample>,
+    dead: Option<Role>,
+}
+
+impl WatchdogService {
+    /// A watchdog for `config`'s set, judging each lane afresh, unless `resumed` holds the
+    /// verdict a predecessor last sent (one lane only).
+    pub fn from_config(
+        config: &RobotConfig,
+        liveness: Liveness,
+        resumed: Option<&EpisodeEvent>,
+    ) -> Self {
+        let mut judges: Vec<EpisodeJudge> = (0..config.run.lanes())
+            .map(|_| {
+                EpisodeJudge::new(
+                    config.watchdog.goal_reading,
+                    config.run.max_steps_per_episode,
+                    config.run.episodes,
+                )
+            })
+            .collect();
+        if let Some(last) = resumed {
+            judges[0].restore(last);
+        }
+        let stale_ms = config.sample_stale_ms();
+        let check_ms = config.watchdog.liveness_check_ms.min((stale_ms / 4).max(1));
+        Self {
+            config: config.clone(),
+            judges,
+            liveness,
+            safety: Safety::default(),
+            stale_ns: stale_ms * 1_000_000,
+            check_every: Duration::from_millis(check_ms),
+            last_sample: None,
+            dead: None,
+        }
+    }
+
+    /// The first safety state: clear, or stopped for a resumed watchdog, which lifts the
+    /// stop once it has seen the set whole and a fresh sample.
+    pub fn initial_state(&mut self, resumed: bool) -> SafetyState {
+        let stop = resumed.then_some((SafetyReason::ServiceDead, Role::Watchdog as u32));
+        self.safety.state(stop, 0)
+    }
+
+    /// The verdict on `sample` (and the episode's summary when it ends one), arrived at
+    /// `now_ns`; `None` for a sample of an earlier run.
+    pub fn on_sample(
+        &mut self,
+        sample: &SensorSample,
+        now_ns: u64,
+    ) -> Option<(EpisodeEvent, Option<EpisodeSummary>)> {
+        let judge = &mut self.judges[self.config.run.lane_of(sample.run)];
+        let verdict = judge.judge(sample, now_ns)?;
+        self.last_sample = Some(LastSample {
+            seq: sample.seq,
+            arrived_ns: now_ns,
+        });
+        Some(verdict)
+    }
+
+    /// Looks at the set's liveness (on a tick) and the sample stream: the safety state to
+    /// send when a safe stop begins or is lifted. Nothing is judged before the first sample
+    /// or after the last episode.
+    pub fn check(&mut self, ticked: bool, now_ns: u64) -> Option<SafetyState> {
+        let last = self.last_sample?;
+        if self.judges.iter().all(EpisodeJudge::is_complete) {
+            return None;
+        }
+        if ticked {
+            self.dead = self.liveness.first_dead();
+        }
+        let state = self.safety.decide(self.dead, last, now_ns, self.stale_ns)?;
+        if state.stopped != 0 {
+            self.judges
+                .iter_mut()
+                .for_each(EpisodeJudge::count_safe_stop);
+        }
+        Some(state)
+    }
+
+    /// The state sent when the watchdog ends: the set is not running any more.
+    pub fn final_state(&mut self) -> SafetyState {
+        let seq = self.last_sample.map_or(0, |s| s.seq);
+        self.safety.state(Some((SafetyReason::NotRunning, 0)), seq)
+    }
+}
+
+impl Service for WatchdogService {
+    const ROLE: Role = Role::Watchdog;
+    const ABOUT: &'static str = "phototaxis watchdog-service: episodes, resets and safe stops";
+    type Args = NoArgs;
+    type Ports = WatchdogPorts;
+
+    fn open(ipc: &RobotIpc) -> Result<WatchdogPorts, IpcError> {
+        Ok(WatchdogPorts {
+            samples: ipc.inbox()?,
+            control: ipc.inbox()?,
+            episodes: ipc.outbox()?,
+            summaries: ipc.outbox()?,
+            safety: ipc.outbox()?,
+        })
+    }
+
+    fn inboxes(ports: &WatchdogPorts) -> Vec<&dyn Wakeable> {
+        vec![&ports.samples, &ports.control]
+    }
+
+    fn new(
+        process: &mut ServiceProcess,
+        args: &ServiceArgs,
+        _: &NoArgs,
+        ports: &WatchdogPorts,
+    ) -> Self {
+        let config = &process.config;
+        let liveness = Liveness::of_robot(
+            config.robot.clone(),
+            config.prefix(),
+            Duration::from_millis(config.watchdog.liveness_check_ms),
+        );
+        let resumed = process.resume_state::<EpisodeEvent>(args);
+        let mut watchdog = Self::from_config(config, liveness, resumed.as_ref());
+        let initial = watchdog.initial_state(resumed.is_some());
+        process.ipc(ports.safety.send(initial));
+        watchdog
+    }
+
+    fn ticks(&self) -> Ticks {
+        Ticks::Every(self.check_every)
+    }
+
+    fn on_wake(&mut self, _: &mut ServiceProcess, ports: &WatchdogPorts, ticked: bool) -> Next {
+        let stop = match ports.control.stop_requested() {
+            Ok(stop) => stop,
+            Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
+        };
+        let mut sent = Ok(());
+        let drained = ports.samples.drain(|sample| {
+            if sent.is_err() {
+                return;
+            }
+            let Some((event, summary)) = self.on_sample(sample, monotonic_ns()) else {
+                return;
+            };
+            sent = ports.episodes.send(event);
+            if let (Ok(()), Some(summary)) = (&sent, summary) {
+                sent = ports.summaries.send(summary);
+            }
+        });
+        if sent.is_ok() {
+            if let Some(state) = self.check(ticked, monotonic_ns()) {
+                sent = ports.safety.send(state);
+            }
+        }
+        next_after(
+            &[
+                drained.map(drop).map_err(|e| e.to_string()),
+                sent.map_err(|e| e.to_string()),
+            ],
+            stop,
+        )
+    }
+
+    fn finish(&mut self, _: &ServiceProcess, ports: &WatchdogPorts, _: &LoopEnd) {
+        let _ = ports.safety.send(self.final_state());
+    }
+}
