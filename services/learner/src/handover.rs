@@ -23,7 +23,7 @@ pub struct Successor {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum TakeOver {
     /// It got the predecessor's final state.
-    HandedOver(Handover),
+    HandedOver(Box<Handover>),
     /// No final state within the time-out.
     TimedOut,
 }
@@ -57,7 +57,7 @@ impl Successor {
                 && h.to_generation == self.generation
         });
         match handed {
-            Some(h) => Some(TakeOver::HandedOver(*h)),
+            Some(h) => Some(TakeOver::HandedOver(Box::new(*h))),
             None if now_ns > self.deadline_ns => Some(TakeOver::TimedOut),
             None => None,
         }
