@@ -20,7 +20,7 @@ pub struct Successor {
 }
 
 /// How a successor's wait ended.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum TakeOver {
     /// It got the predecessor's final state.
     HandedOver(Box<Handover>),
