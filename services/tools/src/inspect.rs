@@ -30,8 +30,10 @@ pub enum EchoStream {
 
 #[derive(Debug, clap::Args)]
 pub struct EchoArgs {
+    /// The running robot's name.
     #[arg(long, default_value = "robot1")]
     pub robot: String,
+    /// The stream to print.
     pub stream: EchoStream,
     /// One JSON object per line instead of text.
     #[arg(long)]

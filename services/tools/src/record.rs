@@ -24,6 +24,7 @@ use crate::inspect::ToolSession;
 
 #[derive(Debug, clap::Args)]
 pub struct RecordArgs {
+    /// The running robot's name.
     #[arg(long, default_value = "robot1")]
     pub robot: String,
     /// The MCAP file to write (replaced if it exists).

@@ -24,6 +24,7 @@ use crate::record::{wall_clock_ns, Channels, RecordReport, Sink};
 
 #[derive(Debug, clap::Args)]
 pub struct ViewArgs {
+    /// The running robot's name.
     #[arg(long, default_value = "robot1")]
     pub robot: String,
     /// The address the WebSocket server listens on.

@@ -1,0 +1,123 @@
+//! Option groups that several verbs share: which robot a tool looks at, and the learner's
+//! options.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use phototaxis_tools::inspect;
+use phototaxis_types::config::{LearnerConfig, Policy, RobotConfig};
+use phototaxis_types::names;
+use phototaxis_types::payloads::SetStatus;
+
+/// A running robot, for the verbs that look at its set or act on it.
+#[derive(Debug, Args)]
+pub struct RobotArgs {
+    /// The running robot's name.
+    #[arg(long, default_value = "robot1")]
+    pub robot: String,
+    /// The robot's config file, if it sets its own `ipc.prefix`.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl RobotArgs {
+    /// The prefix of the robot's iceoryx2 services.
+    pub fn prefix(&self) -> Result<String, String> {
+        names::validate_robot_name(&self.robot)?;
+        match &self.config {
+            Some(path) => RobotConfig::load(path)
+                .map(|c| c.prefix())
+                .map_err(|e| e.to_string()),
+            None => Ok(names::default_prefix(&self.robot)),
+        }
+    }
+
+    /// The newest status the robot's launcher published.
+    pub fn status(&self) -> Result<SetStatus, String> {
+        let prefix = self.prefix()?;
+        inspect::fetch_status(&self.robot, &prefix).map_err(|e| format!("{e:#}"))
+    }
+}
+
+/// The learner's options, each overriding its `[learner]` field of the config (for
+/// `swap-learner`: of the running set's config).
+#[derive(Debug, Clone, Args)]
+pub struct LearnerArgs {
+    /// How the learner picks its action (default: the config's `learner.policy`,
+    /// epsilon-greedy).
+    #[arg(long, value_enum)]
+    pub policy: Option<Policy>,
+    /// epsilon-greedy: probability of a uniformly random action (default: the config's
+    /// `learner.epsilon`, 0.2).
+    #[arg(long)]
+    pub epsilon: Option<f64>,
+    /// softmax: temperature in reading units (default: the config's `learner.tau`, 1).
+    #[arg(long)]
+    pub tau: Option<f64>,
+    /// NLMS step size (default: the config's `learner.alpha`, 0.5).
+    #[arg(long)]
+    pub alpha: Option<f64>,
+}
+
+impl LearnerArgs {
+    /// Applies the options given to a learner's config.
+    pub fn apply(&self, learner: &mut LearnerConfig) {
+        if let Some(policy) = self.policy {
+            learner.policy = policy;
+        }
+        if let Some(v) = self.tau {
+            learner.tau = v;
+        }
+        if let Some(v) = self.epsilon {
+            learner.epsilon = v;
+        }
+        if let Some(v) = self.alpha {
+            learner.alpha = v;
+        }
+    }
+
+    /// The options given as `[learner]` fields, in the config file's own spelling: what a
+    /// running set merges into its learner's config.
+    pub fn to_table(&self) -> toml::Table {
+        let mut table = toml::Table::new();
+        if let Some(policy) = self.policy {
+            table.insert(
+                "policy".into(),
+                toml::Value::try_from(policy).expect("a policy serialises"),
+            );
+        }
+        for (key, value) in [
+            ("epsilon", self.epsilon),
+            ("tau", self.tau),
+            ("alpha", self.alpha),
+        ] {
+            if let Some(v) = value {
+                table.insert(key.into(), v.into());
+            }
+        }
+        table
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn learner_options_are_spelt_as_in_the_config_file() {
+        let args = LearnerArgs {
+            policy: Some(Policy::Softmax),
+            epsilon: None,
+            tau: Some(0.5),
+            alpha: Some(0.25),
+        };
+        let mut expected = LearnerConfig::default();
+        args.apply(&mut expected);
+        let text = format!("[learner]\n{}", args.to_table());
+        let parsed: RobotConfig = toml::from_str(&text).expect("a valid config");
+        assert_eq!(parsed.learner, expected);
+    }
+}

@@ -1,0 +1,267 @@
+//! `phototaxis run`: start one robot's service set, supervise it through its episodes and
+//! report them. `chaos` starts its sets through here too.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use phototaxis_launcher::chaos::Chaos;
+use phototaxis_launcher::{self as launcher, RunReport};
+use phototaxis_types::config::{
+    BridgeKind, Clock, ConfigError, RobotConfig, WaitMode, Wake, MAX_PERIOD_MS, MIN_PERIOD_MS,
+};
+
+use crate::args::LearnerArgs;
+use crate::error::Failure;
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// The robot's TOML config (defaults: the paper's experiment on the reference world).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Robot name (letters, digits, '-'); names its services and its shared memory
+    /// (default: the config's `robot`, robot1).
+    #[arg(long)]
+    pub robot: Option<String>,
+    /// Episodes of each run (default: the config's `run.episodes`, 10).
+    #[arg(long)]
+    pub episodes: Option<u32>,
+    /// Independent runs back to back in this set, each from a fresh world and learner; run
+    /// i is seeded seed + i (default: the config's `run.runs`, 1).
+    #[arg(long)]
+    pub runs: Option<u32>,
+    /// Lockstep, simulated world: how many of the runs go through the set at once (run i in
+    /// lane i % N; default: the config's `run.in_flight`, 1). Each run's episodes are what
+    /// it does alone; a dead bridge, learner or watchdog then stops the set.
+    #[arg(long, value_name = "N")]
+    pub in_flight: Option<u32>,
+    /// Seeds every random choice of the first run: world noise, learner init and
+    /// exploration (default: the config's `run.seed`, 1).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// How the frames are paced (default: the config's `run.clock`, lockstep).
+    #[arg(long, value_enum)]
+    pub clock: Option<Clock>,
+    /// Control period in real-time mode, in ms (fractions allowed, e.g. 0.125 for 8,000
+    /// frames/s; default: the config's `run.period_ms`, 450).
+    #[arg(long, value_name = "MS")]
+    pub period_ms: Option<f64>,
+    /// How the set's processes wait for samples (default: the config's `ipc.wait`,
+    /// adaptive).
+    #[arg(long, value_enum)]
+    pub wait: Option<WaitMode>,
+    /// What wakes a blocked process (default: the config's `ipc.wake`, futex).
+    #[arg(long, value_enum)]
+    pub wake: Option<Wake>,
+    /// The CPUs the set runs on, e.g. `1` or `0,1` (default: the config's `ipc.cpus`, any).
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    pub cpus: Option<Vec<usize>>,
+    /// Which bridge drives the robot: the simulated world or a real robot through its
+    /// ev3-agent (default: the config's `bridge.kind`, sim).
+    #[arg(long, value_enum)]
+    pub bridge: Option<BridgeKind>,
+    /// hw bridge: the agent's address (default: the config's `bridge.link`,
+    /// 127.0.0.1:7010).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub link: Option<String>,
+    /// Folder for episodes.csv, the motor log and the resolved config
+    /// (default: phototaxis-runs/<robot>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print no per-episode progress.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Record every data stream of the run, from its first frame, to this MCAP file.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+    /// Play the frames of this recording into the set instead of a world or a robot, with the
+    /// config it holds (other options override it) and as many runs and episodes as it
+    /// finished.
+    #[arg(long, value_name = "FILE.mcap", conflicts_with_all = ["bridge", "link"])]
+    pub replay: Option<PathBuf>,
+    /// Real-time replay: play the frames this many times faster than the recorded control
+    /// period (0.5: half as fast; default: 1). A lockstep replay goes as fast as the set
+    /// answers.
+    #[arg(long, requires = "replay")]
+    pub speed: Option<f64>,
+    #[command(flatten)]
+    pub learner: LearnerArgs,
+}
+
+pub fn execute(args: RunArgs) -> Result<(), Failure> {
+    let config = prepare(&args, false)?;
+    let report = launch(&args, config, None)?;
+    outcome(&report)
+}
+
+/// How a finished run ends: successfully, unless Ctrl-C stopped it.
+pub fn outcome(report: &RunReport) -> Result<(), Failure> {
+    if report.interrupted {
+        Err(Failure::Interrupted)
+    } else {
+        Ok(())
+    }
+}
+
+/// The config the set runs with, checked against what else was asked (`chaos`: whether
+/// it will kill the set's processes), and this process pinned to its CPUs.
+pub fn prepare(args: &RunArgs, chaos: bool) -> Result<RobotConfig, Failure> {
+    let config = resolve(args).map_err(|e| Failure::bad_input(format!("{e:#}")))?;
+    // Before anything is written or started: every process of the set inherits it.
+    phototaxis_runtime::process::run_on_cpus(&config.ipc.cpus).map_err(Failure::bad_input)?;
+    // What one run at a time alone supports.
+    let single_lane_only = [
+        (args.record.is_some(), "a recording holds one robot's frames, to be played back one run at a time; record with 1"),
+        (chaos, "chaos kills every process of the set, and with runs in flight only the sensor and the actuator come back; use 1"),
+    ];
+    if let Some((_, why)) = single_lane_only
+        .iter()
+        .find(|(asked, _)| *asked && config.run.lanes() > 1)
+    {
+        return Err(Failure::bad_input(format!(
+            "field `run.in_flight` = {}: {why}",
+            config.run.in_flight
+        )));
+    }
+    Ok(config)
+}
+
+/// Runs the set to its end (with `chaos` killing its processes, if given) and prints what
+/// it did.
+pub fn launch(
+    args: &RunArgs,
+    config: RobotConfig,
+    chaos: Option<Chaos>,
+) -> Result<RunReport, Failure> {
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(&config.robot));
+    let realtime = config.run.clock == Clock::Realtime;
+    println!(
+        "robot {}: {} episodes, seed {}, {} clock{}{}",
+        config.robot,
+        config.run.episodes,
+        config.run.seed,
+        config.run.clock,
+        if realtime {
+            format!(", {} ms period", config.run.period_ms)
+        } else {
+            String::new()
+        },
+        match config.bridge.kind {
+            BridgeKind::Sim => String::new(),
+            BridgeKind::Hw => format!(", robot at {}", config.bridge.link),
+            BridgeKind::Replay => format!(", playing {}", config.bridge.recording),
+        }
+    );
+    let report = launcher::run(config, &out, args.quiet, chaos, args.record.as_deref())
+        .map_err(|e| Failure::runtime(format!("{e:#}")))?;
+    let steps: u64 = report.summaries.iter().map(|s| s.steps as u64).sum();
+    let seconds = report.elapsed.as_secs_f64();
+    if report.interrupted {
+        println!(
+            "interrupted after {} episodes; set stopped",
+            report.summaries.len()
+        );
+    }
+    if let Some(recording) = &report.recording {
+        println!("{recording}");
+    }
+    let restarts: u32 = report.restarts.values().sum();
+    println!(
+        "{} episodes, {steps} steps in {seconds:.2} s ({:.0} steps/s), {restarts} restarts; results in {}",
+        report.summaries.len(),
+        steps as f64 / seconds.max(1e-9),
+        report.run_dir.display()
+    );
+    Ok(report)
+}
+
+/// The config file (or a recording's, or the defaults) with the command line's overrides.
+fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
+    let (mut config, origin) = match (&args.replay, &args.config) {
+        (Some(recording), config) => (
+            phototaxis_tools::replay::replay_set(recording, config.as_deref())?,
+            match config {
+                Some(file) => format!(
+                    "file {} for the recording {} with command-line overrides",
+                    file.display(),
+                    recording.display()
+                ),
+                None => format!(
+                    "of the recording {} with command-line overrides",
+                    recording.display()
+                ),
+            },
+        ),
+        (None, Some(path)) => (
+            RobotConfig::load(path)?,
+            format!("file {} with command-line overrides", path.display()),
+        ),
+        (None, None) => (
+            RobotConfig::default(),
+            "defaults with command-line overrides".to_string(),
+        ),
+    };
+    if let Some(robot) = &args.robot {
+        config.robot = robot.clone();
+    }
+    if let Some(episodes) = args.episodes {
+        config.run.episodes = episodes;
+    }
+    if let Some(runs) = args.runs {
+        config.run.runs = runs;
+    }
+    if let Some(in_flight) = args.in_flight {
+        config.run.in_flight = in_flight;
+    }
+    if let Some(seed) = args.seed {
+        config.run.seed = seed;
+    }
+    if let Some(clock) = args.clock {
+        config.run.clock = clock;
+    }
+    if let Some(period) = args.period_ms {
+        config.run.period_ms = period;
+    }
+    if let Some(wait) = args.wait {
+        config.ipc.wait = wait;
+    }
+    if let Some(wake) = args.wake {
+        config.ipc.wake = wake;
+    }
+    if let Some(cpus) = &args.cpus {
+        config.ipc.cpus = cpus.clone();
+    }
+    if let Some(bridge) = args.bridge {
+        config.bridge.kind = bridge;
+    }
+    if let Some(link) = &args.link {
+        config.bridge.link = link.clone();
+    }
+    args.learner.apply(&mut config.learner);
+    if let Some(speed) = args.speed {
+        if !(speed.is_finite() && speed > 0.0) {
+            anyhow::bail!("--speed {speed}: must be a number above 0");
+        }
+        if config.run.clock != Clock::Realtime {
+            anyhow::bail!(
+                "--speed {speed}: paces a real-time replay (add --clock realtime); a lockstep replay goes as fast as the set answers"
+            );
+        }
+        let period_ms = config.run.period_ms / speed;
+        if !(MIN_PERIOD_MS..=MAX_PERIOD_MS).contains(&period_ms) {
+            anyhow::bail!(
+                "--speed {speed}: the recorded {} ms period would be {period_ms} ms; periods go from {MIN_PERIOD_MS} to {MAX_PERIOD_MS} ms (--speed {:.3} to {:.3})",
+                config.run.period_ms,
+                config.run.period_ms / MAX_PERIOD_MS,
+                config.run.period_ms / MIN_PERIOD_MS
+            );
+        }
+        config.run.period_ms = period_ms;
+    }
+    config
+        .validate()
+        .map_err(|error| ConfigError::Invalid { origin, error })?;
+    Ok(config)
+}
