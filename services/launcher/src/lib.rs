@@ -195,7 +195,7 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
     }
     let robot_ipc = RobotIpc::open(&config.robot, &prefix, Role::Launcher)?;
     // Listed by `phototaxis list` while the set runs.
-    let _registration = px_ipc::register_robot(&config.robot, &prefix)?;
+    let _registration = phototaxis_runtime::registry::register_robot(&config.robot, &prefix)?;
     let recorder = record
         .map(|file| recorder::RecorderProcess::start(&config.robot, file, &folder.config_file))
         .transpose()?;

@@ -7,7 +7,8 @@ use std::io::Write;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
-use phototaxis_runtime::ipc::{self as px_ipc, RobotIpc};
+use phototaxis_runtime::ipc::RobotIpc;
+use phototaxis_runtime::registry::registered_robots;
 use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::WaitSettings;
 use phototaxis_types::payloads::{
@@ -49,7 +50,7 @@ pub struct EchoArgs {
 /// The prefix of a running robot: from the registry, else the default one.
 pub fn prefix_of_running(robot: &str) -> Result<String> {
     names::validate_robot_name(robot).map_err(|e| anyhow!("robot name {robot:?}: {e}"))?;
-    let registered = px_ipc::registered_robots()?;
+    let registered = registered_robots()?;
     Ok(registered
         .into_iter()
         .find(|r| r.robot == robot && r.alive)
@@ -134,7 +135,7 @@ pub fn state_name(code: u32) -> &'static str {
 /// Every robot in the registry with its processes, as text or one JSON document.
 pub fn list(json: bool) -> Result<String> {
     let mut robots = Vec::new();
-    for r in px_ipc::registered_robots()? {
+    for r in registered_robots()? {
         let status = if r.alive {
             fetch_status(&r.robot, &r.prefix).ok()
         } else {

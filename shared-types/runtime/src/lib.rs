@@ -5,6 +5,7 @@
 //! - [`ipc`]: the iceoryx2 config of a robot (prefix per robot), its streams with their
 //!   sizes, the ports ([`ipc::Inbox`], [`ipc::Outbox`]), the robot registry and the clean-up
 //!   of what a dead process left.
+//! - [`registry`]: the machine-wide registry of running robots.
 //! - [`send_count`]: the 64-byte shared-memory counter beside each stream that polling
 //!   loops read and futex waits sleep on.
 //! - [`process`]: a service process's start-up, ready report, CPU placement and exit status.
@@ -22,6 +23,7 @@ pub mod liveness;
 pub mod measure;
 pub mod motor_log;
 pub mod process;
+pub mod registry;
 pub mod resume;
 pub mod send_count;
 pub mod service;
