@@ -294,11 +294,11 @@ pub fn read_episodes(path: &Path) -> Vec<EpisodeRow> {
 /// Watches a running robot from the test process, as `phototaxis status` does: taps on the
 /// set's streams that never wake the test or slow the set.
 pub struct Observer {
-    pub status: ipc::Tap<SetStatus>,
-    pub samples: ipc::Tap<SensorSample>,
-    pub frames: ipc::Tap<RawFrame>,
-    pub learner_states: ipc::Tap<LearnerState>,
-    pub handovers: ipc::Tap<Handover>,
+    pub status: phototaxis_runtime::tap::Tap<SetStatus>,
+    pub samples: phototaxis_runtime::tap::Tap<SensorSample>,
+    pub frames: phototaxis_runtime::tap::Tap<RawFrame>,
+    pub learner_states: phototaxis_runtime::tap::Tap<LearnerState>,
+    pub handovers: phototaxis_runtime::tap::Tap<Handover>,
     /// Every hand-over message seen.
     pub handover_log: Vec<Handover>,
     /// Every learner state and frame seen, in order of arrival.

@@ -4,8 +4,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use phototaxis_runtime::ipc::{Inbox, Outbox, RobotIpc, Tap};
+use phototaxis_runtime::ipc::{Inbox, Outbox, RobotIpc};
 use phototaxis_runtime::resume;
+use phototaxis_runtime::tap::Tap;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::payloads::{
     Action, AdminReply, AdminRequest, ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary,

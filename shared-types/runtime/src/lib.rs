@@ -5,6 +5,7 @@
 //! - [`ipc`]: the iceoryx2 config of a robot (prefix per robot), its streams with their
 //!   sizes, the ports ([`ipc::Inbox`], [`ipc::Outbox`]), the robot registry and the clean-up
 //!   of what a dead process left.
+//! - [`tap`]: the newest sample of a stream, read without being woken by it.
 //! - [`registry`]: the machine-wide registry of running robots.
 //! - [`send_count`]: the 64-byte shared-memory counter beside each stream that polling
 //!   loops read and futex waits sleep on.
@@ -27,4 +28,5 @@ pub mod registry;
 pub mod resume;
 pub mod send_count;
 pub mod service;
+pub mod tap;
 pub mod wait;
