@@ -7,6 +7,7 @@
 use std::path::Path;
 
 use phototaxis_recording::json::frame_of;
+use phototaxis_recording::reader::Recording;
 use phototaxis_types::payloads::RawFrame;
 
 #[derive(Debug)]
@@ -22,19 +23,15 @@ impl Playback {
     /// wrong with it.
     pub fn open(path: &Path) -> Result<Self, String> {
         let name = path.display();
-        let bytes = std::fs::read(path).map_err(|e| format!("cannot read {name}: {e}"))?;
-        let stream = mcap::MessageStream::new(&bytes)
-            .map_err(|e| format!("{name}: not an MCAP file: {e}"))?;
+        let recording = Recording::read(path).map_err(|e| e.to_string())?;
         let mut frames = Vec::new();
-        for message in stream {
-            let message = message.map_err(|e| format!("{name}: unreadable message: {e}"))?;
-            if !message.channel.topic.ends_with("/frame") {
+        for message in recording.messages().map_err(|e| e.to_string())? {
+            let message = message.map_err(|e| e.to_string())?;
+            if !message.is("frame") {
                 continue;
             }
-            let frame = serde_json::from_slice(&message.data)
-                .map_err(|e| e.to_string())
-                .and_then(|v| frame_of(&v).map_err(|e| e.to_string()))
-                .map_err(|e| format!("{name}: {}: {e}", message.channel.topic))?;
+            let json = message.json().map_err(|e| e.to_string())?;
+            let frame = frame_of(&json).map_err(|e| format!("{name}: {}: {e}", message.topic))?;
             frames.push(frame);
         }
         Self::from_frames(frames).map_err(|e| format!("{name}: {e}"))

@@ -5,7 +5,8 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, Result};
+use phototaxis_recording::reader::Recording;
 use phototaxis_types::config::WorldConfig;
 use plotters::prelude::*;
 
@@ -24,25 +25,20 @@ pub struct RecordedRun {
 
 /// Reads the frames and episode summaries of the MCAP file at `path`.
 pub fn read(path: &Path) -> Result<RecordedRun> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let recording = Recording::read(path)?;
     let mut run = RecordedRun::default();
-    let stream = mcap::MessageStream::new(&bytes)
-        .with_context(|| format!("{}: not an MCAP file", path.display()))?;
-    for message in stream {
-        let message = message.with_context(|| format!("{}: unreadable message", path.display()))?;
-        let topic = message.channel.topic.clone();
+    for message in recording.messages()? {
+        let message = message?;
+        let topic = message.topic.clone();
         *run.messages.entry(topic.clone()).or_default() += 1;
-        let json = || -> Result<serde_json::Value> {
-            serde_json::from_slice(&message.data)
-                .with_context(|| format!("{}: {topic}: not JSON", path.display()))
-        };
+        let json = || message.json();
         let number = |v: &serde_json::Value, field: &str| -> Result<u32> {
             v[field]
                 .as_u64()
                 .map(|n| n as u32)
                 .ok_or_else(|| anyhow!("{}: {topic}: no field {field:?}", path.display()))
         };
-        if topic.ends_with("/frame") {
+        if message.is("frame") {
             let frame = json()?;
             let key = (number(&frame, "run")?, number(&frame, "episode")?);
             let pose = &frame["pose"];
@@ -50,7 +46,7 @@ pub fn read(path: &Path) -> Result<RecordedRun> {
             if let (Some(x), Some(y)) = (pose[0].as_f64(), pose[1].as_f64()) {
                 run.paths.entry(key).or_default().push((x, y));
             }
-        } else if topic.ends_with("/summary") {
+        } else if message.is("summary") {
             let summary = json()?;
             let key = (number(&summary, "run")?, number(&summary, "episode")?);
             run.steps.insert(key, number(&summary, "steps")?);

@@ -7,11 +7,11 @@
 
 use std::cell::RefCell;
 use std::collections::BTreeMap;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
+use phototaxis_recording::writer::{self, wall_clock_ns, ChannelWriter, Sink};
 use phototaxis_runtime::ipc::{Inbox, RobotIpc, Wakeable};
 use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::{WaitMode, WaitSettings};
@@ -72,27 +72,6 @@ recorded! {
     unsequenced: SafetyState, EpisodeSummary, LearnerState,
 }
 
-/// Where a robot's streams go: an MCAP file (`record`) or the Foxglove WebSocket server
-/// (`view`). Messages are JSON, one channel per stream, declared with a JSON Schema.
-pub(crate) trait Sink {
-    /// Declares the channel `topic` of `schema_name` messages; returns its id.
-    fn declare(&mut self, topic: &str, schema_name: &str, schema: &[u8]) -> Result<u16>;
-    /// False while nobody reads `channel` (its samples are then not even encoded).
-    fn wants(&self, _channel: u16) -> bool {
-        true
-    }
-    /// Writes one message; times are nanoseconds (`log_time` the wall clock at receipt,
-    /// `publish_time` the sample's own stamp).
-    fn write(
-        &mut self,
-        channel: u16,
-        sequence: u32,
-        log_time: u64,
-        publish_time: u64,
-        json: &[u8],
-    ) -> Result<()>;
-}
-
 /// What was recorded of one stream.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct StreamCount {
@@ -110,99 +89,39 @@ pub type RecordReport = BTreeMap<String, StreamCount>;
 /// samples are written).
 struct Channel<T: Recorded> {
     inbox: Inbox<T>,
-    topic: String,
     state: RefCell<ChannelState>,
 }
 
-#[derive(Default)]
 struct ChannelState {
-    id: Option<u16>,
+    writer: ChannelWriter,
     last_step: Option<u64>,
     count: StreamCount,
 }
 
-/// The JSON Schema of a payload, from the JSON of one of its samples (every field is a
-/// number or an array of numbers).
-fn json_schema(name: &str, example: &serde_json::Value) -> serde_json::Value {
-    fn of(value: &serde_json::Value) -> serde_json::Value {
-        match value {
-            serde_json::Value::Array(items) => serde_json::json!({
-                "type": "array",
-                "items": items.first().map_or(serde_json::json!({}), of),
-                "minItems": items.len(),
-                "maxItems": items.len(),
-            }),
-            serde_json::Value::Object(fields) => serde_json::json!({
-                "type": "object",
-                "properties": fields.iter().map(|(k, v)| (k.clone(), of(v))).collect::<serde_json::Map<_, _>>(),
-                "required": fields.keys().collect::<Vec<_>>(),
-            }),
-            serde_json::Value::Number(n) if n.is_f64() => serde_json::json!({"type": "number"}),
-            serde_json::Value::Number(_) => serde_json::json!({"type": "integer"}),
-            // A NaN (e.g. a real robot's unknown pose) is written as null.
-            serde_json::Value::Null => serde_json::json!({"type": ["number", "null"]}),
-            _ => serde_json::json!({}),
-        }
-    }
-    let mut schema = of(example);
-    schema["title"] = serde_json::Value::String(name.to_string());
-    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema".into();
-    schema
-}
-
-pub(crate) fn wall_clock_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
-
-type McapWriter = mcap::Writer<BufWriter<std::fs::File>>;
-
-impl Sink for McapWriter {
-    fn declare(&mut self, topic: &str, schema_name: &str, schema: &[u8]) -> Result<u16> {
-        let schema_id = self.add_schema(schema_name, "jsonschema", schema)?;
-        Ok(self.add_channel(schema_id, topic, "json", &BTreeMap::new())?)
-    }
-
-    fn write(
-        &mut self,
-        channel: u16,
-        sequence: u32,
-        log_time: u64,
-        publish_time: u64,
-        json: &[u8],
-    ) -> Result<()> {
-        let header = mcap::records::MessageHeader {
-            channel_id: channel,
-            sequence,
-            log_time,
-            publish_time,
-        };
-        Ok(self.write_to_known_channel(&header, json)?)
-    }
-}
-
 impl<T: Recorded> Channel<T> {
     fn open(ipc: &RobotIpc, robot: &str) -> Result<Self> {
+        let topic = format!("/{robot}/{}", T::STREAM.as_str());
         Ok(Self {
             inbox: ipc.recording_inbox::<T>()?,
-            topic: format!("/{robot}/{}", T::STREAM.as_str()),
-            state: RefCell::default(),
+            state: RefCell::new(ChannelState {
+                writer: ChannelWriter::new(topic),
+                last_step: None,
+                count: StreamCount::default(),
+            }),
         })
     }
 
     /// Writes everything that arrived, showing each sample to `seen` as well; the channel is
     /// declared with its first sample (its JSON Schema is drawn from it).
     fn forward(&self, sink: &mut dyn Sink, mut seen: impl FnMut(&T)) -> Result<()> {
-        let (inbox, topic) = (&self.inbox, &self.topic);
         let mut state = self.state.borrow_mut();
         let ChannelState {
-            id,
+            writer,
             last_step,
             count,
         } = &mut *state;
         let mut failure: Option<anyhow::Error> = None;
-        inbox.drain(|sample| {
+        self.inbox.drain(|sample| {
             let log_time = wall_clock_ns();
             seen(sample);
             if let Some(step) = sample.step() {
@@ -216,32 +135,8 @@ impl<T: Recorded> Channel<T> {
                     *last_step = Some(step);
                 }
             }
-            let written = (|| -> Result<bool> {
-                let channel = match *id {
-                    Some(channel) => channel,
-                    None => {
-                        let name = std::any::type_name::<T>()
-                            .rsplit("::")
-                            .next()
-                            .unwrap_or("payload");
-                        let example = serde_json::to_value(sample)
-                            .map_err(|e| anyhow!("{topic}: cannot encode: {e}"))?;
-                        let schema = json_schema(name, &example).to_string();
-                        let channel = sink.declare(topic, name, schema.as_bytes())?;
-                        *id = Some(channel);
-                        channel
-                    }
-                };
-                if !sink.wants(channel) {
-                    return Ok(false);
-                }
-                let json = serde_json::to_vec(sample)
-                    .map_err(|e| anyhow!("{topic}: cannot encode: {e}"))?;
-                let sequence = count.written as u32;
-                sink.write(channel, sequence, log_time, sample.stamp_ns(), &json)?;
-                Ok(true)
-            })();
-            match written {
+            let sequence = count.written as u32;
+            match writer.write(sink, sequence, log_time, sample.stamp_ns(), sample) {
                 Ok(true) => count.written += 1,
                 Ok(false) => (),
                 Err(e) => {
@@ -314,17 +209,18 @@ impl Channels {
 
     pub(crate) fn report(&self) -> RecordReport {
         let mut report = RecordReport::new();
-        let mut add = |topic: &str, state: &RefCell<ChannelState>| {
-            report.insert(topic.to_string(), state.borrow().count.clone());
+        let mut add = |state: &RefCell<ChannelState>| {
+            let state = state.borrow();
+            report.insert(state.writer.topic().to_string(), state.count.clone());
         };
-        add(&self.frame.topic, &self.frame.state);
-        add(&self.sample.topic, &self.sample.state);
-        add(&self.action.topic, &self.action.state);
-        add(&self.motor.topic, &self.motor.state);
-        add(&self.safety.topic, &self.safety.state);
-        add(&self.episode.topic, &self.episode.state);
-        add(&self.summary.topic, &self.summary.state);
-        add(&self.learner_state.topic, &self.learner_state.state);
+        add(&self.frame.state);
+        add(&self.sample.state);
+        add(&self.action.state);
+        add(&self.motor.state);
+        add(&self.safety.state);
+        add(&self.episode.state);
+        add(&self.summary.state);
+        add(&self.learner_state.state);
         report
     }
 }
@@ -338,20 +234,17 @@ pub fn record(args: &RecordArgs) -> Result<RecordReport> {
     let robot = &args.robot;
     let session = ToolSession::open(robot, "record")?;
     let channels = Channels::open(session.ipc(), robot)?;
-    let file = create(&args.out)?;
+    let config = args
+        .config
+        .as_ref()
+        .map(|file| {
+            std::fs::read_to_string(file).with_context(|| format!("cannot read {}", file.display()))
+        })
+        .transpose()?;
+    let mut writer = writer::create(&args.out, config.as_deref())?;
     // Subscribed from here on: a launcher that started this recorder may start its set.
     println!("recording {robot} to {}", args.out.display());
     let _ = std::io::Write::flush(&mut std::io::stdout());
-    let mut writer = mcap::Writer::new(BufWriter::new(file))
-        .with_context(|| format!("cannot start {}", args.out.display()))?;
-    if let Some(config) = &args.config {
-        let text = std::fs::read_to_string(config)
-            .with_context(|| format!("cannot read {}", config.display()))?;
-        writer.write_metadata(&mcap::records::Metadata {
-            name: crate::replay::CONFIG_METADATA.into(),
-            metadata: BTreeMap::from([(crate::replay::CONFIG_KEY.to_string(), text)]),
-        })?;
-    }
     let mut failure = None;
     // Polls while samples come (keeps up with a lockstep set), blocks when the robot idles.
     let wait = WaitSettings {
@@ -382,13 +275,6 @@ pub fn record(args: &RecordArgs) -> Result<RecordReport> {
         bail!("recording {robot}: {e}");
     }
     Ok(channels.report())
-}
-
-fn create(path: &Path) -> Result<std::fs::File> {
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))
 }
 
 /// The report as the command prints it.

@@ -10,14 +10,11 @@ use std::path::Path;
 
 use anyhow::{anyhow, bail, Context, Result};
 use phototaxis_recording::json::{sample_of, state_of, u64_of};
+use phototaxis_recording::reader::Recording;
 use phototaxis_types::config::{RobotConfig, SeedStream};
 use phototaxis_types::payloads::LearnerState;
 
 use phototaxis_learner::Learner;
-
-/// The MCAP metadata record that holds the run's resolved config.
-pub const CONFIG_METADATA: &str = "phototaxis";
-pub const CONFIG_KEY: &str = "config.toml";
 
 /// What a replay compared.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -37,28 +34,13 @@ fn same_learning(a: &LearnerState, b: &LearnerState) -> bool {
         && a.last_answered_seq == b.last_answered_seq
 }
 
-/// The config recorded in an MCAP file's metadata, if it holds one.
-fn recorded_config(bytes: &[u8], path: &Path) -> Result<Option<String>> {
-    let mut recorded = None;
-    for record in mcap::read::LinearReader::new(bytes)
-        .with_context(|| format!("{}: not an MCAP file", path.display()))?
-    {
-        let record = record.with_context(|| format!("{}: not an MCAP file", path.display()))?;
-        if let mcap::records::Record::Metadata(m) = record {
-            if m.name == CONFIG_METADATA {
-                recorded = m.metadata.get(CONFIG_KEY).cloned();
-            }
-        }
-    }
-    Ok(recorded)
-}
-
 /// The config of the recording at `path`: `config` if given, else the one it holds.
-fn config_of(bytes: &[u8], path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
+fn config_of(recording: &Recording, config: Option<&Path>) -> Result<RobotConfig> {
+    let path = recording.path();
     match config {
         Some(file) => Ok(RobotConfig::load(file)?),
         None => {
-            let text = recorded_config(bytes, path)?.ok_or_else(|| {
+            let text = recording.config()?.ok_or_else(|| {
                 anyhow!(
                     "{} holds no config (record with `phototaxis run --record`, or pass --config RUN_DIR/config.toml)",
                     path.display()
@@ -74,18 +56,16 @@ fn config_of(bytes: &[u8], path: &Path, config: Option<&Path>) -> Result<RobotCo
 /// episodes as the recording holds finished — all its runs if each was finished, else the
 /// finished episodes of its first run.
 pub fn replay_set(path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut config = config_of(&bytes, path, config)?;
+    let recording = Recording::read(path)?;
+    let mut config = config_of(&recording, config)?;
     // Per run: its finished episodes, and whether the run was finished.
     let mut runs: std::collections::BTreeMap<u64, (u32, bool)> = Default::default();
-    let unreadable = || format!("{}: not an MCAP file", path.display());
-    for message in mcap::MessageStream::new(&bytes).with_context(unreadable)? {
-        let message = message.with_context(unreadable)?;
-        if !message.channel.topic.ends_with("/summary") {
+    for message in recording.messages()? {
+        let message = message?;
+        if !message.is("summary") {
             continue;
         }
-        let value: serde_json::Value = serde_json::from_slice(&message.data)
-            .with_context(|| format!("{}: {}: not JSON", path.display(), message.channel.topic))?;
+        let value = message.json()?;
         let run = runs.entry(u64_of(&value, "run")?).or_default();
         run.0 += 1;
         run.1 |= u64_of(&value, "run_complete")? != 0;
@@ -117,31 +97,29 @@ pub fn replay_set(path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
 
 /// Replays the recording at `path`; `config` overrides the config recorded in it.
 pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let recording = Recording::read(path)?;
     let mut samples = Vec::new();
     // Per step (numbers count on across the set's runs): the first action and learner
     // state recorded for it.
     let mut actions: HashMap<u64, u32> = HashMap::new();
     let mut states: HashMap<u64, LearnerState> = HashMap::new();
-    let unreadable = || format!("{}: not an MCAP file", path.display());
-    for message in mcap::MessageStream::new(&bytes).with_context(unreadable)? {
-        let message = message.with_context(unreadable)?;
-        let topic = &message.channel.topic;
-        let value: serde_json::Value = serde_json::from_slice(&message.data)
-            .with_context(|| format!("{}: {topic}: not JSON", path.display()))?;
-        if topic.ends_with("/sample") {
-            samples.push(sample_of(&value).with_context(|| topic.clone())?);
-        } else if topic.ends_with("/action") {
+    for message in recording.messages()? {
+        let message = message?;
+        let topic = &message.topic;
+        if message.is("sample") {
+            samples.push(sample_of(&message.json()?).with_context(|| topic.clone())?);
+        } else if message.is("action") {
+            let value = message.json()?;
             let seq = u64_of(&value, "seq")?;
             actions
                 .entry(seq)
                 .or_insert(u64_of(&value, "action")? as u32);
-        } else if topic.ends_with("/learner-state") {
-            let state = state_of(&value).with_context(|| topic.clone())?;
+        } else if message.is("learner-state") {
+            let state = state_of(&message.json()?).with_context(|| topic.clone())?;
             states.entry(state.last_answered_seq).or_insert(state);
         }
     }
-    let config = config_of(&bytes, path, config)?;
+    let config = config_of(&recording, config)?;
     if samples.is_empty() {
         bail!("{}: no sensor samples to replay", path.display());
     }

@@ -20,7 +20,9 @@ use phototaxis_types::config::{RobotConfig, WaitSettings, WorldConfig};
 use phototaxis_types::payloads::RawFrame;
 
 use crate::inspect::ToolSession;
-use crate::record::{wall_clock_ns, Channels, RecordReport, Sink};
+use phototaxis_recording::writer::{wall_clock_ns, Sink};
+
+use crate::record::{Channels, RecordReport};
 
 #[derive(Debug, clap::Args)]
 pub struct ViewArgs {

@@ -1,5 +1,8 @@
-//! The one JSON form of every payload, for files, the wire and docs: MCAP recordings (one
-//! channel per stream, JSON messages with a JSON Schema), the Foxglove view and `echo
-//! --json` all write it, and `replay`, `plot` and `run --replay` read it back.
+//! The recording format of a robot's streams, one for files, the wire and docs: every
+//! payload as JSON ([`json`]), one channel per stream declared with a JSON Schema, written to
+//! an MCAP file or a live viewer ([`writer`]) and read back ([`reader`]). `record`, `view`
+//! and `echo --json` write it; `replay`, `plot` and `run --replay` read it.
 
 pub mod json;
+pub mod reader;
+pub mod writer;

@@ -1,0 +1,170 @@
+//! Writing a robot's streams in the recording format: one channel per stream, each
+//! message the payload's JSON, the channel declared with a JSON Schema drawn from its first
+//! message. The same channels go to an MCAP file (`phototaxis record`) or to a live viewer
+//! (`phototaxis view`'s Foxglove server): both are a [`Sink`].
+
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::Path;
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use anyhow::{anyhow, Context, Result};
+
+/// The MCAP metadata record that holds the run's resolved config.
+pub const CONFIG_METADATA: &str = "phototaxis";
+pub const CONFIG_KEY: &str = "config.toml";
+
+/// Where a robot's streams go. Messages are JSON, one channel per stream, declared with a
+/// JSON Schema.
+pub trait Sink {
+    /// Declares the channel `topic` of `schema_name` messages; returns its id.
+    fn declare(&mut self, topic: &str, schema_name: &str, schema: &[u8]) -> Result<u16>;
+    /// False while nobody reads `channel` (its samples are then not even encoded).
+    fn wants(&self, _channel: u16) -> bool {
+        true
+    }
+    /// Writes one message; times are nanoseconds (`log_time` the wall clock at receipt,
+    /// `publish_time` the sample's own stamp).
+    fn write(
+        &mut self,
+        channel: u16,
+        sequence: u32,
+        log_time: u64,
+        publish_time: u64,
+        json: &[u8],
+    ) -> Result<()>;
+}
+
+/// The JSON Schema of a payload, from the JSON of one of its samples (every field is a
+/// number or an array of numbers).
+pub fn json_schema(name: &str, example: &serde_json::Value) -> serde_json::Value {
+    fn of(value: &serde_json::Value) -> serde_json::Value {
+        match value {
+            serde_json::Value::Array(items) => serde_json::json!({
+                "type": "array",
+                "items": items.first().map_or(serde_json::json!({}), of),
+                "minItems": items.len(),
+                "maxItems": items.len(),
+            }),
+            serde_json::Value::Object(fields) => serde_json::json!({
+                "type": "object",
+                "properties": fields.iter().map(|(k, v)| (k.clone(), of(v))).collect::<serde_json::Map<_, _>>(),
+                "required": fields.keys().collect::<Vec<_>>(),
+            }),
+            serde_json::Value::Number(n) if n.is_f64() => serde_json::json!({"type": "number"}),
+            serde_json::Value::Number(_) => serde_json::json!({"type": "integer"}),
+            // A NaN (e.g. a real robot's unknown pose) is written as null.
+            serde_json::Value::Null => serde_json::json!({"type": ["number", "null"]}),
+            _ => serde_json::json!({}),
+        }
+    }
+    let mut schema = of(example);
+    schema["title"] = serde_json::Value::String(name.to_string());
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema".into();
+    schema
+}
+
+/// The wall clock in nanoseconds since 1970: a message's log time.
+pub fn wall_clock_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// One stream's channel in a sink, declared with its first message.
+#[derive(Debug)]
+pub struct ChannelWriter {
+    topic: String,
+    id: Option<u16>,
+}
+
+impl ChannelWriter {
+    pub fn new(topic: String) -> Self {
+        Self { topic, id: None }
+    }
+
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Writes `sample` as message number `sequence`; false when nobody reads the channel
+    /// (the sample is then not encoded).
+    pub fn write<T: serde::Serialize>(
+        &mut self,
+        sink: &mut dyn Sink,
+        sequence: u32,
+        log_time: u64,
+        publish_time: u64,
+        sample: &T,
+    ) -> Result<bool> {
+        let topic = &self.topic;
+        let channel = match self.id {
+            Some(channel) => channel,
+            None => {
+                let name = std::any::type_name::<T>()
+                    .rsplit("::")
+                    .next()
+                    .unwrap_or("payload");
+                let example = serde_json::to_value(sample)
+                    .map_err(|e| anyhow!("{topic}: cannot encode: {e}"))?;
+                let schema = json_schema(name, &example).to_string();
+                let channel = sink.declare(topic, name, schema.as_bytes())?;
+                self.id = Some(channel);
+                channel
+            }
+        };
+        if !sink.wants(channel) {
+            return Ok(false);
+        }
+        let json =
+            serde_json::to_vec(sample).map_err(|e| anyhow!("{topic}: cannot encode: {e}"))?;
+        sink.write(channel, sequence, log_time, publish_time, &json)?;
+        Ok(true)
+    }
+}
+
+/// An MCAP file being written.
+pub type McapWriter = mcap::Writer<BufWriter<std::fs::File>>;
+
+impl Sink for McapWriter {
+    fn declare(&mut self, topic: &str, schema_name: &str, schema: &[u8]) -> Result<u16> {
+        let schema_id = self.add_schema(schema_name, "jsonschema", schema)?;
+        Ok(self.add_channel(schema_id, topic, "json", &BTreeMap::new())?)
+    }
+
+    fn write(
+        &mut self,
+        channel: u16,
+        sequence: u32,
+        log_time: u64,
+        publish_time: u64,
+        json: &[u8],
+    ) -> Result<()> {
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence,
+            log_time,
+            publish_time,
+        };
+        Ok(self.write_to_known_channel(&header, json)?)
+    }
+}
+
+/// Creates the MCAP file at `path` (and its folder; a file there is replaced), holding the
+/// resolved config `config` when given, for `replay`.
+pub fn create(path: &Path, config: Option<&str>) -> Result<McapWriter> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut writer = mcap::Writer::new(BufWriter::new(file))
+        .with_context(|| format!("cannot start {}", path.display()))?;
+    if let Some(text) = config {
+        writer.write_metadata(&mcap::records::Metadata {
+            name: CONFIG_METADATA.into(),
+            metadata: BTreeMap::from([(CONFIG_KEY.to_string(), text.to_string())]),
+        })?;
+    }
+    Ok(writer)
+}
