@@ -10,6 +10,8 @@ pub mod plots;
 
 use std::fmt::Write as _;
 
+use serde::Serialize;
+
 use phototaxis_types::config::{Channel, FaultConfig, RobotConfig};
 
 /// One case of the experiment.
@@ -137,28 +139,34 @@ impl Results {
             .unwrap_or(&[])
     }
 
-    /// `paper.csv`.
+    /// `paper.csv` (and the moving-lamp experiment's CSV): a line per case and episode.
     pub fn csv(&self) -> String {
-        let mut out = String::from(
-            "case,episode,runs,mean_steps,sd_steps,mean_resets,sd_resets,capped_episodes\n",
-        );
+        let mut writer = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(Vec::new());
+        self.write_csv(&mut writer)
+            .expect("rows of numbers always go into memory");
+        let bytes = writer.into_inner().expect("memory takes every byte");
+        String::from_utf8(bytes).expect("every field is UTF-8")
+    }
+
+    fn write_csv(&self, writer: &mut csv::Writer<Vec<u8>>) -> csv::Result<()> {
+        writer.write_record(CsvRow::HEADER.split(','))?;
         for (case, stats) in &self.cases {
             for s in stats {
-                let _ = writeln!(
-                    out,
-                    "{},{},{},{:.3},{:.3},{:.4},{:.4},{}",
-                    case.name(),
-                    s.episode,
-                    s.runs,
-                    s.mean_steps,
-                    s.sd_steps,
-                    s.mean_resets,
-                    s.sd_resets,
-                    s.capped
-                );
+                writer.serialize(CsvRow {
+                    case: case.name(),
+                    episode: s.episode,
+                    runs: s.runs,
+                    mean_steps: s.mean_steps,
+                    sd_steps: s.sd_steps,
+                    mean_resets: s.mean_resets,
+                    sd_resets: s.sd_resets,
+                    capped_episodes: s.capped,
+                })?;
             }
         }
-        out
+        Ok(())
     }
 
     /// The table the command prints: mean ± SD of steps and resets per episode and case.
@@ -192,6 +200,38 @@ impl Results {
         }
         out
     }
+}
+
+/// One line of the experiment's CSV: mean steps with 3 decimals, mean resets (a fraction of
+/// one per run) with 4.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+struct CsvRow {
+    case: &'static str,
+    episode: u32,
+    runs: u32,
+    #[serde(serialize_with = "three_decimals")]
+    mean_steps: f64,
+    #[serde(serialize_with = "three_decimals")]
+    sd_steps: f64,
+    #[serde(serialize_with = "four_decimals")]
+    mean_resets: f64,
+    #[serde(serialize_with = "four_decimals")]
+    sd_resets: f64,
+    capped_episodes: u32,
+}
+
+impl CsvRow {
+    /// The header, written even when there is no row; the field names.
+    const HEADER: &'static str =
+        "case,episode,runs,mean_steps,sd_steps,mean_resets,sd_resets,capped_episodes";
+}
+
+fn three_decimals<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!("{x:.3}"))
+}
+
+fn four_decimals<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!("{x:.4}"))
 }
 
 /// One criterion of the reference world (docs/paper.md) and whether it holds.
@@ -398,5 +438,50 @@ mod tests {
             (stats[1].runs, stats[1].mean_steps, stats[1].sd_steps),
             (1, 4.0, 0.0)
         );
+    }
+
+    #[test]
+    fn the_csv_has_a_line_per_case_and_episode_under_the_rows_field_names() {
+        let stats = EpisodeStats {
+            episode: 3,
+            runs: 200,
+            mean_steps: 57.125,
+            sd_steps: 2.0 / 3.0,
+            mean_resets: 0.015,
+            sd_resets: 0.121_655_250_605_964,
+            capped: 1,
+        };
+        let results = Results {
+            cases: vec![
+                (Case::NoFault, vec![stats.clone()]),
+                (Case::LampMoves, vec![]),
+            ],
+        };
+        assert_eq!(
+            results.csv(),
+            format!(
+                "{}\nno-fault,3,200,57.125,0.667,0.0150,0.1217,1\n",
+                CsvRow::HEADER
+            )
+        );
+        assert_eq!(
+            Results { cases: vec![] }.csv(),
+            format!("{}\n", CsvRow::HEADER)
+        );
+        let mut writer = csv::Writer::from_writer(Vec::new());
+        writer
+            .serialize(CsvRow {
+                case: "no-fault",
+                episode: 1,
+                runs: 1,
+                mean_steps: 0.0,
+                sd_steps: 0.0,
+                mean_resets: 0.0,
+                sd_resets: 0.0,
+                capped_episodes: 0,
+            })
+            .unwrap();
+        let text = String::from_utf8(writer.into_inner().unwrap()).unwrap();
+        assert_eq!(text.lines().next(), Some(CsvRow::HEADER));
     }
 }

@@ -1,12 +1,12 @@
 //! The run folder: what a run writes there (the resolved config, `episodes.csv`), how an
 //! earlier run's results in the same folder are kept, and the reader of `episodes.csv`.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use phototaxis_types::config::RobotConfig;
 use phototaxis_types::payloads::EpisodeSummary;
+use serde::{Deserialize, Serialize};
 
 /// A run folder made ready for a new run: the earlier run's results kept aside, the
 /// resolved config written, the episode log created.
@@ -48,42 +48,46 @@ impl RunFolder {
 /// Episode rows written as they arrive, flushed each time, so an interrupted run keeps every
 /// finished episode.
 pub(crate) struct EpisodeLog {
-    pub(crate) file: std::fs::File,
+    writer: csv::Writer<std::fs::File>,
 }
 
 impl EpisodeLog {
+    /// The header, written when the log is created (before any row, so a run that ends
+    /// before its first episode still leaves a readable file); [`EpisodeRow`]'s field names.
     pub(crate) const HEADER: &'static str =
         "run,episode,steps,resets,capped,safe_stops,idle_steps,duration_ms,first_seq,last_seq";
 
     pub(crate) fn create(path: &Path) -> Result<Self> {
-        let mut file = std::fs::File::create(path)
+        let file = std::fs::File::create(path)
             .with_context(|| format!("cannot create {}", path.display()))?;
-        writeln!(file, "{}", Self::HEADER)?;
-        Ok(Self { file })
+        let mut writer = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(file);
+        writer.write_record(Self::HEADER.split(','))?;
+        writer.flush()?;
+        Ok(Self { writer })
     }
 
     pub(crate) fn append(&mut self, s: &EpisodeSummary) -> Result<()> {
-        writeln!(
-            self.file,
-            "{},{},{},{},{},{},{},{:.3},{},{}",
-            s.run,
-            s.episode,
-            s.steps,
-            s.resets,
-            s.capped,
-            s.safe_stops,
-            s.idle_steps,
-            s.duration_ns as f64 / 1e6,
-            s.first_seq,
-            s.last_seq
-        )?;
-        self.file.flush()?;
+        self.writer.serialize(EpisodeRow {
+            run: s.run,
+            episode: s.episode,
+            steps: s.steps,
+            resets: s.resets,
+            capped: s.capped,
+            safe_stops: s.safe_stops,
+            idle_steps: s.idle_steps,
+            duration_ms: s.duration_ns as f64 / 1e6,
+            first_seq: s.first_seq,
+            last_seq: s.last_seq,
+        })?;
+        self.writer.flush()?;
         Ok(())
     }
 }
 
 /// One row of `episodes.csv`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRow {
     /// The set's run (0-based; see `run.runs`).
     pub run: u32,
@@ -93,11 +97,17 @@ pub struct EpisodeRow {
     pub capped: u32,
     pub safe_stops: u32,
     pub idle_steps: u32,
-    /// Wall time from the episode's first to its last sample.
+    /// Wall time from the episode's first to its last sample (written with 3 decimals).
+    #[serde(serialize_with = "three_decimals")]
     pub duration_ms: f64,
     /// The numbers of the episode's first and last frame.
     pub first_seq: u64,
     pub last_seq: u64,
+}
+
+/// A number as `{:.3}` writes it: microseconds are all a duration in ms needs.
+fn three_decimals<S: serde::Serializer>(x: &f64, s: S) -> std::result::Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!("{x:.3}"))
 }
 
 /// The `episodes.csv` of the run folder `dir`.
@@ -110,50 +120,24 @@ pub fn config_path(dir: &Path) -> PathBuf {
     dir.join("config.toml")
 }
 
-/// Reads an `episodes.csv` written by [`run`]; the error names the file, line and column.
+/// Reads an `episodes.csv` written by [`run`]; the error names the file, line and field.
 pub fn read_episodes(path: &Path) -> std::result::Result<Vec<EpisodeRow>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    match lines.next() {
-        Some(header) if header == EpisodeLog::HEADER => {}
-        other => {
-            return Err(format!(
-                "{}: header {other:?}, expected {:?}",
-                path.display(),
-                EpisodeLog::HEADER
-            ))
-        }
+    let mut reader =
+        csv::Reader::from_path(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let header = reader
+        .headers()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    if header.iter().ne(EpisodeLog::HEADER.split(',')) {
+        return Err(format!(
+            "{}: header {:?}, expected {:?}",
+            path.display(),
+            header.iter().collect::<Vec<_>>().join(","),
+            EpisodeLog::HEADER
+        ));
     }
-    lines
-        .enumerate()
-        .map(|(n, line)| {
-            let f: Vec<&str> = line.split(',').collect();
-            fn column<T: std::str::FromStr>(f: &[&str], i: usize) -> Option<T> {
-                f.get(i).and_then(|v| v.parse().ok())
-            }
-            let bad = |i: usize| {
-                format!(
-                    "{} line {}: bad column {i}: {line:?}",
-                    path.display(),
-                    n + 2
-                )
-            };
-            let field = |i: usize| -> std::result::Result<u32, String> {
-                column(&f, i).ok_or_else(|| bad(i))
-            };
-            Ok(EpisodeRow {
-                run: field(0)?,
-                episode: field(1)?,
-                steps: field(2)?,
-                resets: field(3)?,
-                capped: field(4)?,
-                safe_stops: field(5)?,
-                idle_steps: field(6)?,
-                duration_ms: column(&f, 7).ok_or_else(|| bad(7))?,
-                first_seq: column(&f, 8).ok_or_else(|| bad(8))?,
-                last_seq: column(&f, 9).ok_or_else(|| bad(9))?,
-            })
-        })
+    reader
+        .deserialize()
+        .map(|row| row.map_err(|e| format!("{}: {e}", path.display())))
         .collect()
 }
 
@@ -185,4 +169,92 @@ pub(crate) fn keep_earlier_run(out_dir: &Path) -> Result<Option<PathBuf>> {
             .with_context(|| format!("cannot move {} to {}", path.display(), kept.display()))?;
     }
     Ok(Some(kept))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn summary(run: u32, episode: u32, duration_ns: u64) -> EpisodeSummary {
+        EpisodeSummary {
+            stamp_ns: 0,
+            first_seq: 60,
+            last_seq: 96,
+            duration_ns,
+            episode,
+            steps: 36,
+            resets: 2,
+            capped: 1,
+            safe_stops: 0,
+            run_complete: 0,
+            idle_steps: 3,
+            run,
+        }
+    }
+
+    #[test]
+    fn episode_rows_are_written_with_the_header_and_read_back() {
+        let dir = std::env::temp_dir().join(format!("px-episodes-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = episodes_path(&dir);
+        let mut log = EpisodeLog::create(&path).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            format!("{}\n", EpisodeLog::HEADER)
+        );
+        log.append(&summary(0, 2, 12_004_500)).unwrap();
+        log.append(&summary(3, 10, 7_000_000_000)).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            format!(
+                "{}\n0,2,36,2,1,0,3,12.005,60,96\n3,10,36,2,1,0,3,7000.000,60,96\n",
+                EpisodeLog::HEADER
+            )
+        );
+        let rows = read_episodes(&path).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!((rows[1].run, rows[1].episode), (3, 10));
+        assert_eq!(rows[0].duration_ms, 12.005);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn the_header_is_the_rows_field_names() {
+        let mut writer = csv::Writer::from_writer(Vec::new());
+        writer
+            .serialize(EpisodeRow {
+                run: 0,
+                episode: 1,
+                steps: 0,
+                resets: 0,
+                capped: 0,
+                safe_stops: 0,
+                idle_steps: 0,
+                duration_ms: 0.0,
+                first_seq: 0,
+                last_seq: 0,
+            })
+            .unwrap();
+        let text = String::from_utf8(writer.into_inner().unwrap()).unwrap();
+        assert_eq!(text.lines().next(), Some(EpisodeLog::HEADER));
+    }
+
+    #[test]
+    fn a_bad_file_is_named_with_its_line_and_field() {
+        let dir = std::env::temp_dir().join(format!("px-episodes-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = episodes_path(&dir);
+        std::fs::write(
+            &path,
+            format!("{}\n0,1,2,3,4,5,6,x,8,9\n", EpisodeLog::HEADER),
+        )
+        .unwrap();
+        let e = read_episodes(&path).unwrap_err();
+        assert!(e.starts_with(&path.display().to_string()), "{e}");
+        assert!(e.contains("line: 2") && e.contains("field 7"), "{e}");
+        std::fs::write(&path, "run,episode\n").unwrap();
+        let e = read_episodes(&path).unwrap_err();
+        assert!(e.contains("header"), "{e}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }

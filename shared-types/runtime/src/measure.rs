@@ -157,17 +157,28 @@ impl LoopTimer {
     }
 }
 
-/// One line of a latency table.
-#[derive(Debug, Clone, PartialEq)]
+/// One line of a latency table (the times written with 2 decimals).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LatencyRow {
     pub metric: String,
     pub count: u64,
+    #[serde(serialize_with = "two_decimals")]
     pub p50_us: f64,
+    #[serde(serialize_with = "two_decimals")]
     pub p99_us: f64,
+    #[serde(serialize_with = "two_decimals")]
     pub p999_us: f64,
+    #[serde(serialize_with = "two_decimals")]
     pub max_us: f64,
 }
 
+/// A time in microseconds as `{:.2}` writes it: 10 ns is finer than any hop is timed.
+fn two_decimals<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(&format_args!("{x:.2}"))
+}
+
+/// The header of a latency table, written even when it has no row; [`LatencyRow`]'s field
+/// names.
 pub const LATENCY_HEADER: &str = "metric,count,p50_us,p99_us,p999_us,max_us";
 
 pub fn latency_path(run_dir: &Path) -> PathBuf {
@@ -175,41 +186,34 @@ pub fn latency_path(run_dir: &Path) -> PathBuf {
 }
 
 pub fn write_latency_csv(path: &Path, rows: &[LatencyRow]) -> std::io::Result<()> {
-    let mut text = format!("{LATENCY_HEADER}\n");
-    for r in rows {
-        text += &format!(
-            "{},{},{:.2},{:.2},{:.2},{:.2}\n",
-            r.metric, r.count, r.p50_us, r.p99_us, r.p999_us, r.max_us
-        );
+    let mut writer = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_path(path)?;
+    writer.write_record(LATENCY_HEADER.split(','))?;
+    for row in rows {
+        writer.serialize(row)?;
     }
-    std::fs::write(path, text)
+    writer.flush()
 }
 
-/// Reads a `latency.csv`; the error names the file and line.
+/// Reads a `latency.csv`; the error names the file, line and field.
 pub fn read_latency_csv(path: &Path) -> Result<Vec<LatencyRow>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut lines = text.lines();
-    if lines.next() != Some(LATENCY_HEADER) {
+    let failed = |e: csv::Error| format!("{}: {e}", path.display());
+    let mut reader = csv::Reader::from_path(path).map_err(failed)?;
+    if reader
+        .headers()
+        .map_err(failed)?
+        .iter()
+        .ne(LATENCY_HEADER.split(','))
+    {
         return Err(format!(
             "{}: header is not {LATENCY_HEADER:?}",
             path.display()
         ));
     }
-    lines
-        .enumerate()
-        .map(|(n, line)| {
-            let bad = || format!("{} line {}: {line:?}", path.display(), n + 2);
-            let f: Vec<&str> = line.split(',').collect();
-            let num = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).ok_or_else(bad);
-            Ok(LatencyRow {
-                metric: f.first().ok_or_else(bad)?.to_string(),
-                count: f.get(1).and_then(|v| v.parse().ok()).ok_or_else(bad)?,
-                p50_us: num(2)?,
-                p99_us: num(3)?,
-                p999_us: num(4)?,
-                max_us: num(5)?,
-            })
-        })
+    reader
+        .deserialize()
+        .map(|row| row.map_err(failed))
         .collect()
 }
 
@@ -309,6 +313,43 @@ mod tests {
         assert_eq!(
             read_latency_csv(&latency_path(&dir)).unwrap().len(),
             rows.len()
+        );
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn latency_rows_are_written_with_two_decimals_under_their_field_names() {
+        let dir = std::env::temp_dir().join(format!("px-latency-csv-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = latency_path(&dir);
+        write_latency_csv(&path, &[]).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            format!("{LATENCY_HEADER}\n")
+        );
+        assert_eq!(read_latency_csv(&path).unwrap(), []);
+        let row = LatencyRow {
+            metric: "sense->act".to_string(),
+            count: 461,
+            p50_us: 307.2,
+            p99_us: 1011.7119,
+            p999_us: 0.005,
+            max_us: f64::NAN,
+        };
+        write_latency_csv(&path, std::slice::from_ref(&row)).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(&path).unwrap(),
+            format!("{LATENCY_HEADER}\nsense->act,461,307.20,1011.71,0.01,NaN\n")
+        );
+        let mut writer = csv::Writer::from_writer(Vec::new());
+        writer.serialize(&row).unwrap();
+        let text = String::from_utf8(writer.into_inner().unwrap()).unwrap();
+        assert_eq!(text.lines().next(), Some(LATENCY_HEADER));
+        std::fs::write(&path, format!("{LATENCY_HEADER}\nstep,12,1.00,x,3,4\n")).unwrap();
+        let e = read_latency_csv(&path).unwrap_err();
+        assert!(
+            e.contains("latency.csv") && e.contains("line: 2") && e.contains("field 3"),
+            "{e}"
         );
         std::fs::remove_dir_all(dir).unwrap();
     }

@@ -1,18 +1,21 @@
 //! The bridge's motor log: every interval in which the motors were driven, with the command
-//! that drove them, and every stop. Written line by line (unbuffered, so a killed bridge loses
-//! nothing it logged), appended to by a respawned bridge, read by the invariant checks.
+//! that drove them, and every stop. Written line by line (each flushed at once, so a killed
+//! bridge loses nothing it logged), appended to by a respawned bridge, read by the invariant
+//! checks.
 //!
 //! CSV columns: `event,time_ns,seq,command_stamp_ns,deadline_ns,duration_ms,left_cm_s,
 //! right_cm_s,flags`; events are `drive` (an interval of `duration_ms` starts at `time_ns`),
 //! `stop` (the motors were stopped: a stop command, a safe stop, or the bridge ending) and
 //! `start` (a bridge process began driving, fresh or resumed).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
 
 use phototaxis_types::payloads::MotorCommand;
 
 pub const FILE_NAME: &str = "motor-log.csv";
+/// The header, written when the log is created; [`Row`]'s field names.
 const HEADER: &str =
     "event,time_ns,seq,command_stamp_ns,deadline_ns,duration_ms,left_cm_s,right_cm_s,flags";
 
@@ -20,21 +23,12 @@ pub fn path(run_dir: &Path) -> PathBuf {
     run_dir.join(FILE_NAME)
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum MotorEvent {
     Start,
     Drive,
     Stop,
-}
-
-impl MotorEvent {
-    fn as_str(self) -> &'static str {
-        match self {
-            MotorEvent::Start => "start",
-            MotorEvent::Drive => "drive",
-            MotorEvent::Stop => "stop",
-        }
-    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,9 +55,43 @@ impl MotorLogEntry {
     }
 }
 
+/// One line of the log as it is written: [`MotorLogEntry`] with the wheel speeds in columns of
+/// their own.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+struct Row {
+    event: MotorEvent,
+    time_ns: u64,
+    seq: u64,
+    command_stamp_ns: u64,
+    deadline_ns: u64,
+    duration_ms: u32,
+    #[serde(serialize_with = "four_decimals")]
+    left_cm_s: f64,
+    #[serde(serialize_with = "four_decimals")]
+    right_cm_s: f64,
+    flags: u32,
+}
+
+impl From<Row> for MotorLogEntry {
+    fn from(r: Row) -> Self {
+        Self {
+            event: r.event,
+            time_ns: r.time_ns,
+            seq: r.seq,
+            command_stamp_ns: r.command_stamp_ns,
+            deadline_ns: r.deadline_ns,
+            duration_ms: r.duration_ms,
+            wheel_speed: [r.left_cm_s, r.right_cm_s],
+            flags: r.flags,
+        }
+    }
+}
+
 #[derive(Debug)]
 pub struct MotorLog {
-    file: std::fs::File,
+    /// Flushed after every line: its buffer then holds one line at a time, which reaches
+    /// the file in a single `write`, so a kill never leaves half a line.
+    writer: csv::Writer<std::fs::File>,
 }
 
 impl MotorLog {
@@ -71,14 +99,18 @@ impl MotorLog {
     pub fn open(run_dir: &Path) -> std::io::Result<Self> {
         let path = path(run_dir);
         let new = !path.exists();
-        let mut file = std::fs::OpenOptions::new()
+        let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&path)?;
+        let mut writer = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(file);
         if new {
-            writeln!(file, "{HEADER}")?;
+            writer.write_record(HEADER.split(','))?;
+            writer.flush()?;
         }
-        Ok(Self { file })
+        Ok(Self { writer })
     }
 
     /// One line, written with a single `write` so a kill never leaves half a line.
@@ -99,18 +131,23 @@ impl MotorLog {
                     c.flags,
                 )
             });
-        // A fixed-size stack buffer keeps the per-step path free of allocation.
-        let mut line = [0u8; 256];
-        let mut cursor = std::io::Cursor::new(&mut line[..]);
-        let _ = writeln!(
-            cursor,
-            "{},{time_ns},{seq},{stamp},{deadline},{duration},{},{},{flags}",
-            event.as_str(),
-            FourDecimals(speed[0]),
-            FourDecimals(speed[1])
-        );
-        let len = cursor.position() as usize;
-        if let Err(e) = self.file.write_all(&line[..len]) {
+        let row = Row {
+            event,
+            time_ns,
+            seq,
+            command_stamp_ns: stamp,
+            deadline_ns: deadline,
+            duration_ms: duration,
+            left_cm_s: speed[0],
+            right_cm_s: speed[1],
+            flags,
+        };
+        let written = self
+            .writer
+            .serialize(row)
+            .map_err(std::io::Error::from)
+            .and_then(|()| self.writer.flush());
+        if let Err(e) = written {
             tracing::warn!("cannot write the motor log: {e}");
         }
     }
@@ -135,46 +172,147 @@ impl std::fmt::Display for FourDecimals {
     }
 }
 
-/// Reads a motor log; the error names the file and line.
+/// A wheel speed as [`FourDecimals`] writes it, formatted on the stack: serde's
+/// `collect_str` would allocate a `String` for every speed of every step.
+fn four_decimals<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
+    use std::io::Write as _;
+    // The longest is `{:.4}` of -f64::MAX: 309 digits, a sign, a point and 4 decimals.
+    let mut text = [0u8; 320];
+    let mut cursor = std::io::Cursor::new(&mut text[..]);
+    write!(cursor, "{}", FourDecimals(*x)).map_err(serde::ser::Error::custom)?;
+    let len = cursor.position() as usize;
+    s.serialize_str(std::str::from_utf8(&text[..len]).map_err(serde::ser::Error::custom)?)
+}
+
+/// Reads a motor log; the error names the file, line and field.
 pub fn read(run_dir: &Path) -> Result<Vec<MotorLogEntry>, String> {
     let path = path(run_dir);
-    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut entries = Vec::new();
-    for (n, line) in text.lines().enumerate().skip(1) {
-        let bad = |what: &str| format!("{} line {}: {what}: {line:?}", path.display(), n + 1);
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 9 {
+    let failed = |e: csv::Error| format!("{}: {e}", path.display());
+    // Flexible: a line cut by a kill has fewer columns, and is looked at below.
+    let lines: Vec<csv::StringRecord> = csv::ReaderBuilder::new()
+        .flexible(true)
+        .from_path(&path)
+        .map_err(failed)?
+        .into_records()
+        .collect::<Result<_, _>>()
+        .map_err(failed)?;
+    let mut entries = Vec::with_capacity(lines.len());
+    for (n, line) in lines.iter().enumerate() {
+        if line.len() != 9 {
             // A line cut by a kill is not an interval that ran.
-            if n + 1 == text.lines().count() {
+            if n + 1 == lines.len() {
                 continue;
             }
-            return Err(bad("expected 9 columns"));
+            let at = line.position().map_or(0, csv::Position::line);
+            let text: Vec<&str> = line.iter().collect();
+            return Err(format!(
+                "{} line {at}: expected 9 columns: {:?}",
+                path.display(),
+                text.join(",")
+            ));
         }
-        let event = match f[0] {
-            "start" => MotorEvent::Start,
-            "drive" => MotorEvent::Drive,
-            "stop" => MotorEvent::Stop,
-            _ => return Err(bad("unknown event")),
-        };
-        let int = |i: usize| f[i].parse::<u64>().map_err(|_| bad("not an integer"));
-        let float = |i: usize| f[i].parse::<f64>().map_err(|_| bad("not a number"));
-        entries.push(MotorLogEntry {
-            event,
-            time_ns: int(1)?,
-            seq: int(2)?,
-            command_stamp_ns: int(3)?,
-            deadline_ns: int(4)?,
-            duration_ms: int(5)? as u32,
-            wheel_speed: [float(6)?, float(7)?],
-            flags: int(8)? as u32,
-        });
+        let row: Row = line.deserialize(None).map_err(failed)?;
+        entries.push(row.into());
     }
     Ok(entries)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::FourDecimals;
+    use super::*;
+
+    fn scratch(what: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("px-motor-{what}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn lines_are_written_as_csv_and_read_back() {
+        let dir = scratch("write");
+        let command = MotorCommand {
+            seq: 7,
+            stamp_ns: 1_000,
+            deadline_ns: 900_001_000,
+            generation: 1,
+            sample_stamp_ns: 0,
+            action_stamp_ns: 0,
+            wheel_speed: [11.85332, -1.0 / 3.0],
+            duration_ms: 450,
+            flags: 2,
+        };
+        let mut log = MotorLog::open(&dir).unwrap();
+        log.record(MotorEvent::Start, 5, 0, None);
+        log.record(MotorEvent::Drive, 2_000, 7, Some(&command));
+        drop(log);
+        // A respawned bridge appends without a second header.
+        MotorLog::open(&dir)
+            .unwrap()
+            .record(MotorEvent::Stop, 3_000, 7, None);
+        assert_eq!(
+            std::fs::read_to_string(path(&dir)).unwrap(),
+            format!(
+                "{HEADER}\nstart,5,0,0,0,0,0.0000,0.0000,0\n\
+                 drive,2000,7,1000,900001000,450,11.8533,-0.3333,2\n\
+                 stop,3000,7,0,0,0,0.0000,0.0000,0\n"
+            )
+        );
+        let entries = read(&dir).unwrap();
+        assert_eq!(
+            entries.iter().map(|e| e.event).collect::<Vec<_>>(),
+            [MotorEvent::Start, MotorEvent::Drive, MotorEvent::Stop]
+        );
+        assert_eq!(entries[1].wheel_speed, [11.8533, -0.3333]);
+        assert_eq!((entries[1].duration_ms, entries[1].flags), (450, 2));
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn the_header_is_the_rows_field_names() {
+        let mut writer = csv::Writer::from_writer(Vec::new());
+        writer
+            .serialize(Row {
+                event: MotorEvent::Stop,
+                time_ns: 0,
+                seq: 0,
+                command_stamp_ns: 0,
+                deadline_ns: 0,
+                duration_ms: 0,
+                left_cm_s: 0.0,
+                right_cm_s: 0.0,
+                flags: 0,
+            })
+            .unwrap();
+        let text = String::from_utf8(writer.into_inner().unwrap()).unwrap();
+        assert_eq!(text.lines().next(), Some(HEADER));
+    }
+
+    #[test]
+    fn a_line_cut_by_a_kill_is_skipped_and_a_bad_line_is_named() {
+        let dir = scratch("read");
+        let whole = "drive,2000,7,1000,900001000,450,11.8533,-0.3333,2\n";
+        std::fs::write(path(&dir), format!("{HEADER}\n{whole}drive,3000,8,10")).unwrap();
+        assert_eq!(read(&dir).unwrap().len(), 1);
+        std::fs::write(path(&dir), format!("{HEADER}\ndrive,3000\n{whole}")).unwrap();
+        let e = read(&dir).unwrap_err();
+        assert!(e.contains("line 2: expected 9 columns"), "{e}");
+        std::fs::write(
+            path(&dir),
+            format!("{HEADER}\n{whole}turn,1,2,3,4,5,6,7,8\n"),
+        )
+        .unwrap();
+        let e = read(&dir).unwrap_err();
+        assert!(e.contains("motor-log.csv") && e.contains("line: 3"), "{e}");
+        std::fs::write(
+            path(&dir),
+            format!("{HEADER}\n{whole}stop,1,2,3,4,5,6,x,8\n"),
+        )
+        .unwrap();
+        let e = read(&dir).unwrap_err();
+        assert!(e.contains("line: 3") && e.contains("field 7"), "{e}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 
     #[test]
     fn four_decimals_are_what_the_float_formatter_writes() {
