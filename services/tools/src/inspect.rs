@@ -227,8 +227,9 @@ fn echo_stream<T: Message + serde::Serialize>(args: &EchoArgs) -> Result<()> {
                     return;
                 }
                 let line = if args.json {
-                    serde_json::to_string(sample)
-                        .unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"))
+                    serde_json::to_string(sample).unwrap_or_else(|e| {
+                        serde_json::json!({ "error": e.to_string() }).to_string()
+                    })
                 } else {
                     format!("{sample:?}")
                 };
