@@ -1,12 +1,15 @@
 //! A count of the samples sent on one stream, in shared memory beside the stream: what a
 //! polling receiver looks at instead of asking iceoryx2, and the futex a blocking receiver
 //! sleeps on when the set is woken by futexes ([`phototaxis_types::config::Wake::Futex`]; see
-//! [`crate::ipc`]). The one module that maps memory and calls the kernel itself, hence its
-//! own `unsafe`.
+//! [`crate::ipc`]). The futex calls go through rustix; the mapping is this module's own,
+//! hence its `unsafe`.
 #![allow(unsafe_code)]
 
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
+
+use rustix::io::Errno;
+use rustix::thread::futex;
 
 use crate::ipc::{ipc_error, IpcError};
 
@@ -84,18 +87,9 @@ impl SendCount {
         // sees the new count.
         shared.sent.fetch_add(1, Ordering::SeqCst);
         if shared.sleepers.load(Ordering::SeqCst) != 0 {
-            // SAFETY: FUTEX_WAKE on a live shared mapping; it only reads the address.
-            unsafe {
-                libc::syscall(
-                    libc::SYS_futex,
-                    shared.sent.as_ptr(),
-                    libc::FUTEX_WAKE,
-                    i32::MAX,
-                    std::ptr::null::<libc::timespec>(),
-                    std::ptr::null::<u32>(),
-                    0,
-                );
-            }
+            // Not `Flags::PRIVATE`: the sleepers are other processes mapping the same count.
+            // A wake-up that fails wakes nobody, and the sleepers' timeout covers that.
+            let _ = futex::wake(&shared.sent, futex::Flags::empty(), i32::MAX as u32);
         }
     }
 
@@ -128,19 +122,6 @@ pub enum Woken {
 /// restarts the wait is looked at soon (20 wake-ups a second of a process with nothing to do).
 pub const SIGNAL_LOOK: Duration = Duration::from_millis(50);
 
-/// The kernel's `struct futex_waitv`.
-#[repr(C)]
-#[derive(Debug, Clone, Copy, Default)]
-struct FutexWaitv {
-    val: u64,
-    uaddr: u64,
-    flags: u32,
-    reserved: u32,
-}
-
-/// `FUTEX2_SIZE_U32`: a 32-bit futex, shared between processes (no `FUTEX2_PRIVATE`).
-const FUTEX2_SIZE_U32: u32 = 0x02;
-
 /// Sleeps until one of `watched`'s counts is no longer the value paired with it, `timeout`
 /// has passed (`None`: no limit) or a signal may have come (see [`Woken::Interrupted`]): one
 /// `futex_waitv` system call (Linux 5.16 or later) for all of them.
@@ -154,14 +135,13 @@ pub fn wait_for_change(
             format!("{} counts watched, at most {MAX_WATCHED}", watched.len()),
         ));
     }
-    let mut waiters = [FutexWaitv::default(); MAX_WATCHED];
+    let mut waiters = [futex::Wait::new(); MAX_WATCHED];
     for (waiter, (count, seen)) in waiters.iter_mut().zip(watched) {
-        *waiter = FutexWaitv {
-            val: u64::from(*seen),
-            uaddr: count.shared().sent.as_ptr() as u64,
-            flags: FUTEX2_SIZE_U32,
-            reserved: 0,
-        };
+        waiter.val = u64::from(*seen);
+        // The kernel only reads the count, through an address that `watched` keeps mapped.
+        waiter.uaddr = futex::WaitPtr::new(count.shared().sent.as_ptr().cast());
+        // A 32-bit futex shared between processes (no `WaitFlags::PRIVATE`).
+        waiter.flags = futex::WaitFlags::SIZE_U32;
     }
     let cut_short = timeout.is_none_or(|t| t > SIGNAL_LOOK);
     let at = phototaxis_types::clock::monotonic_ns().saturating_add(
@@ -169,42 +149,33 @@ pub fn wait_for_change(
             .map_or(SIGNAL_LOOK, |t| t.min(SIGNAL_LOOK))
             .as_nanos() as u64,
     );
-    let deadline = libc::timespec {
-        tv_sec: (at / 1_000_000_000) as libc::time_t,
-        tv_nsec: (at % 1_000_000_000) as libc::c_long,
+    // futex_waitv takes an absolute deadline, on the clock named below.
+    let deadline = futex::Timespec {
+        tv_sec: (at / 1_000_000_000) as futex::Secs,
+        tv_nsec: (at % 1_000_000_000) as futex::Nsecs,
     };
     for (count, _) in watched {
         count.shared().sleepers.fetch_add(1, Ordering::SeqCst);
     }
-    // SAFETY: `waiters` and `deadline` outlive the call; the addresses are live shared
-    // mappings the kernel only reads.
-    let result = unsafe {
-        libc::syscall(
-            libc::SYS_futex_waitv,
-            waiters.as_ptr(),
-            watched.len() as u32,
-            0u32,
-            &deadline as *const libc::timespec,
-            libc::CLOCK_MONOTONIC,
-        )
-    };
-    let error = std::io::Error::last_os_error();
+    let result = futex::waitv(
+        &waiters[..watched.len()],
+        futex::WaitvFlags::empty(),
+        Some(&deadline),
+        futex::ClockId::Monotonic,
+    );
     for (count, _) in watched {
         count.shared().sleepers.fetch_sub(1, Ordering::SeqCst);
     }
-    if result >= 0 {
-        return Ok(Woken::Changed);
-    }
-    match error.raw_os_error() {
-        Some(libc::EAGAIN) => Ok(Woken::Changed),
-        Some(libc::ETIMEDOUT) if cut_short => Ok(Woken::Interrupted),
-        Some(libc::ETIMEDOUT) => Ok(Woken::TimedOut),
-        Some(libc::EINTR) => Ok(Woken::Interrupted),
-        Some(libc::ENOSYS) => Err(ipc_error(
+    match result {
+        Ok(_) | Err(Errno::AGAIN) => Ok(Woken::Changed),
+        Err(Errno::TIMEDOUT) if cut_short => Ok(Woken::Interrupted),
+        Err(Errno::TIMEDOUT) => Ok(Woken::TimedOut),
+        Err(Errno::INTR) => Ok(Woken::Interrupted),
+        Err(Errno::NOSYS) => Err(ipc_error(
             "futex wait",
             "futex_waitv is not available (it needs Linux 5.16 or later); use ipc.wake = \"event\"",
         )),
-        _ => Err(ipc_error("futex wait", error)),
+        Err(e) => Err(ipc_error("futex wait", std::io::Error::from(e))),
     }
 }
 
