@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use phototaxis_runtime::decimals::decimals;
 use phototaxis_runtime::measure::LatencyRow;
 
 use crate::measured::Measured;
@@ -41,26 +42,105 @@ pub(crate) fn fmt_cpu(cpu: &[(String, f64)]) -> String {
         .join(", ")
 }
 
+/// One row of the bench's latency.csv: a hop of a ring or set.
+#[derive(Debug, serde::Serialize)]
+struct LatencyLine {
+    section: String,
+    name: String,
+    metric: String,
+    count: u64,
+    #[serde(serialize_with = "decimals::<2, _>")]
+    p50_us: f64,
+    #[serde(serialize_with = "decimals::<2, _>")]
+    p99_us: f64,
+    #[serde(serialize_with = "decimals::<2, _>")]
+    p999_us: f64,
+    #[serde(serialize_with = "decimals::<2, _>")]
+    max_us: f64,
+}
+
+/// One row of usage.csv: a process of a ring or set. The paced and idle sets have no CPU
+/// per step (an empty field).
+#[derive(Debug, serde::Serialize)]
+struct UsageLine<'a> {
+    run: &'a str,
+    process: &'a str,
+    #[serde(serialize_with = "decimals::<2, _>")]
+    cpu_percent: f64,
+    peak_rss_kib: u64,
+    #[serde(serialize_with = "optional_decimals::<2, _>")]
+    cpu_us_per_step: Option<f64>,
+}
+
+/// One row of throughput.csv.
+#[derive(Debug, serde::Serialize)]
+struct ThroughputLine<'a> {
+    path: &'a str,
+    wait: String,
+    wake: String,
+    /// The CPU the set was pinned to, or `any`.
+    cpu: String,
+    in_flight: u32,
+    #[serde(serialize_with = "decimals::<0, _>")]
+    steps_per_s: f64,
+}
+
+/// The row of learner.csv.
+#[derive(Debug, serde::Serialize)]
+struct LearnerLine {
+    metric: &'static str,
+    #[serde(serialize_with = "decimals::<1, _>")]
+    median_ns: f64,
+    #[serde(serialize_with = "decimals::<1, _>")]
+    p99_ns: f64,
+}
+
+fn optional_decimals<const N: usize, S: serde::Serializer>(
+    x: &Option<f64>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    match x {
+        Some(x) => decimals::<N, S>(x, s),
+        None => s.serialize_str(""),
+    }
+}
+
 /// The latency rows of every ring and set, in the order they were measured: latency.csv.
-#[derive(Debug)]
-pub(crate) struct LatencyCsv(String);
+#[derive(Debug, Default)]
+pub(crate) struct LatencyCsv(Vec<LatencyLine>);
 
 impl LatencyCsv {
     pub(crate) fn new() -> Self {
-        Self(String::from(
-            "section,name,metric,count,p50_us,p99_us,p999_us,max_us\n",
-        ))
+        Self::default()
     }
 
     /// Adds `m`'s rows under `section` (ring, lockstep, realtime, paced, idle).
     pub(crate) fn push(&mut self, section: &str, m: &Measured) {
         for r in &m.rows {
-            self.0 += &format!(
-                "{section},{},{},{},{:.2},{:.2},{:.2},{:.2}\n",
-                m.name, r.metric, r.count, r.p50_us, r.p99_us, r.p999_us, r.max_us
-            );
+            self.0.push(LatencyLine {
+                section: section.to_string(),
+                name: m.name.clone(),
+                metric: r.metric.clone(),
+                count: r.count,
+                p50_us: r.p50_us,
+                p99_us: r.p99_us,
+                p999_us: r.p999_us,
+                max_us: r.max_us,
+            });
         }
     }
+}
+
+/// `rows` as CSV under their field names (the header is written even without a row).
+fn csv_of<R: serde::Serialize>(header: &str, rows: impl IntoIterator<Item = R>) -> Result<String> {
+    let mut out = csv::WriterBuilder::new()
+        .has_headers(false)
+        .from_writer(format!("{header}\n").into_bytes());
+    for row in rows {
+        out.serialize(row)?;
+    }
+    let bytes = out.into_inner().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(String::from_utf8(bytes)?)
 }
 
 /// Prints the targets' verdicts and writes them and the CSV files into `out`.
@@ -77,42 +157,71 @@ pub(crate) fn write(
         inprocess,
         ..
     } = results;
-    let mut usage_csv = String::from("run,process,cpu_percent,peak_rss_kib,cpu_us_per_step\n");
+    let mut usage = Vec::new();
     for (_, _, m) in sets {
         for (role, cpu) in &m.cpu {
-            let rss = of_role(&m.rss_kib, role).unwrap_or(0);
-            let per_step = of_role(&m.cpu_us_per_step, role).unwrap_or(f64::NAN);
-            usage_csv += &format!("{},{role},{cpu:.2},{rss},{per_step:.2}\n", m.name);
+            usage.push(UsageLine {
+                run: &m.name,
+                process: role,
+                cpu_percent: *cpu,
+                peak_rss_kib: of_role(&m.rss_kib, role).unwrap_or(0),
+                cpu_us_per_step: Some(of_role(&m.cpu_us_per_step, role).unwrap_or(f64::NAN)),
+            });
         }
     }
     for m in paced.iter().map(|(_, m)| m).chain([idle]) {
         for (role, cpu) in &m.cpu {
-            usage_csv += &format!("{},{role},{cpu:.2},0,\n", m.name);
+            usage.push(UsageLine {
+                run: &m.name,
+                process: role,
+                cpu_percent: *cpu,
+                peak_rss_kib: 0,
+                cpu_us_per_step: None,
+            });
         }
     }
-    let mut throughput_csv = String::from("path,wait,wake,cpu,in_flight,steps_per_s\n");
+    let usage_csv = csv_of(
+        "run,process,cpu_percent,peak_rss_kib,cpu_us_per_step",
+        usage,
+    )?;
     let paced_path = format!("process-set-paced-{PACED_PERIOD_MS}ms");
     let set_rows = sets.iter().map(|(w, n, m)| ("process-set", w, *n, m));
-    for (path, waiting, in_flight, m) in
-        set_rows.chain(paced.iter().map(|(w, m)| (paced_path.as_str(), w, 1, m)))
-    {
-        throughput_csv += &format!(
-            "{path},{},{},{},{in_flight},{:.0}\n",
-            waiting.wait,
-            waiting.wake,
-            waiting.cpu.map_or("any".to_string(), |c| c.to_string()),
-            m.steps_per_s.unwrap_or(0.0)
-        );
-    }
-    throughput_csv += &format!("library,none,none,none,1,{:.0}\n", inprocess.library_rate);
-    let learner_csv = format!(
-        "metric,median_ns,p99_ns\nlearner_decide_update,{:.1},{:.1}\n",
-        inprocess.learner_p50, inprocess.learner_p99
-    );
+    let mut throughput: Vec<ThroughputLine> = set_rows
+        .chain(paced.iter().map(|(w, m)| (paced_path.as_str(), w, 1, m)))
+        .map(|(path, waiting, in_flight, m)| ThroughputLine {
+            path,
+            wait: waiting.wait.to_string(),
+            wake: waiting.wake.to_string(),
+            cpu: waiting.cpu.map_or("any".to_string(), |c| c.to_string()),
+            in_flight,
+            steps_per_s: m.steps_per_s.unwrap_or(0.0),
+        })
+        .collect();
+    throughput.push(ThroughputLine {
+        path: "library",
+        wait: "none".into(),
+        wake: "none".into(),
+        cpu: "none".into(),
+        in_flight: 1,
+        steps_per_s: inprocess.library_rate,
+    });
+    let throughput_csv = csv_of("path,wait,wake,cpu,in_flight,steps_per_s", throughput)?;
+    let learner_csv = csv_of(
+        "metric,median_ns,p99_ns",
+        [LearnerLine {
+            metric: "learner_decide_update",
+            median_ns: inprocess.learner_p50,
+            p99_ns: inprocess.learner_p99,
+        }],
+    )?;
+    let latency_csv = csv_of(
+        "section,name,metric,count,p50_us,p99_us,p999_us,max_us",
+        &latency.0,
+    )?;
     let text = targets.join("\n") + "\n";
     println!("\n{text}");
     for (file, contents) in [
-        ("latency.csv", &latency.0),
+        ("latency.csv", &latency_csv),
         ("usage.csv", &usage_csv),
         ("throughput.csv", &throughput_csv),
         ("learner.csv", &learner_csv),

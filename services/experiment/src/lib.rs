@@ -8,6 +8,7 @@
 pub mod inprocess;
 pub mod plots;
 
+use phototaxis_runtime::decimals::decimals;
 use std::fmt::Write as _;
 
 use serde::Serialize;
@@ -209,13 +210,13 @@ struct CsvRow {
     case: &'static str,
     episode: u32,
     runs: u32,
-    #[serde(serialize_with = "three_decimals")]
+    #[serde(serialize_with = "decimals::<3, _>")]
     mean_steps: f64,
-    #[serde(serialize_with = "three_decimals")]
+    #[serde(serialize_with = "decimals::<3, _>")]
     sd_steps: f64,
-    #[serde(serialize_with = "four_decimals")]
+    #[serde(serialize_with = "decimals::<4, _>")]
     mean_resets: f64,
-    #[serde(serialize_with = "four_decimals")]
+    #[serde(serialize_with = "decimals::<4, _>")]
     sd_resets: f64,
     capped_episodes: u32,
 }
@@ -224,14 +225,6 @@ impl CsvRow {
     /// The header, written even when there is no row; the field names.
     const HEADER: &'static str =
         "case,episode,runs,mean_steps,sd_steps,mean_resets,sd_resets,capped_episodes";
-}
-
-fn three_decimals<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
-    s.collect_str(&format_args!("{x:.3}"))
-}
-
-fn four_decimals<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
-    s.collect_str(&format_args!("{x:.4}"))
 }
 
 /// One criterion of the reference world (docs/paper.md) and whether it holds.

@@ -1,6 +1,7 @@
 //! The run folder: what a run writes there (the resolved config, `episodes.csv`), how an
 //! earlier run's results in the same folder are kept, and the reader of `episodes.csv`.
 
+use phototaxis_runtime::decimals::decimals;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
@@ -98,16 +99,11 @@ pub struct EpisodeRow {
     pub safe_stops: u32,
     pub idle_steps: u32,
     /// Wall time from the episode's first to its last sample (written with 3 decimals).
-    #[serde(serialize_with = "three_decimals")]
+    #[serde(serialize_with = "decimals::<3, _>")]
     pub duration_ms: f64,
     /// The numbers of the episode's first and last frame.
     pub first_seq: u64,
     pub last_seq: u64,
-}
-
-/// A number as `{:.3}` writes it: microseconds are all a duration in ms needs.
-fn three_decimals<S: serde::Serializer>(x: &f64, s: S) -> std::result::Result<S::Ok, S::Error> {
-    s.collect_str(&format_args!("{x:.3}"))
 }
 
 /// The `episodes.csv` of the run folder `dir`.

@@ -5,6 +5,7 @@
 //! Both files are written when the process ends: `latency.csv` by the bridge and
 //! `usage/<role>-<pid>.toml` by every process of the set. Recording a step allocates nothing.
 
+use crate::decimals::decimals;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -162,19 +163,14 @@ impl LoopTimer {
 pub struct LatencyRow {
     pub metric: String,
     pub count: u64,
-    #[serde(serialize_with = "two_decimals")]
+    #[serde(serialize_with = "decimals::<2, _>")]
     pub p50_us: f64,
-    #[serde(serialize_with = "two_decimals")]
+    #[serde(serialize_with = "decimals::<2, _>")]
     pub p99_us: f64,
-    #[serde(serialize_with = "two_decimals")]
+    #[serde(serialize_with = "decimals::<2, _>")]
     pub p999_us: f64,
-    #[serde(serialize_with = "two_decimals")]
+    #[serde(serialize_with = "decimals::<2, _>")]
     pub max_us: f64,
-}
-
-/// A time in microseconds as `{:.2}` writes it: 10 ns is finer than any hop is timed.
-fn two_decimals<S: serde::Serializer>(x: &f64, s: S) -> Result<S::Ok, S::Error> {
-    s.collect_str(&format_args!("{x:.2}"))
 }
 
 /// The header of a latency table, written even when it has no row; [`LatencyRow`]'s field
