@@ -314,7 +314,7 @@ fn chaos_run_of_fifty_kills_keeps_every_invariant() {
             "chaos", "--robot", &robot, "--kills", "50", "--seed", "3", "--quiet", "--out",
         ])
         .arg(out.path())
-        .output()
+        .output_tied()
         .expect("run chaos");
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(

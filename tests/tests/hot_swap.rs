@@ -319,7 +319,7 @@ fn a_swap_is_refused_while_several_runs_are_in_flight_and_the_set_goes_on() {
     set.wait_up(BOUND);
     let output = std::process::Command::new(bin("phototaxis"))
         .args(["swap-learner", "--robot", &robot])
-        .output()
+        .output_tied()
         .expect("run phototaxis swap-learner");
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(

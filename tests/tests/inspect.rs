@@ -47,7 +47,7 @@ fn list_shows_both_running_robots_and_echo_of_one_never_shows_the_others() {
         .args(["echo", "--robot", &b, "frame", "--json", "--count", "20"])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
-        .spawn()
+        .spawn_tied()
         .expect("start phototaxis echo");
     let pid = echo.id();
     let deadline = Instant::now() + BOUND;
@@ -96,7 +96,7 @@ fn list_shows_both_running_robots_and_echo_of_one_never_shows_the_others() {
     let hz = Command::new(bin("phototaxis"))
         .args(["echo", "--robot", &b, "frame", "--hz"])
         .stdout(Stdio::piped())
-        .spawn()
+        .spawn_tied()
         .expect("start echo --hz");
     std::thread::sleep(Duration::from_millis(3500));
     let _ = nix::sys::signal::kill(
@@ -132,7 +132,7 @@ fn echo_of_a_robot_that_is_not_running_says_so() {
     let robot = unique_robot("absent");
     let output = Command::new(bin("phototaxis"))
         .args(["echo", "--robot", &robot, "sample"])
-        .output()
+        .output_tied()
         .expect("run phototaxis echo");
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);
@@ -166,7 +166,7 @@ fn status_racing_the_end_of_a_set_leaves_no_shared_memory() {
         }
         let out = Command::new(bin("phototaxis"))
             .args(["status", "--robot", &robot])
-            .output()
+            .output_tied()
             .expect("run phototaxis status");
         asked += 1;
         answered += usize::from(out.status.success());

@@ -23,7 +23,7 @@ fn count_with_python(path: &std::path::Path) -> BTreeMap<String, u64> {
     let output = Command::new("python3")
         .args(["-c", script])
         .arg(path)
-        .output()
+        .output_tied()
         .expect("run python3");
     assert!(
         output.status.success(),
@@ -106,7 +106,7 @@ fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
     let differs = Command::new(bin("phototaxis"))
         .args(["replay", &file_arg, "--config"])
         .arg(&other)
-        .output()
+        .output_tied()
         .expect("run phototaxis replay");
     let stderr = String::from_utf8_lossy(&differs.stderr);
     assert!(

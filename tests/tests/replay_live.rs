@@ -245,7 +245,7 @@ fn a_bad_replay_says_what_is_wrong() {
     let output = std::process::Command::new(bin("phototaxis"))
         .args(["run", "--replay"])
         .arg(&missing)
-        .output()
+        .output_tied()
         .expect("run phototaxis");
     assert_eq!(output.status.code(), Some(2), "{output:?}");
     let stderr = String::from_utf8_lossy(&output.stderr);
@@ -259,7 +259,7 @@ fn a_bad_replay_says_what_is_wrong() {
     let output = std::process::Command::new(bin("phototaxis"))
         .args(["run", "--replay"])
         .arg(&not_mcap)
-        .output()
+        .output_tied()
         .expect("run phototaxis");
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(

@@ -356,7 +356,7 @@ fn bad_config_names_file_field_and_value_and_keeps_earlier_results() {
         .arg(&config)
         .arg("--out")
         .arg(&out)
-        .output()
+        .output_tied()
         .unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert_eq!(output.status.code(), Some(2), "{stderr}");
@@ -472,7 +472,7 @@ fn a_log_written_to_a_pipe_has_no_colour_codes() {
         .args(["run", "--robot", &robot, "--episodes", "1", "--out"])
         .arg(out.path())
         .env("PHOTOTAXIS_LOG", "info")
-        .output()
+        .output_tied()
         .expect("run phototaxis");
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "{}\n{stderr}", run.status);

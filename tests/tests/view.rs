@@ -19,7 +19,7 @@ fn client_dir() -> PathBuf {
 /// The client's folder, with its packages installed.
 fn foxglove_client() -> PathBuf {
     let dir = client_dir();
-    let node = Command::new("node").arg("--version").output();
+    let node = Command::new("node").arg("--version").output_tied();
     assert!(
         node.as_ref().is_ok_and(|o| o.status.success()),
         "Node.js is needed for the Foxglove client (apt-get install nodejs npm): {node:?}"
@@ -91,7 +91,7 @@ fn a_foxglove_client_receives_the_samples_the_set_published() {
         Command::new(bin("phototaxis"))
             .args(["view", "--robot", &robot, "--port", "0"])
             .stdout(Stdio::piped())
-            .spawn()
+            .spawn_tied()
             .expect("start phototaxis view"),
     );
     let view_lines = lines_of(&mut view.0);
@@ -113,7 +113,7 @@ fn a_foxglove_client_receives_the_samples_the_set_published() {
         .arg(client_dir.join("client.mjs"))
         .args([&url, "30", &sample, &scene, &state])
         .current_dir(&client_dir)
-        .output()
+        .output_tied()
         .expect("run the Foxglove client");
     let stdout = String::from_utf8_lossy(&client.stdout);
     assert!(
@@ -222,7 +222,7 @@ fn view_of_a_robot_that_is_not_running_says_so() {
     let robot = unique_robot("noview");
     let output = Command::new(bin("phototaxis"))
         .args(["view", "--robot", &robot, "--port", "0"])
-        .output()
+        .output_tied()
         .expect("run phototaxis view");
     assert!(!output.status.success());
     let stderr = String::from_utf8_lossy(&output.stderr);

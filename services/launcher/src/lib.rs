@@ -20,6 +20,7 @@ pub mod supervision;
 pub mod swap;
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
@@ -143,9 +144,15 @@ impl Progress {
             } else {
                 String::new()
             };
-            println!(
+            // Not `println!`, which panics when stdout's reader has gone (a closed pipe): a
+            // lost line must not bring the set down, nor leave the robot's files behind.
+            let _ = writeln!(
+                std::io::stdout(),
                 "{run}episode {:>3}/{}: {:>4} steps, {:>2} resets{capped}{disturbed}",
-                s.episode, self.episodes, s.steps, s.resets,
+                s.episode,
+                self.episodes,
+                s.steps,
+                s.resets,
             );
         }
         let written = self.log.append(s);

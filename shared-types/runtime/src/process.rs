@@ -45,6 +45,9 @@ pub fn init_logging(default_filter: &str) {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_ansi(std::io::stderr().is_terminal())
+        // A stderr whose reader has gone (a closed pipe) loses the line; the default would
+        // report that on stderr with `eprintln!`, which panics there.
+        .log_internal_errors(false)
         .with_writer(std::io::stderr)
         .try_init();
 }

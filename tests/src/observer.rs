@@ -1,0 +1,167 @@
+//! Watching a running robot from the test process: the launcher's status and the set's
+//! streams, read through taps that never wake the test or slow the set.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use phototaxis_runtime::ipc;
+use phototaxis_tools::inspect::ToolSession;
+use phototaxis_types::payloads::{
+    Handover, LearnerState, ProcessState, ProcessStatus, RawFrame, SensorSample, SetStatus,
+};
+use phototaxis_types::Role;
+
+/// Watches a running robot from the test process, as `phototaxis status` does: taps on the
+/// set's streams that never wake the test or slow the set.
+pub struct Observer {
+    pub status: ipc::Tap<SetStatus>,
+    pub samples: ipc::Tap<SensorSample>,
+    pub frames: ipc::Tap<RawFrame>,
+    pub learner_states: ipc::Tap<LearnerState>,
+    pub handovers: ipc::Tap<Handover>,
+    /// Every hand-over message seen.
+    pub handover_log: Vec<Handover>,
+    /// Every learner state and frame seen, in order of arrival.
+    pub state_log: Vec<LearnerState>,
+    pub frame_log: Vec<RawFrame>,
+    _session: ToolSession,
+}
+
+impl std::fmt::Debug for Observer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Observer")
+            .field("states", &self.state_log.len())
+            .finish()
+    }
+}
+
+impl Observer {
+    pub fn new(robot: &str) -> Self {
+        // A tool's session: dropped after the set ended (which then left what this node
+        // held), it removes the robot's files as the launcher would have.
+        let session = ToolSession::open(robot, "test").expect("observer node");
+        let node = session.ipc();
+        let (status, samples, frames, learner_states, handovers) = (
+            node.tap().expect("status tap"),
+            node.tap().expect("sample tap"),
+            // Every frame and learner state is kept, also while a test is busy elsewhere.
+            node.recording_tap().expect("frame tap"),
+            node.recording_tap().expect("learner-state tap"),
+            node.tap().expect("handover tap"),
+        );
+        Self {
+            status,
+            samples,
+            frames,
+            learner_states,
+            handovers,
+            handover_log: Vec::new(),
+            state_log: Vec::new(),
+            frame_log: Vec::new(),
+            _session: session,
+        }
+    }
+
+    pub fn poll(&mut self) {
+        self.status.poll();
+        self.samples.poll();
+        let states = &mut self.state_log;
+        self.learner_states.poll_each(|s| states.push(*s));
+        let frames = &mut self.frame_log;
+        self.frames.poll_each(|f| frames.push(*f));
+        let handovers = &mut self.handover_log;
+        self.handovers.poll_each(|h| handovers.push(*h));
+    }
+
+    /// Polls until `condition` holds or `timeout` passes.
+    pub fn wait_for(
+        &mut self,
+        timeout: Duration,
+        mut condition: impl FnMut(&Observer) -> bool,
+    ) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            self.poll();
+            if condition(self) {
+                return true;
+            }
+            if Instant::now() > deadline {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    /// The launcher's view of `role`.
+    pub fn process(&self, role: Role) -> Option<ProcessStatus> {
+        let index = Role::SERVICE_SET.iter().position(|r| *r == role)?;
+        self.status.latest().map(|s| s.processes[index])
+    }
+
+    pub fn all_running(&self) -> bool {
+        self.status.latest().is_some_and(|s| {
+            s.processes
+                .iter()
+                .all(|p| p.state == ProcessState::Running as u32)
+        })
+    }
+}
+
+/// Collects every message of one stream of `robot` in a thread of its own that polls every
+/// half millisecond, so that messages of short-lived publishers are not missed.
+pub struct StreamRecorder<T: phototaxis_types::payloads::Message + Send> {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Vec<T>>>,
+}
+
+impl<T: phototaxis_types::payloads::Message + Send> StreamRecorder<T> {
+    pub fn start(robot: &str) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (flag, robot) = (stop.clone(), robot.to_owned());
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let session = ToolSession::open(&robot, "recorder").expect("recorder node");
+            let mut tap = session.ipc().recording_tap::<T>().expect("recorder tap");
+            let _ = ready_tx.send(());
+            let mut seen = Vec::new();
+            loop {
+                let done = flag.load(Ordering::Relaxed);
+                tap.poll_each(|m| seen.push(*m));
+                if done {
+                    return seen;
+                }
+                std::thread::sleep(Duration::from_micros(500));
+            }
+        });
+        let _ = ready_rx.recv_timeout(Duration::from_secs(10));
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops recording and returns everything seen, in order.
+    pub fn finish(mut self) -> Vec<T> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .take()
+            .map(|t| t.join().expect("recorder thread"))
+            .unwrap_or_default()
+    }
+}
+
+impl<T: phototaxis_types::payloads::Message + Send> Drop for StreamRecorder<T> {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl<T: phototaxis_types::payloads::Message + Send> std::fmt::Debug for StreamRecorder<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("StreamRecorder")
+    }
+}
