@@ -90,6 +90,31 @@ pub fn assert_no_leftovers(robot: &str) {
     );
 }
 
+/// Runs `check` on every row of a table-driven test, each row to its end also when an
+/// earlier one failed; then fails naming every row that failed and why.
+pub fn check_each_row<T: std::fmt::Debug>(rows: &[T], check: impl Fn(&T)) {
+    let failed: Vec<String> = rows
+        .iter()
+        .filter_map(|row| {
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| check(row)));
+            let panic = outcome.err()?;
+            let why = panic
+                .downcast_ref::<String>()
+                .map(String::as_str)
+                .or_else(|| panic.downcast_ref::<&str>().copied())
+                .unwrap_or("(no message)");
+            Some(format!("{row:?}: {why}"))
+        })
+        .collect();
+    assert!(
+        failed.is_empty(),
+        "{} of {} rows failed:\n{}",
+        failed.len(),
+        rows.len(),
+        failed.join("\n")
+    );
+}
+
 /// Reads episodes.csv, checking its header; panics with the reason when it cannot.
 pub fn read_episodes(path: &Path) -> Vec<EpisodeRow> {
     phototaxis_launcher::read_episodes(path).unwrap_or_else(|e| panic!("{e}"))

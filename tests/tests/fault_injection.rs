@@ -214,54 +214,23 @@ fn kill_and_recover(role: Role, bridge: Bridge) {
     }
 }
 
+/// Each process of the set killed on each bridge, the simulated robot and `hw-bridge` with
+/// an `ev3-agent` on a fake brick: the same checks for every row.
 #[test]
-fn killing_the_sensor_stops_the_robot_and_it_recovers() {
-    kill_and_recover(Role::Sensor, Bridge::Sim);
-}
-
-#[test]
-fn killing_the_sensor_stops_the_robot_and_it_recovers_on_the_hw_bridge() {
-    kill_and_recover(Role::Sensor, Bridge::Hw);
-}
-
-#[test]
-fn killing_the_actuator_stops_the_robot_and_it_recovers() {
-    kill_and_recover(Role::Actuator, Bridge::Sim);
-}
-
-#[test]
-fn killing_the_actuator_stops_the_robot_and_it_recovers_on_the_hw_bridge() {
-    kill_and_recover(Role::Actuator, Bridge::Hw);
-}
-
-#[test]
-fn killing_the_learner_keeps_its_weights() {
-    kill_and_recover(Role::Learner, Bridge::Sim);
-}
-
-#[test]
-fn killing_the_learner_keeps_its_weights_on_the_hw_bridge() {
-    kill_and_recover(Role::Learner, Bridge::Hw);
-}
-
-#[test]
-fn killing_the_watchdog_keeps_the_episode_counts() {
-    kill_and_recover(Role::Watchdog, Bridge::Sim);
-}
-
-#[test]
-fn killing_the_watchdog_keeps_the_episode_counts_on_the_hw_bridge() {
-    kill_and_recover(Role::Watchdog, Bridge::Hw);
-}
-
-#[test]
-fn killing_the_bridge_resumes_the_robot_where_it_was() {
-    kill_and_recover(Role::Bridge, Bridge::Sim);
-}
-
-#[test]
-fn killing_the_bridge_resumes_the_robot_where_it_was_on_the_hw_bridge() {
-    kill_and_recover(Role::Bridge, Bridge::Hw);
+fn each_killed_process_stops_the_robot_and_recovers_on_both_bridges() {
+    let rows = [
+        (Role::Sensor, Bridge::Sim, "the robot stops and recovers"),
+        (Role::Sensor, Bridge::Hw, "the robot stops and recovers"),
+        (Role::Actuator, Bridge::Sim, "the robot stops and recovers"),
+        (Role::Actuator, Bridge::Hw, "the robot stops and recovers"),
+        (Role::Learner, Bridge::Sim, "the learner keeps its weights"),
+        (Role::Learner, Bridge::Hw, "the learner keeps its weights"),
+        (Role::Watchdog, Bridge::Sim, "the episode counts are kept"),
+        (Role::Watchdog, Bridge::Hw, "the episode counts are kept"),
+        (Role::Bridge, Bridge::Sim, "the robot resumes where it was"),
+        (Role::Bridge, Bridge::Hw, "the robot resumes where it was"),
+    ];
+    check_each_row(&rows, |&(role, bridge, _)| kill_and_recover(role, bridge));
 }
 
 #[test]
