@@ -1,7 +1,7 @@
 //! Harness for system tests that start the real binaries as OS processes.
 //!
 //! The binaries are built by `cargo build --workspace --bins` (the README's test command does
-//! it first) and found in the target folder.
+//! it first) and found in the target folder, the fixtures of `tests/fixtures/` among them.
 //! Every test gets its own robot name, so its own iceoryx2 prefix. Whatever a test starts
 //! dies with the test process ([`children`]); [`LauncherGuard`] ends a set on every exit
 //! path of the test and removes the robot's files, and [`assert_no_leftovers`] checks
@@ -11,9 +11,11 @@
 //! - [`launcher`]: a `phototaxis run` started by a test.
 //! - [`observer`]: watching a running robot's status and streams.
 //! - [`fake_robot`]: a fake EV3 robot for `hw-bridge`.
+//! - [`fixtures`]: sets with misbehaving processes.
 
 pub mod children;
 pub mod fake_robot;
+pub mod fixtures;
 pub mod launcher;
 pub mod observer;
 
@@ -28,6 +30,7 @@ use phototaxis_types::Role;
 
 pub use children::{spawn_tied, TiedCommand, TEST_PID_ENV};
 pub use fake_robot::{Bridge, FakeRobot};
+pub use fixtures::{fixture_starts, FixtureConfig};
 pub use launcher::LauncherGuard;
 pub use observer::{Observer, StreamRecorder};
 pub use phototaxis_launcher::EpisodeRow;

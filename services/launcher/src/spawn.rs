@@ -1,6 +1,7 @@
-//! Starting the set's processes: which executable each role runs, how a child is spawned
-//! (its own process group, SIGTERM when the launcher dies), and one supervised process's
-//! record (pid, state, restarts, what a respawn runs).
+//! Starting the set's processes: which executable each role runs (its own, or the one
+//! `supervisor.executables` names), how a child is spawned (its own process group, SIGTERM
+//! when the launcher dies), and one supervised process's record (pid, state, restarts,
+//! what a respawn runs).
 
 use std::collections::VecDeque;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -12,7 +13,7 @@ use anyhow::{bail, Context, Result};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::config::BridgeKind;
+use phototaxis_types::config::{BridgeKind, RobotConfig};
 use phototaxis_types::payloads::{ProcessState, ProcessStatus};
 use phototaxis_types::{exit, Role};
 
@@ -32,9 +33,20 @@ pub fn executable_name(role: Role, bridge: BridgeKind) -> &'static str {
     }
 }
 
-pub(crate) fn executable(role: Role, bridge: BridgeKind) -> Result<PathBuf> {
+/// What `role` runs: the executable `supervisor.executables` names for it, else its own
+/// beside the launcher's.
+pub(crate) fn executable(role: Role, config: &RobotConfig) -> Result<PathBuf> {
+    if let Some(path) = config.supervisor.executables.get(role.as_str()) {
+        if !path.is_file() {
+            bail!(
+                "cannot find {}, which supervisor.executables.{role} names",
+                path.display()
+            );
+        }
+        return Ok(path.clone());
+    }
     let me = std::env::current_exe().context("cannot find the launcher's own executable")?;
-    let path = me.with_file_name(executable_name(role, bridge));
+    let path = me.with_file_name(executable_name(role, config.bridge.kind));
     if !path.exists() {
         bail!(
             "cannot find {} beside {} (build the whole workspace: cargo build --release --workspace)",

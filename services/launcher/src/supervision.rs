@@ -78,7 +78,7 @@ impl ServiceSet {
             };
             set.processes.push(Supervised::start(
                 role,
-                executable(role, config.bridge.kind)?,
+                executable(role, config)?,
                 config_file,
                 extra,
             )?);

@@ -135,7 +135,7 @@ impl ServiceSet {
         ];
         let exe = match exe {
             Some(path) => path,
-            None => executable(Role::Learner, config.bridge.kind)?,
+            None => executable(Role::Learner, &config)?,
         };
         let child = spawn(Role::Learner, &exe, &config_file, None, &extra)?;
         let new_pid = child.id();

@@ -139,7 +139,34 @@ impl RobotConfig {
             Clock::Realtime => self.run.periods_ms(self.watchdog.realtime_stale_periods),
         }
     }
+
+    /// How long `role` may leave what it was sent unanswered before the launcher takes it
+    /// for hung: `supervisor.hang_timeout_ms`, or else in real time
+    /// [`HANG_STALE_DEADLINES`] sample deadlines and at least [`HANG_MIN_MS`] (a stopped
+    /// shell job or a host's hiccup is not a hang), in lockstep twice the generous
+    /// `watchdog.lockstep_stale_ms`. A hw bridge also has its robot's longest waits (an
+    /// operator's placement, a reply): no frame comes while the robot is being placed.
+    pub fn hang_timeout_ms(&self, role: crate::Role) -> u64 {
+        let base = match (self.supervisor.hang_timeout_ms, self.run.clock) {
+            (0, Clock::Lockstep) => 2 * self.watchdog.lockstep_stale_ms,
+            (0, Clock::Realtime) => {
+                (HANG_STALE_DEADLINES * self.sample_stale_ms()).max(HANG_MIN_MS)
+            }
+            (ms, _) => ms,
+        };
+        match (role, self.bridge.kind) {
+            (crate::Role::Bridge, BridgeKind::Hw) => {
+                base + self.bridge.place_timeout_s * 1000 + self.bridge.reply_timeout_ms
+            }
+            _ => base,
+        }
+    }
 }
+
+/// Real time: a process is hung after this many sample deadlines without an answer.
+pub const HANG_STALE_DEADLINES: u64 = 10;
+/// Real time: a process is never taken for hung before this (ms).
+pub const HANG_MIN_MS: u64 = 1000;
 
 #[cfg(test)]
 mod tests {
@@ -286,6 +313,74 @@ mod tests {
             msg.contains("b.toml") && msg.contains("episodes") && msg.contains("ten"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn executables_and_the_hang_timeout_are_checked_and_resolved() {
+        let parse = |text: &str| RobotConfig::parse(text, Path::new("x.toml"));
+        let me = std::env::current_exe().unwrap();
+        let config = parse(&format!(
+            "[supervisor.executables]\nwatchdog = {:?}\n",
+            me.display().to_string()
+        ))
+        .unwrap();
+        assert_eq!(config.supervisor.executables.get("watchdog"), Some(&me));
+        let back = RobotConfig::parse(&config.to_toml(), Path::new("x.toml")).unwrap();
+        assert_eq!(back, config);
+        for (text, field, names) in [
+            (
+                "[supervisor.executables]\nplanner = \"/bin/sh\"\n",
+                "supervisor.executables.planner",
+                "not a process of the set",
+            ),
+            (
+                "[supervisor.executables]\nsensor = \"/no/such/fixture\"\n",
+                "supervisor.executables.sensor",
+                "no such file",
+            ),
+            (
+                concat!(
+                    "[supervisor.executables]\nsensor = \"",
+                    env!("CARGO_MANIFEST_DIR"),
+                    "/Cargo.toml\"\n"
+                ),
+                "supervisor.executables.sensor",
+                "not executable",
+            ),
+            (
+                "[run]\nclock = \"realtime\"\nperiod_ms = 20\n[supervisor]\nhang_timeout_ms = 50\n",
+                "supervisor.hang_timeout_ms",
+                "60 ms",
+            ),
+        ] {
+            let msg = parse(text).unwrap_err().to_string();
+            assert!(
+                msg.contains("x.toml") && msg.contains(field) && msg.contains(names),
+                "{text}: {msg}"
+            );
+        }
+        let realtime = |period: f64| RobotConfig {
+            run: RunConfig {
+                clock: Clock::Realtime,
+                period_ms: period,
+                ..RunConfig::default()
+            },
+            ..RobotConfig::default()
+        };
+        // 20 ms: three periods are 60 ms, ten of those less than the floor.
+        assert_eq!(realtime(20.0).hang_timeout_ms(crate::Role::Watchdog), 1000);
+        assert_eq!(realtime(450.0).hang_timeout_ms(crate::Role::Sensor), 13_500);
+        let lockstep = RobotConfig::default();
+        assert_eq!(lockstep.hang_timeout_ms(crate::Role::Learner), 10_000);
+        let mut hw = realtime(20.0);
+        hw.bridge.kind = BridgeKind::Hw;
+        assert_eq!(
+            hw.hang_timeout_ms(crate::Role::Bridge),
+            1000 + 900_000 + 5000
+        );
+        assert_eq!(hw.hang_timeout_ms(crate::Role::Sensor), 1000);
+        hw.supervisor.hang_timeout_ms = 300;
+        assert_eq!(hw.hang_timeout_ms(crate::Role::Actuator), 300);
     }
 
     #[test]

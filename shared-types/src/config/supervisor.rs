@@ -1,5 +1,9 @@
 //! `[watchdog]` and `[supervisor]`: what stops the robot safely (the goal, stale
-//! streams, dead processes) and when the launcher restarts a process that exited.
+//! streams, dead processes), when the launcher restarts a process that exited or hung, and
+//! which executable each process runs.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
@@ -50,11 +54,18 @@ pub enum RestartPolicy {
 pub struct SupervisorConfig {
     pub policy: RestartPolicy,
     /// Per-process policies, by process name (bridge, sensor, learner, actuator, watchdog).
-    pub overrides: std::collections::BTreeMap<String, RestartPolicy>,
+    pub overrides: BTreeMap<String, RestartPolicy>,
     pub backoff_initial_ms: u64,
     pub backoff_max_ms: u64,
     pub max_restarts: u32,
     pub window_s: u64,
+    /// How long a process may leave what it was sent unanswered before the launcher takes
+    /// it for hung, kills it and lets the restart policy bring it back; 0 derives it from
+    /// the clock ([`crate::config::RobotConfig::hang_timeout_ms`]).
+    pub hang_timeout_ms: u64,
+    /// The executable a process runs instead of its own beside the launcher, by process
+    /// name (e.g. a test's misbehaving fixture, or a build of one's own).
+    pub executables: BTreeMap<String, PathBuf>,
 }
 
 impl Default for SupervisorConfig {
@@ -66,6 +77,8 @@ impl Default for SupervisorConfig {
             backoff_max_ms: 2000,
             max_restarts: 10,
             window_s: 60,
+            hang_timeout_ms: 0,
+            executables: BTreeMap::new(),
         }
     }
 }

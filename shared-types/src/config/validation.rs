@@ -100,7 +100,7 @@ impl RobotConfig {
         validate_learner(&self.learner)?;
         validate_actuator(&self.actuator)?;
         validate_watchdog(&self.watchdog, &self.run)?;
-        validate_supervisor(&self.supervisor)?;
+        validate_supervisor(&self.supervisor, self.sample_stale_ms())?;
         check_process_names("ipc.wait_overrides", self.ipc.wait_overrides.keys())?;
         validate_bridge(&self.bridge, &self.run)?;
         validate_ipc(&self.ipc)?;
@@ -310,8 +310,37 @@ fn validate_watchdog(wd: &WatchdogConfig, run: &RunConfig) -> Result<(), FieldEr
     )
 }
 
-fn validate_supervisor(sup: &SupervisorConfig) -> Result<(), FieldError> {
+/// With the sample deadline: a process is taken for hung only after the watchdog's safe
+/// stop.
+fn validate_supervisor(sup: &SupervisorConfig, stale_ms: u64) -> Result<(), FieldError> {
     check_process_names("supervisor.overrides", sup.overrides.keys())?;
+    check_process_names("supervisor.executables", sup.executables.keys())?;
+    for (name, path) in &sup.executables {
+        let field = format!("supervisor.executables.{name}");
+        let value = format!("{:?}", path.display().to_string());
+        let metadata = std::fs::metadata(path);
+        check(
+            metadata.as_ref().is_ok_and(|m| m.is_file()),
+            &field,
+            &value,
+            "no such file",
+        )?;
+        use std::os::unix::fs::PermissionsExt;
+        check(
+            metadata.is_ok_and(|m| m.permissions().mode() & 0o111 != 0),
+            &field,
+            &value,
+            "not executable",
+        )?;
+    }
+    check(
+        sup.hang_timeout_ms == 0 || sup.hang_timeout_ms >= stale_ms,
+        "supervisor.hang_timeout_ms",
+        sup.hang_timeout_ms,
+        &format!(
+            "must be 0 (derived from the clock) or at least the sample deadline, {stale_ms} ms"
+        ),
+    )?;
     check(
         sup.backoff_max_ms >= sup.backoff_initial_ms,
         "supervisor.backoff_max_ms",
