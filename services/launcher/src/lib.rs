@@ -4,6 +4,7 @@
 //!
 //! - [`spawn`]: which executable each role runs and how a child is started.
 //! - [`supervision`]: the running set, its restart policy and its status.
+//! - [`hang`]: telling a process that has stopped answering.
 //! - [`swap`]: the learner hand-over.
 //! - [`run_folder`]: what a run writes and keeps in its folder.
 //! - [`ports`]: the launcher's iceoryx2 ports.
@@ -12,6 +13,7 @@
 //! Something that wants to act on a running set from outside the launcher's own logic (the
 //! chaos mode of `phototaxis chaos`) watches it as a [`SetObserver`], tick by tick.
 
+pub mod hang;
 pub mod ports;
 pub mod recorder;
 pub mod run_folder;

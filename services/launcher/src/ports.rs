@@ -1,5 +1,6 @@
 //! The launcher's iceoryx2 ports: the reports it waits on, the commands it sends, and a tap
-//! on every process's output (for the status, resume files and hand-over figures).
+//! on every process's output (for the status, resume files, hand-over figures and the
+//! [`Flow`] that tells a hung process).
 
 use std::path::{Path, PathBuf};
 
@@ -12,6 +13,8 @@ use phototaxis_types::payloads::{
     Handover, LearnerState, Lifecycle, MotorCommand, RawFrame, SensorSample, SetStatus,
 };
 use phototaxis_types::Role;
+
+use crate::hang::Flow;
 
 /// What the launcher waits on: the processes' reports and the episode summaries.
 pub(crate) struct Reports {
@@ -42,12 +45,14 @@ pub(crate) struct LauncherPorts {
     pub(crate) motors: Tap<MotorCommand>,
     pub(crate) verdicts: Tap<EpisodeEvent>,
     pub(crate) learner_states: Tap<LearnerState>,
+    /// Who owes whom an answer, from what the taps saw.
+    pub(crate) flow: Flow,
     // Dropped last: the ports above belong to it.
     pub(crate) ipc: RobotIpc,
 }
 
 impl LauncherPorts {
-    pub(crate) fn open(robot_ipc: RobotIpc) -> Result<Self> {
+    pub(crate) fn open(robot_ipc: RobotIpc, learner_generation: u64) -> Result<Self> {
         Ok(Self {
             control: robot_ipc.outbox()?,
             status: robot_ipc.outbox()?,
@@ -59,16 +64,18 @@ impl LauncherPorts {
             motors: robot_ipc.tap()?,
             verdicts: robot_ipc.tap()?,
             learner_states: robot_ipc.tap()?,
+            flow: Flow::new(learner_generation),
             ipc: robot_ipc,
         })
     }
 
     pub(crate) fn poll_taps(&mut self) {
-        self.frames.poll();
-        self.samples.poll();
-        self.actions.poll();
-        self.motors.poll();
-        self.verdicts.poll();
+        let flow = &mut self.flow;
+        self.frames.poll_each(|f| flow.frame(f.seq));
+        self.samples.poll_each(|s| flow.sample(s.seq));
+        self.actions.poll_each(|a| flow.action(a.seq, a.generation));
+        self.motors.poll_each(|m| flow.motor(m.seq));
+        self.verdicts.poll_each(|v| flow.verdict(v.seq));
         self.learner_states.poll();
     }
 

@@ -123,6 +123,8 @@ pub(crate) struct Supervised {
     pub(crate) ready_ns: u64,
     /// Respawned after an exit and not ready yet.
     pub(crate) respawned: bool,
+    /// Why the launcher killed it as hung, until its exit is handled.
+    pub(crate) hung: Option<String>,
     pub(crate) respawn_at: Option<Instant>,
     pub(crate) resume_file: Option<PathBuf>,
     /// What a (re)spawn of this role runs: its executable, config and extra arguments (the
@@ -153,6 +155,7 @@ impl Supervised {
             last_exit: 0,
             ready_ns: 0,
             respawned: false,
+            hung: None,
             respawn_at: None,
             resume_file: None,
             exe,

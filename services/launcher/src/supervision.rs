@@ -1,6 +1,7 @@
-//! Supervision of a running set: which processes reported ready, the restart policy
-//! (backoff, limits, resume state, the exit contract), the set's published status, and the
-//! shutdown in order (motors first, then every child, then the robot's shared memory).
+//! Supervision of a running set: which processes reported ready, which one hung, the
+//! restart policy (backoff, limits, resume state, the exit contract), the set's published
+//! status, and the shutdown in order (motors first, then every child, then the robot's
+//! shared memory).
 
 use std::path::{Path, PathBuf};
 use std::process::Child;
@@ -61,7 +62,7 @@ impl ServiceSet {
             config: config.clone(),
             run_dir: run_dir.to_path_buf(),
             processes: Vec::new(),
-            ports: Some(LauncherPorts::open(robot_ipc)?),
+            ports: Some(LauncherPorts::open(robot_ipc, config.learner.generation)?),
             started: false,
             ready_by: Instant::now() + READY_BOUND,
             swap: None,
@@ -150,14 +151,44 @@ impl ServiceSet {
         // and needs no repeat.)
         if self.started && respawned {
             self.ports().send_control(ControlKind::Start);
+            self.ports().flow.started();
         }
         Ok(became_ready)
     }
 
-    /// Looks for exited children and applies the restart policy. An error means the set must
-    /// be stopped.
+    /// Kills the processes that have stopped answering what they are sent (see
+    /// [`crate::hang`]), naming each; the restart policy then deals with them as with any
+    /// other crash. The motors are stopped meanwhile: the watchdog stops them when a sample
+    /// is late, and the bridge drives nothing without the watchdog's verdict.
+    fn kill_hung(&mut self, now: Instant) {
+        if !self.started {
+            return;
+        }
+        for i in 0..self.processes.len() {
+            let p = &self.processes[i];
+            let (role, pid) = (p.role, p.pid);
+            let running = p.state == ProcessState::Running && p.child.is_some() && p.hung.is_none();
+            let bound = Duration::from_millis(self.config.hang_timeout_ms(role));
+            let Some(ports) = self.ports.as_mut() else {
+                return;
+            };
+            let Some(why) = ports.flow.hung(role, running, now, bound) else {
+                continue;
+            };
+            tracing::error!("{role} (pid {pid}) hung: {why}; killing it");
+            let p = &mut self.processes[i];
+            if let Some(child) = p.child.as_mut() {
+                let _ = child.kill();
+            }
+            p.hung = Some(why);
+        }
+    }
+
+    /// Looks for hung and exited children and applies the restart policy. An error means the
+    /// set must be stopped.
     pub(crate) fn supervise(&mut self) -> Result<()> {
         let now = Instant::now();
+        self.kill_hung(now);
         let supervisor = self.config.supervisor.clone();
         let window = Duration::from_secs(supervisor.window_s);
         for i in 0..self.processes.len() {
@@ -198,29 +229,30 @@ impl ServiceSet {
                 p.pid = 0;
                 p.ready_ns = 0;
                 p.last_exit = status_code(status);
+                let how = match p.hung.take() {
+                    Some(why) => format!("hung ({why}) and was killed"),
+                    None => describe_status(status),
+                };
                 if hopeless {
                     p.state = ProcessState::Stopped;
                     bail!(
-                        "{role} ({}) {}: not restarted; the set was stopped",
+                        "{role} ({}) {how}: not restarted; the set was stopped",
                         p.program(),
-                        describe_status(status)
                     );
                 }
                 if !resumable {
                     p.state = ProcessState::Stopped;
                     bail!(
-                        "{role} ({}) {}: not restarted, as its state for the {} runs in flight (run.in_flight) cannot be resumed; the set was stopped",
+                        "{role} ({}) {how}: not restarted, as its state for the {} runs in flight (run.in_flight) cannot be resumed; the set was stopped",
                         p.program(),
-                        describe_status(status),
                         self.config.run.lanes()
                     );
                 }
                 if !restart {
                     p.state = ProcessState::Stopped;
                     bail!(
-                        "{role} ({}) {}; restart policy {policy:?}: the set was stopped",
+                        "{role} ({}) {how}; restart policy {policy:?}: the set was stopped",
                         p.program(),
-                        describe_status(status)
                     );
                 }
                 while p
@@ -233,16 +265,15 @@ impl ServiceSet {
                 if p.restart_times.len() as u32 >= supervisor.max_restarts {
                     p.state = ProcessState::Stopped;
                     bail!(
-                        "{role} ({}) {}: more than {} restarts within {} s; the set was stopped",
+                        "{role} ({}) {how}: more than {} restarts within {} s; the set was stopped",
                         p.program(),
-                        describe_status(status),
                         supervisor.max_restarts,
                         supervisor.window_s
                     );
                 }
                 p.restart_times.push_back(now);
                 let backoff = supervisor.backoff_ms(p.restart_times.len() as u32);
-                tracing::warn!(%role, "{}: restarting in {backoff} ms", describe_status(status));
+                tracing::warn!(%role, "{how}: restarting in {backoff} ms");
                 p.state = ProcessState::Restarting;
                 p.respawn_at = Some(now + Duration::from_millis(backoff));
                 p.resume_file = resume_file;
@@ -361,6 +392,7 @@ impl ServiceSet {
         if self.all_running() {
             self.started = true;
             self.ports().send_control(ControlKind::Start);
+            self.ports().flow.started();
             let pids: Vec<(Role, u32)> = self.processes.iter().map(|p| (p.role, p.pid)).collect();
             tracing::info!(robot = %self.config.robot, ?pids, "service set ready");
             return Ok(());

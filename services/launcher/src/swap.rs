@@ -156,6 +156,7 @@ impl ServiceSet {
         learner.config_file = config_file;
         learner.extra_args = vec!["--generation".to_string(), generation.to_string()];
         self.learner_generation = generation;
+        self.ports().flow.set_generation(generation);
         self.swap = Some(PendingSwap {
             request: *request,
             received_ns: monotonic_ns(),
