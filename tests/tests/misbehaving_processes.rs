@@ -1,10 +1,12 @@
 //! Misbehaving processes, the fixtures of `tests/fixtures/` started in place of a process
 //! of the set through `[supervisor.executables]`: what the set does with a learner that
-//! answers with a stale sequence number or a wrong generation, and a process that refuses
-//! its config.
+//! answers with a stale sequence number or a wrong generation, a process that refuses its
+//! config, and one that ignores SIGTERM.
 
 use std::time::Duration;
 
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
 use phototaxis_actuator::ActionCounters;
 use phototaxis_runtime::motor_log::{self, MotorEvent};
 use phototaxis_system_tests::*;
@@ -119,4 +121,75 @@ fn a_process_that_refuses_its_config_is_not_restarted_and_the_set_says_why() {
         assert_eq!(starts.len(), 1, "{role} was restarted: {starts:?}");
         assert_no_leftovers(&robot);
     }
+}
+
+/// Kills process `pid` when dropped, so a failing test leaves no orphan behind.
+struct KillOnDrop(u32);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if is_alive(self.0) {
+            let _ = kill(Pid::from_raw(self.0 as i32), Signal::SIGKILL);
+        }
+    }
+}
+
+#[test]
+fn a_process_ignoring_sigterm_stops_on_the_launchers_command_and_is_ended_after_a_crash() {
+    let fixture = "fixture-ignore-sigterm";
+    let robot = unique_robot("no-sigterm");
+    let config = FixtureConfig::new(&[(Role::Sensor, fixture)], "", "");
+
+    // Ctrl-C once the set runs: the launcher's stop ends it, SIGTERM is not needed.
+    let mut set = LauncherGuard::realtime_with(&robot, PERIOD_MS, &config.run_args());
+    set.wait_up(BOUND);
+    let mut obs = Observer::new(&robot);
+    let up = obs.wait_for(BOUND, |o| o.all_running() && o.samples.latest().is_some());
+    assert!(up, "the set did not come up: {:?}", obs.status.latest());
+    drop(obs);
+    set.signal(Signal::SIGINT);
+    let (status, _, stderr) = set.wait(BOUND);
+    assert_eq!(status.code(), Some(130), "{stderr}");
+    assert!(!stderr.contains("did not end within"), "{stderr}");
+    assert_no_leftovers(&robot);
+
+    // The launcher dies: its other children end on the SIGTERM that sends them, this one
+    // does not, and holds the robot's name.
+    let set = LauncherGuard::realtime_with(&robot, PERIOD_MS, &config.run_args());
+    set.wait_up(BOUND);
+    let children = children_of(set.pid());
+    let starts = fixture_starts(set.out.path(), fixture, Role::Sensor);
+    let sensor = *starts.last().expect("the fixture started");
+    let _orphan = KillOnDrop(sensor);
+    set.signal(Signal::SIGKILL);
+    for pid in children.iter().filter(|pid| **pid != sensor) {
+        assert!(
+            wait_until(BOUND, || !is_alive(*pid)),
+            "child {pid} ({:?}) outlived the launcher",
+            exe_name(*pid)
+        );
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    assert!(
+        is_alive(sensor),
+        "the fixture (pid {sensor}) did not ignore SIGTERM"
+    );
+
+    // The next run of the robot ends it, says so, and runs.
+    let mut again = LauncherGuard::run(&robot, &["--episodes", "2"]);
+    let (status, stdout, stderr) = again.wait(BOUND);
+    assert!(status.success(), "{status}\n{stdout}\n{stderr}");
+    assert!(
+        !is_alive(sensor),
+        "the orphaned sensor (pid {sensor}) lives on"
+    );
+    assert!(
+        stderr.contains(&format!(
+            "sensor (pid {sensor}) outlived the launcher of a run of {robot:?}"
+        )) && stderr.contains("ignored SIGTERM"),
+        "the new run did not say what it ended:\n{stderr}"
+    );
+    assert_eq!(read_episodes(&again.episodes_csv()).len(), 2);
+    assert_no_leftovers(&robot);
+    drop(set);
 }

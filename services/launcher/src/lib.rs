@@ -5,6 +5,7 @@
 //! - [`spawn`]: which executable each role runs and how a child is started.
 //! - [`supervision`]: the running set, its restart policy and its status.
 //! - [`hang`]: telling a process that has stopped answering.
+//! - `orphans`: ending the processes a crashed run left alive.
 //! - [`swap`]: the learner hand-over.
 //! - [`run_folder`]: what a run writes and keeps in its folder.
 //! - [`ports`]: the launcher's iceoryx2 ports.
@@ -14,6 +15,7 @@
 //! chaos mode of `phototaxis chaos`) watches it as a [`SetObserver`], tick by tick.
 
 pub mod hang;
+mod orphans;
 pub mod ports;
 pub mod recorder;
 pub mod run_folder;
@@ -26,7 +28,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use phototaxis_runtime::ipc::{self as px_ipc, RobotIpc, Wakeable};
 use phototaxis_runtime::process::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::{RobotConfig, WaitSettings};
@@ -179,18 +181,7 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
         mut observer,
     } = options;
     let prefix = config.prefix();
-    let alive = px_ipc::alive_nodes(&config.robot, &prefix)?;
-    if !alive.is_empty() {
-        let list: Vec<String> = alive
-            .iter()
-            .map(|(n, pid)| format!("{n} (pid {pid})"))
-            .collect();
-        bail!(
-            "robot {:?} is already running: {}",
-            config.robot,
-            list.join(", ")
-        );
-    }
+    orphans::end_orphans(&config.robot, &prefix)?;
     let folder = RunFolder::prepare(&config, out_dir, quiet)?;
 
     // No process of the set is alive: whatever a crashed run left is garbage.
