@@ -4,6 +4,8 @@
 //!
 //! - [`spawn`]: which executable each role runs and how a child is started.
 //! - [`supervision`]: the running set, its restart policy and its status.
+//! - [`hang`]: telling a process that has stopped answering.
+//! - `orphans`: ending the processes a crashed run left alive.
 //! - [`swap`]: the learner hand-over.
 //! - [`run_folder`]: what a run writes and keeps in its folder.
 //! - [`ports`]: the launcher's iceoryx2 ports.
@@ -12,6 +14,8 @@
 //! Something that wants to act on a running set from outside the launcher's own logic (the
 //! chaos mode of `phototaxis chaos`) watches it as a [`SetObserver`], tick by tick.
 
+pub mod hang;
+mod orphans;
 pub mod ports;
 pub mod recorder;
 pub mod run_folder;
@@ -20,10 +24,11 @@ pub mod supervision;
 pub mod swap;
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use phototaxis_runtime::ipc::{self as px_ipc, RobotIpc, Wakeable};
 use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::{RobotConfig, WaitSettings};
@@ -143,9 +148,15 @@ impl Progress {
             } else {
                 String::new()
             };
-            println!(
+            // Not `println!`, which panics when stdout's reader has gone (a closed pipe): a
+            // lost line must not bring the set down, nor leave the robot's files behind.
+            let _ = writeln!(
+                std::io::stdout(),
                 "{run}episode {:>3}/{}: {:>4} steps, {:>2} resets{capped}{disturbed}",
-                s.episode, self.episodes, s.steps, s.resets,
+                s.episode,
+                self.episodes,
+                s.steps,
+                s.resets,
             );
         }
         let written = self.log.append(s);
@@ -170,18 +181,7 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
         mut observer,
     } = options;
     let prefix = config.prefix();
-    let alive = px_ipc::alive_nodes(&config.robot, &prefix)?;
-    if !alive.is_empty() {
-        let list: Vec<String> = alive
-            .iter()
-            .map(|(n, pid)| format!("{n} (pid {pid})"))
-            .collect();
-        bail!(
-            "robot {:?} is already running: {}",
-            config.robot,
-            list.join(", ")
-        );
-    }
+    orphans::end_orphans(&config.robot, &prefix)?;
     let folder = RunFolder::prepare(&config, out_dir, quiet)?;
 
     // No process of the set is alive: whatever a crashed run left is garbage.

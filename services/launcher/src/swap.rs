@@ -135,7 +135,7 @@ impl ServiceSet {
         ];
         let exe = match exe {
             Some(path) => path,
-            None => executable(Role::Learner, config.bridge.kind)?,
+            None => executable(Role::Learner, &config)?,
         };
         let child = spawn(Role::Learner, &exe, &config_file, None, &extra)?;
         let new_pid = child.id();
@@ -156,6 +156,7 @@ impl ServiceSet {
         learner.config_file = config_file;
         learner.extra_args = vec!["--generation".to_string(), generation.to_string()];
         self.learner_generation = generation;
+        self.ports().flow.set_generation(generation);
         self.swap = Some(PendingSwap {
             request: *request,
             received_ns: monotonic_ns(),
