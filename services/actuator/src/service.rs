@@ -178,13 +178,7 @@ impl Service for ActuatorService {
                 sent = ports.motors.send(command);
             }
         }
-        next_after(
-            &[
-                drained.map(drop).map_err(|e| e.to_string()),
-                sent.map_err(|e| e.to_string()),
-            ],
-            stop,
-        )
+        next_after(drained.err().or(sent.err()), stop)
     }
 
     fn finish(&mut self, process: &ServiceProcess, ports: &ActuatorPorts, _: &LoopEnd) {

@@ -89,15 +89,11 @@ impl Service for SensorService {
                 sent = ports.samples.send(self.on_frame(frame, monotonic_ns()));
             }
         });
-        let stop = ports.control.stop_requested();
-        next_after(
-            &[
-                drained.map(drop).map_err(|e| e.to_string()),
-                sent.map_err(|e| e.to_string()),
-                stop.as_ref().map(drop).map_err(|e| e.to_string()),
-            ],
-            stop.unwrap_or(false),
-        )
+        let error = drained.err().or(sent.err());
+        match ports.control.stop_requested() {
+            Ok(stop) => next_after(error, stop),
+            Err(e) => next_after(error.or(Some(e)), false),
+        }
     }
 
     fn finish(&mut self, _: &ServiceProcess, _: &SensorPorts, _: &LoopEnd) {

@@ -195,13 +195,7 @@ impl Service for WatchdogService {
                 sent = ports.safety.send(state);
             }
         }
-        next_after(
-            &[
-                drained.map(drop).map_err(|e| e.to_string()),
-                sent.map_err(|e| e.to_string()),
-            ],
-            stop,
-        )
+        next_after(drained.err().or(sent.err()), stop)
     }
 
     fn finish(&mut self, _: &ServiceProcess, ports: &WatchdogPorts, _: &LoopEnd) {

@@ -92,11 +92,11 @@ pub fn run<S: Service>() -> ! {
     exit_after(S::ROLE, end)
 }
 
-/// The loop's next step after a service drained its inboxes: the first error ends it, then
-/// the launcher's stop; otherwise it waits for more.
-pub fn next_after(results: &[Result<(), String>], stop: bool) -> Next {
-    match results.iter().find_map(|r| r.as_ref().err()) {
-        Some(e) => Next::End(LoopEnd::Failed(e.clone())),
+/// The loop's next step after a service drained its inboxes: an error ends it, then the
+/// launcher's stop; otherwise it waits for more.
+pub fn next_after(error: Option<IpcError>, stop: bool) -> Next {
+    match error {
+        Some(e) => Next::End(LoopEnd::Failed(e.to_string())),
         None if stop => Next::End(LoopEnd::Finished),
         None => Next::Wait,
     }
