@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 /// Counts of a tacho motor per cm of wheel travel in the fake world.
 pub const COUNTS_PER_CM: f64 = 20.0;
@@ -28,8 +28,9 @@ const BODY_CM: f64 = 8.0;
 const SIDE_SENSOR_DEG: f64 = 15.0;
 /// The motor commands the fake kernel knows.
 const MOTOR_COMMANDS: [&str; 3] = ["run-timed", "stop", "reset"];
-/// How long the operator waits for the LEDs to go off before pressing again.
-const PRESS_AGAIN_AFTER: Duration = Duration::from_millis(300);
+/// How long the operator waits for the LEDs to go off before pressing again (a person gives
+/// a busy brick a moment; a press the agent already took would read as a bumper hit).
+const PRESS_AGAIN_AFTER: Duration = Duration::from_secs(1);
 /// How long the operator holds the touch sensor to confirm a placement.
 const PRESS: Duration = Duration::from_millis(30);
 
@@ -111,9 +112,9 @@ struct KernelState {
     commands: Vec<String>,
     operator: Option<(Operator, u64)>,
     placements: u32,
-    /// `run-timed` commands so far, and how many there were at the last placement.
-    drives: usize,
-    drives_at_placement: usize,
+    /// When the LEDs were last switched amber, as the operator saw it at the last placement:
+    /// amber written again since is a new request, even if the operator never saw them off.
+    asked_at_placement: Option<SystemTime>,
     /// The light sensors' noise (a real sensor never repeats itself for long).
     noise: u64,
 }
@@ -205,8 +206,7 @@ impl FakeEv3 {
             commands: Vec::new(),
             operator: brick.operator_seed.map(|seed| (Operator::Idle, seed | 1)),
             placements: 0,
-            drives: 0,
-            drives_at_placement: 0,
+            asked_at_placement: None,
             noise: brick.operator_seed.unwrap_or(0).rotate_left(32) | 1,
         }));
         // The readings are there before anyone can look.
@@ -406,24 +406,24 @@ fn operate(s: &mut KernelState, root: &Path, now: Instant) -> bool {
     };
     // The agent writes the file as a user does sysfs (truncate, then write): a read can fall
     // in between and see nothing, which is no signal.
-    let asked = read(&root.join("leds/led0:red:brick-status/brightness"))
-        .parse::<u32>()
-        .is_ok_and(|b| b > 0);
+    let led = root.join("leds/led0:red:brick-status/brightness");
+    let asked = read(&led).parse::<u32>().is_ok_and(|b| b > 0);
+    // Looked at after the content, so a write in between reads as a newer request.
+    let asked_at = std::fs::metadata(&led).and_then(|m| m.modified()).ok();
     let next = match operator {
         Operator::Idle if asked => {
             let heading = 20f64.to_radians() * uniform(&mut seed);
             s.pose = (2.0 * uniform(&mut seed), 2.0 * uniform(&mut seed), heading);
             s.placements += 1;
-            s.drives_at_placement = s.drives;
+            s.asked_at_placement = asked_at;
             // The agent must see the bumper free (the robot off the wall) before the press.
             Operator::Placed { until: now + PRESS }
         }
         Operator::Placed { until } if now >= until => Operator::Pressing { until: now + PRESS },
         Operator::Pressing { until } if now >= until => Operator::Released { since: now },
         Operator::Released { .. } if !asked => Operator::Idle,
-        // Amber again after a drive: a new placement whose LEDs-off moment fell between two
-        // ticks (a placement always follows a drive); place the robot again.
-        Operator::Released { .. } if s.drives > s.drives_at_placement => Operator::Idle,
+        // Amber written again: a new placement whose LEDs-off moment fell between two looks.
+        Operator::Released { .. } if asked_at != s.asked_at_placement => Operator::Idle,
         // Still amber: the agent missed the press (it was busy); press again, as a person
         // would.
         Operator::Released { since } if now - since >= PRESS_AGAIN_AFTER => {
@@ -465,7 +465,6 @@ fn step(state: &Mutex<KernelState>, root: &Path, dt: f64) {
                     .unwrap_or_default()
                     .to_string();
                 s.commands.push(format!("{port} {command}"));
-                s.drives += usize::from(command == "run-timed");
                 let motor = &mut s.motors[i];
                 match command.as_str() {
                     "run-timed" => {
