@@ -21,6 +21,8 @@ pub struct RobotArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub zenoh: phototaxis_gateway::session::ZenohArgs,
 }
 
 impl RobotArgs {

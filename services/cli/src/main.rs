@@ -9,8 +9,8 @@ mod tests;
 
 use clap::{Parser, Subcommand};
 use command::{
-    bench, chaos, echo, experiment, kill, list, plot, record, replay, run, status, swap_learner,
-    view,
+    bench, chaos, echo, experiment, fleet, kill, list, plot, record, replay, run, status,
+    swap_learner, view,
 };
 use error::Failure;
 use phototaxis_runtime::process::init_logging;
@@ -35,7 +35,7 @@ enum Command {
     /// Every robot's service set running on this machine, with its processes.
     List(list::ListArgs),
     /// Print one stream of a running robot live (text or JSON lines), or its rate (--hz).
-    Echo(phototaxis_tools::inspect::EchoArgs),
+    Echo(echo::EchoCli),
     /// Record every data stream of a running robot to an MCAP file until Ctrl-C or the end
     /// of its run.
     Record(phototaxis_tools::record::RecordArgs),
@@ -63,6 +63,9 @@ enum Command {
     /// the invariants; exits non-zero if one broke. Restart limits are raised to fit the
     /// kills, backoff is capped at 50 ms, and without --episodes it runs 6 episodes per kill.
     Chaos(chaos::ChaosArgs),
+    /// Set up a fleet on Zenoh: its certificates and access-control configs (`init`), or a
+    /// Zenoh router (`router`).
+    Fleet(fleet::FleetArgs),
 }
 
 impl Command {
@@ -81,6 +84,7 @@ impl Command {
             Command::Bench(args) => bench::execute(args),
             Command::Experiment(args) => experiment::execute(args),
             Command::Chaos(args) => chaos::execute(args),
+            Command::Fleet(args) => fleet::execute(args),
         }
     }
 }

@@ -10,10 +10,12 @@
 //! - [`run_folder`]: what a run writes and keeps in its folder.
 //! - [`ports`]: the launcher's iceoryx2 ports.
 //! - [`recorder`]: the recorder process of `run --record`.
+//! - [`gateway`]: the robot's `zenoh-gateway` process, when its config has `[zenoh]`.
 //!
 //! Something that wants to act on a running set from outside the launcher's own logic (the
 //! chaos mode of `phototaxis chaos`) watches it as a [`SetObserver`], tick by tick.
 
+pub mod gateway;
 pub mod hang;
 mod orphans;
 pub mod ports;
@@ -201,6 +203,7 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
         .transpose()?;
     let reports = Reports::open(&robot_ipc)?;
     let mut set = ServiceSet::start(&config, out_dir, &folder.config_file, robot_ipc)?;
+    let mut gateway = gateway::GatewayProcess::start(&config, &folder.config_file)?;
     let mut progress = Progress::new(&config, folder.episodes, quiet);
 
     let mut failure: Option<anyhow::Error> = None;
@@ -244,6 +247,9 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
                     observer.tick(&mut set, &tick)?;
                 }
                 set.supervise()?;
+                if let Some(gateway) = gateway.as_mut() {
+                    gateway.supervise();
+                }
                 set.publish_status(progress.summaries.len() as u32);
                 Ok(progress.complete())
             };
@@ -259,11 +265,15 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
     );
     drop(reports);
     let restarts = set.processes.iter().map(|p| (p.role, p.restarts)).collect();
-    let pids = set
+    let mut pids: Vec<u32> = set
         .processes
         .iter()
         .flat_map(|p| p.all_pids.iter().copied())
         .collect();
+    if let Some(gateway) = gateway {
+        pids.extend(&gateway.all_pids);
+        gateway.shutdown();
+    }
     set.shutdown();
     let recording = recorder.map(recorder::RecorderProcess::finish).transpose();
     if let Some(e) = failure {

@@ -60,7 +60,7 @@ pub(crate) fn executable(role: Role, config: &RobotConfig) -> Result<PathBuf> {
 /// Starts one child in its own process group (so a terminal's Ctrl-C reaches only the
 /// launcher, which then stops the set in order) that gets SIGTERM when the launcher dies.
 pub(crate) fn spawn(
-    role: Role,
+    name: &str,
     exe: &Path,
     config_file: &Path,
     resume_file: Option<&Path>,
@@ -91,8 +91,25 @@ pub(crate) fn spawn(
     let child = command
         .spawn()
         .with_context(|| format!("cannot start {}", exe.display()))?;
-    tracing::debug!(%role, pid = child.id(), "started");
+    tracing::debug!(process = name, pid = child.id(), "started");
     Ok(child)
+}
+
+/// Sends `signal` to `child` and waits `grace` for it to end, then kills it.
+pub(crate) fn end_child(mut child: Child, signal: Signal, grace: Duration, name: &str) {
+    if matches!(child.try_wait(), Ok(Some(_))) {
+        return;
+    }
+    let _ = kill(Pid::from_raw(child.id() as i32), signal);
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline && !matches!(child.try_wait(), Ok(Some(_))) {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    if !matches!(child.try_wait(), Ok(Some(_))) {
+        tracing::warn!(process = name, "did not end within {grace:?}: killing it");
+        let _ = child.kill();
+        let _ = child.wait();
+    }
 }
 
 /// An exit status as a number: the code, or minus the signal that killed the process.
@@ -143,7 +160,7 @@ impl Supervised {
         config_file: &Path,
         extra_args: Vec<String>,
     ) -> Result<Self> {
-        let child = spawn(role, &exe, config_file, None, &extra_args)?;
+        let child = spawn(role.as_str(), &exe, config_file, None, &extra_args)?;
         let pid = child.id();
         Ok(Self {
             role,
@@ -174,20 +191,8 @@ impl Supervised {
 
     /// Sends `signal`, waits up to `grace` for the exit, then kills.
     pub(crate) fn end(&mut self, signal: Signal, grace: Duration) {
-        let Some(mut child) = self.child.take() else {
-            return;
-        };
-        if !matches!(child.try_wait(), Ok(Some(_))) {
-            let _ = kill(Pid::from_raw(child.id() as i32), signal);
-            let deadline = Instant::now() + grace;
-            while Instant::now() < deadline && !matches!(child.try_wait(), Ok(Some(_))) {
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            if !matches!(child.try_wait(), Ok(Some(_))) {
-                tracing::warn!(role = %self.role, "did not end within {grace:?}: killing it");
-                let _ = child.kill();
-                let _ = child.wait();
-            }
+        if let Some(child) = self.child.take() {
+            end_child(child, signal, grace, self.role.as_str());
         }
         self.state = ProcessState::Stopped;
         self.pid = 0;

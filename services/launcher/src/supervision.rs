@@ -285,7 +285,7 @@ impl ServiceSet {
                 self.ports().ipc.node().try_cleanup_dead_nodes();
                 let p = &mut self.processes[i];
                 let child = spawn(
-                    p.role,
+                    p.role.as_str(),
                     &p.exe,
                     &p.config_file,
                     p.resume_file.as_deref(),

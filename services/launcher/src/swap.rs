@@ -137,7 +137,7 @@ impl ServiceSet {
             Some(path) => path,
             None => executable(Role::Learner, &config)?,
         };
-        let child = spawn(Role::Learner, &exe, &config_file, None, &extra)?;
+        let child = spawn(Role::Learner.as_str(), &exe, &config_file, None, &extra)?;
         let new_pid = child.id();
         let timeout =
             Duration::from_millis(config.learner.handover_timeout_ms) + Duration::from_secs(5);

@@ -12,8 +12,8 @@ use phototaxis_runtime::registry::registered_robots;
 use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::WaitSettings;
 use phototaxis_types::payloads::{
-    Action, EpisodeEvent, LearnerState, Message, MotorCommand, ProcessState, ProcessStatus,
-    RawFrame, SafetyState, SensorSample, SetStatus,
+    Action, EpisodeEvent, LearnerState, Message, MotorCommand, RawFrame, SafetyState, SensorSample,
+    SetStatus,
 };
 use phototaxis_types::{names, Role};
 
@@ -27,6 +27,20 @@ pub enum EchoStream {
     Safety,
     Episode,
     LearnerState,
+}
+
+impl EchoStream {
+    pub fn stream(self) -> names::Stream {
+        match self {
+            EchoStream::Frame => names::Stream::Frame,
+            EchoStream::Sample => names::Stream::Sample,
+            EchoStream::Action => names::Stream::Action,
+            EchoStream::Motor => names::Stream::Motor,
+            EchoStream::Safety => names::Stream::Safety,
+            EchoStream::Episode => names::Stream::Episode,
+            EchoStream::LearnerState => names::Stream::LearnerState,
+        }
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -116,21 +130,7 @@ pub fn fetch_status(robot: &str, prefix: &str) -> Result<SetStatus> {
     }
 }
 
-/// One process of a set's status, as `status --json` and `list --json` show it.
-pub fn process_json(role: Role, p: &ProcessStatus) -> serde_json::Value {
-    serde_json::json!({
-        "name": role.as_str(),
-        "pid": (p.pid != 0).then_some(p.pid),
-        "state": state_name(p.state),
-        "restarts": p.restarts,
-        "last_exit": (p.last_exit != 0).then_some(p.last_exit),
-        "last_sample_age_ms": p.last_sample_age_ms.is_finite().then_some(p.last_sample_age_ms),
-    })
-}
-
-pub fn state_name(code: u32) -> &'static str {
-    ProcessState::from_u32(code).map_or("unknown", ProcessState::as_str)
-}
+pub use phototaxis_recording::status::{process_json, state_name};
 
 /// Every robot in the registry with its processes, as text or one JSON document.
 pub fn list(json: bool) -> Result<String> {

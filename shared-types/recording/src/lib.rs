@@ -5,4 +5,5 @@
 
 pub mod json;
 pub mod reader;
+pub mod status;
 pub mod writer;

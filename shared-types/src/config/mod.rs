@@ -18,6 +18,7 @@ mod sensor;
 mod supervisor;
 mod validation;
 mod world;
+mod zenoh;
 
 pub use actuator::ActuatorConfig;
 pub use bridge::{BridgeConfig, BridgeKind};
@@ -28,6 +29,7 @@ pub use sensor::{Channel, FaultConfig, SensorConfig};
 pub use supervisor::{RestartPolicy, SupervisorConfig, WatchdogConfig};
 pub use validation::FieldError;
 pub use world::{LampMove, LightConfig, MotionConfig, ScanConfig, WorldConfig};
+pub use zenoh::{ZenohConfig, ZenohRates};
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -48,6 +50,9 @@ pub struct RobotConfig {
     pub supervisor: SupervisorConfig,
     pub ipc: IpcConfig,
     pub bridge: BridgeConfig,
+    /// The robot on the network; no gateway runs without it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub zenoh: Option<ZenohConfig>,
 }
 
 impl Default for RobotConfig {
@@ -63,6 +68,7 @@ impl Default for RobotConfig {
             supervisor: SupervisorConfig::default(),
             ipc: IpcConfig::default(),
             bridge: BridgeConfig::default(),
+            zenoh: None,
         }
     }
 }

@@ -6,8 +6,8 @@ use std::fmt;
 
 use super::{
     ActuatorConfig, BridgeConfig, BridgeKind, Clock, IpcConfig, LearnerConfig, RobotConfig,
-    RunConfig, SensorConfig, SupervisorConfig, WatchdogConfig, WorldConfig, MAX_IN_FLIGHT,
-    MAX_PERIOD_MS, MIN_PERIOD_MS,
+    RunConfig, SensorConfig, SupervisorConfig, WatchdogConfig, WorldConfig, ZenohConfig,
+    MAX_IN_FLIGHT, MAX_PERIOD_MS, MIN_PERIOD_MS,
 };
 use crate::names;
 use crate::payloads::CHANNEL_NAMES;
@@ -104,6 +104,9 @@ impl RobotConfig {
         check_process_names("ipc.wait_overrides", self.ipc.wait_overrides.keys())?;
         validate_bridge(&self.bridge, &self.run)?;
         validate_ipc(&self.ipc)?;
+        if let Some(zenoh) = &self.zenoh {
+            validate_zenoh(zenoh)?;
+        }
         Ok(())
     }
 }
@@ -427,6 +430,28 @@ fn validate_ipc(ipc: &IpcConfig) -> Result<(), FieldError> {
             format!("{prefix:?}"),
             "must be 1 to 64 letters, digits, '_' or '-'",
         )?;
+    }
+    Ok(())
+}
+
+fn validate_zenoh(z: &ZenohConfig) -> Result<(), FieldError> {
+    for (name, rate) in z.rates.named() {
+        check(
+            rate.is_finite() && rate >= 0.0,
+            &format!("zenoh.rates.{name}"),
+            rate,
+            "must be a number of Hz, 0 or more (0: every sample)",
+        )?;
+    }
+    for (field, endpoints) in [("zenoh.connect", &z.connect), ("zenoh.listen", &z.listen)] {
+        for endpoint in endpoints {
+            check(
+                endpoint.contains('/'),
+                field,
+                format!("{endpoint:?}"),
+                "must be a Zenoh endpoint PROTOCOL/ADDRESS:PORT, e.g. \"tls/10.0.0.1:7447\"",
+            )?;
+        }
     }
     Ok(())
 }

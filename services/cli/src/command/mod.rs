@@ -4,6 +4,7 @@ pub mod bench;
 pub mod chaos;
 pub mod echo;
 pub mod experiment;
+pub mod fleet;
 pub mod kill;
 pub mod list;
 pub mod plot;

@@ -82,6 +82,22 @@ pub struct RunArgs {
     /// answers.
     #[arg(long, requires = "replay")]
     pub speed: Option<f64>,
+    /// Put the robot on Zenoh: its gateway connects to this endpoint, e.g.
+    /// `tls/10.0.0.1:7447` (repeatable; adds to the config's `zenoh.connect`).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub zenoh_connect: Vec<String>,
+    /// Put the robot on Zenoh: its gateway listens on this endpoint, e.g.
+    /// `tls/0.0.0.0:7447` (repeatable; adds to the config's `zenoh.listen`).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub zenoh_listen: Vec<String>,
+    /// The gateway's Zenoh config file (JSON5): TLS certificates, user and password, access
+    /// control (default: the config's `zenoh.config_file`, none).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Let the gateway use endpoints off loopback without TLS or user/password (telemetry
+    /// and commands in the clear; default: refused).
+    #[arg(long)]
+    pub insecure: bool,
     #[command(flatten)]
     pub learner: LearnerArgs,
 }
@@ -198,10 +214,17 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
                 ),
             },
         ),
-        (None, Some(path)) => (
-            RobotConfig::load(path)?,
-            format!("file {} with command-line overrides", path.display()),
-        ),
+        (None, Some(path)) => {
+            let mut config = RobotConfig::load(path)?;
+            // A Zenoh config file named in the robot's file is found beside it.
+            if let Some(file) = config.zenoh.as_mut().and_then(|z| z.config_file.as_mut()) {
+                *file = phototaxis_gateway::session::resolve_beside(path, file);
+            }
+            (
+                config,
+                format!("file {} with command-line overrides", path.display()),
+            )
+        }
         (None, None) => (
             RobotConfig::default(),
             "defaults with command-line overrides".to_string(),
@@ -244,6 +267,7 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
         config.bridge.link = link.clone();
     }
     args.learner.apply(&mut config.learner);
+    apply_zenoh(args, &mut config)?;
     if let Some(speed) = args.speed {
         if !(speed.is_finite() && speed > 0.0) {
             anyhow::bail!("--speed {speed}: must be a number above 0");
@@ -267,5 +291,30 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
     config
         .validate()
         .map_err(|error| ConfigError::Invalid { origin, error })?;
+    if let Some(z) = &config.zenoh {
+        // Refused here, before anything starts, rather than by the gateway later.
+        phototaxis_gateway::session::check_gateway(z)?;
+    }
     Ok(config)
+}
+
+/// The `--zenoh-*` options: any of them puts the robot on Zenoh.
+fn apply_zenoh(args: &RunArgs, config: &mut RobotConfig) -> anyhow::Result<()> {
+    let asked = !args.zenoh_connect.is_empty()
+        || !args.zenoh_listen.is_empty()
+        || args.zenoh_config.is_some()
+        || args.insecure;
+    if !asked {
+        return Ok(());
+    }
+    let z = config.zenoh.get_or_insert_with(Default::default);
+    z.connect.extend(args.zenoh_connect.iter().cloned());
+    z.listen.extend(args.zenoh_listen.iter().cloned());
+    if let Some(file) = &args.zenoh_config {
+        let absolute = std::fs::canonicalize(file)
+            .map_err(|e| anyhow::anyhow!("--zenoh-config {}: {e}", file.display()))?;
+        z.config_file = Some(absolute);
+    }
+    z.insecure |= args.insecure;
+    Ok(())
 }

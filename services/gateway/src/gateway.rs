@@ -1,0 +1,344 @@
+//! The `zenoh-gateway` process of a robot: its streams on Zenoh (the JSON the recorder
+//! writes, at per-stream rates), a liveliness token while it runs, the `status` and
+//! `config` queries, and the remote commands.
+//!
+//! It reads the robot's streams through taps, which no publisher waits for or wakes: the
+//! loop never waits for the gateway or the network, and a dead or slow gateway costs the
+//! robot nothing. Telemetry is sent with congestion control "drop" (a slow subscriber loses
+//! samples, it does not hold the gateway); summaries are sent with "block", so a subscriber
+//! that keeps up gets every one.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, Context, Result};
+use phototaxis_recording::status::status_json;
+use phototaxis_runtime::ipc::RobotIpc;
+use phototaxis_runtime::tap::Tap;
+use phototaxis_runtime::wait::requested_end;
+use phototaxis_types::config::{RobotConfig, ZenohConfig};
+use phototaxis_types::payloads::{
+    Action, EpisodeEvent, EpisodeSummary, LearnerState, Message, MotorCommand, RawFrame,
+    SafetyState, SensorSample, SetStatus, Verdict,
+};
+use zenoh::bytes::Encoding;
+use zenoh::config::WhatAmI;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+use crate::commands::CommandHandler;
+use crate::keys;
+use crate::session::{self, Endpoints};
+
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "zenoh-gateway",
+    about = "phototaxis zenoh-gateway: a robot's streams, status and commands on Zenoh"
+)]
+pub struct GatewayArgs {
+    /// The robot's resolved config (the run folder's config.toml); its `[zenoh]` section
+    /// says where to connect and listen.
+    #[arg(long, value_name = "FILE")]
+    pub config: PathBuf,
+}
+
+/// How often the taps are read: a sample waits at most this long to be sent.
+const POLL: Duration = Duration::from_millis(5);
+/// How often the gateway looks whether the robot's launcher still runs.
+const LAUNCHER_CHECK: Duration = Duration::from_secs(1);
+
+/// A gateway whose config has been read and checked, ready to open its session.
+#[derive(Debug)]
+pub struct Prepared {
+    config: RobotConfig,
+    zenoh: ZenohConfig,
+    session_config: zenoh::Config,
+}
+
+/// Reads the robot's config and builds the gateway's Zenoh config: what fails here is the
+/// config's fault (exit status 2, no restart helps).
+pub fn prepare(args: &GatewayArgs) -> Result<Prepared> {
+    let config = RobotConfig::load(&args.config)?;
+    let zenoh = config
+        .zenoh
+        .clone()
+        .with_context(|| format!("config file {}: no [zenoh] section", args.config.display()))?;
+    let session_config = session::zenoh_config(&Endpoints::from_config(&zenoh), WhatAmI::Peer)?;
+    Ok(Prepared {
+        config,
+        zenoh,
+        session_config,
+    })
+}
+
+/// Runs the gateway until SIGTERM/SIGINT or the end of the robot's launcher.
+pub fn run(prepared: Prepared) -> Result<()> {
+    let Prepared {
+        config,
+        zenoh,
+        session_config,
+    } = prepared;
+    let robot = config.robot.clone();
+    let prefix = config.prefix();
+    let session = zenoh::open(session_config).wait().map_err(|e| {
+        anyhow!(
+            "cannot open a Zenoh session (connect {:?}, listen {:?}): {e}",
+            zenoh.connect,
+            zenoh.listen
+        )
+    })?;
+    let ipc = RobotIpc::open_tool(&robot, &prefix, "gateway")?;
+    let rates = zenoh.rates;
+    let every = |hz: f64| (hz > 0.0).then(|| Duration::from_secs_f64(1.0 / hz));
+    let mut lanes: Vec<Box<dyn Forward>> = vec![
+        Lane::<RawFrame>::open(&ipc, &session, &robot, every(rates.frame), |_, _| false)?,
+        Lane::<SensorSample>::open(&ipc, &session, &robot, every(rates.sample), |_, _| false)?,
+        Lane::<Action>::open(&ipc, &session, &robot, every(rates.action), |_, _| false)?,
+        Lane::<MotorCommand>::open(&ipc, &session, &robot, every(rates.motor), |_, _| false)?,
+        Lane::<SafetyState>::open(&ipc, &session, &robot, every(rates.safety), |s, last| {
+            last.is_none_or(|l| (l.stopped, l.reason) != (s.stopped, s.reason))
+        })?,
+        Lane::<EpisodeEvent>::open(&ipc, &session, &robot, every(rates.episode), |e, _| {
+            Verdict::from_u32(e.verdict).is_some_and(|v| v != Verdict::Continue)
+        })?,
+        Lane::<EpisodeSummary>::open(&ipc, &session, &robot, None, |_, _| true)?,
+        Lane::<LearnerState>::open(
+            &ipc,
+            &session,
+            &robot,
+            every(rates.learner_state),
+            |_, _| false,
+        )?,
+    ];
+    let mut status_tap = ipc.tap::<SetStatus>()?;
+    let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
+    let _alive = session
+        .liveliness()
+        .declare_token(keys::alive(&robot))
+        .wait()
+        .map_err(z)?;
+    let status_queries = session
+        .declare_queryable(keys::status(&robot))
+        .wait()
+        .map_err(z)?;
+    let config_queries = session
+        .declare_queryable(keys::config(&robot))
+        .wait()
+        .map_err(z)?;
+    let config_text = config.to_toml();
+    let host = host_name();
+    let held = Arc::new(Mutex::new(None::<bool>));
+    let commands = CommandHandler::start(&session, &robot, &prefix, held.clone())?;
+    tracing::info!(robot, "on zenoh");
+
+    let mut checked = Instant::now();
+    let mut last_sample_at: Option<Instant> = None;
+    let mut last_episode = 0u32;
+    while requested_end().is_none() {
+        let now = Instant::now();
+        for lane in &mut lanes {
+            if let Some(seen) = lane.forward(now) {
+                if lane.stream() == SensorSample::STREAM.as_str() {
+                    last_sample_at = Some(seen);
+                }
+            }
+            if let Some(episode) = lane.episode() {
+                last_episode = episode;
+            }
+        }
+        while let Ok(Some(query)) = status_queries.try_recv() {
+            let doc = status_tap.poll().map(|status| {
+                let mut doc = status_json(&robot, status);
+                doc["host"] = host.clone().into();
+                doc["state"] = "running".into();
+                doc["episode"] = last_episode.into();
+                doc["last_sample_age_ms"] = last_sample_at
+                    .map(|t| t.elapsed().as_secs_f64() * 1e3)
+                    .into();
+                if let Some(held) = *held.lock().expect("held") {
+                    doc["held"] = held.into();
+                }
+                doc
+            });
+            let reply = match doc {
+                Some(doc) => query
+                    .reply(query.key_expr().clone(), doc.to_string())
+                    .encoding(Encoding::APPLICATION_JSON)
+                    .wait(),
+                None => query
+                    .reply_err("the launcher has published no status yet")
+                    .wait(),
+            };
+            if let Err(e) = reply {
+                tracing::warn!("cannot answer a status query: {e}");
+            }
+        }
+        while let Ok(Some(query)) = config_queries.try_recv() {
+            if let Err(e) = query
+                .reply(query.key_expr().clone(), config_text.as_str())
+                .encoding(Encoding::TEXT_PLAIN)
+                .wait()
+            {
+                tracing::warn!("cannot answer a config query: {e}");
+            }
+        }
+        if checked.elapsed() >= LAUNCHER_CHECK {
+            checked = Instant::now();
+            if !launcher_alive(&robot, &prefix) {
+                tracing::info!(robot, "the robot's launcher has gone: the gateway ends");
+                break;
+            }
+        }
+        std::thread::sleep(POLL);
+    }
+    commands.stop();
+    session.close().wait().map_err(z)?;
+    Ok(())
+}
+
+fn launcher_alive(robot: &str, prefix: &str) -> bool {
+    phototaxis_runtime::ipc::alive_nodes(robot, prefix)
+        .is_ok_and(|nodes| nodes.iter().any(|(name, _)| name.ends_with("/launcher")))
+}
+
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|h| h.trim().to_string())
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+/// One stream on its way to Zenoh.
+trait Forward {
+    /// Sends what is due; returns when the newest sample was seen, if one came.
+    fn forward(&mut self, now: Instant) -> Option<Instant>;
+    fn stream(&self) -> &'static str;
+    /// The episode of the newest sample, on the episode stream.
+    fn episode(&self) -> Option<u32> {
+        None
+    }
+}
+
+/// A stream's tap, its publisher, and its rate: the newest sample is sent once `every` has
+/// passed since the last one sent, and a sample `always` picks is sent at once.
+struct Lane<T: Message> {
+    tap: Tap<T>,
+    publisher: Publisher<'static>,
+    every: Option<Duration>,
+    always: fn(&T, Option<&T>) -> bool,
+    sent: Option<T>,
+    sent_at: Option<Instant>,
+    pending: Option<T>,
+    episode: Option<u32>,
+}
+
+impl<T: Message + serde::Serialize + Episodic> Lane<T> {
+    fn open(
+        ipc: &RobotIpc,
+        session: &zenoh::Session,
+        robot: &str,
+        every: Option<Duration>,
+        always: fn(&T, Option<&T>) -> bool,
+    ) -> Result<Box<dyn Forward>> {
+        let congestion = if T::STREAM == EpisodeSummary::STREAM {
+            CongestionControl::Block
+        } else {
+            CongestionControl::Drop
+        };
+        let publisher = session
+            .declare_publisher(keys::stream(robot, T::STREAM))
+            .encoding(Encoding::APPLICATION_JSON)
+            .congestion_control(congestion)
+            .wait()
+            .map_err(|e| anyhow!("zenoh publisher for {}: {e}", T::STREAM.as_str()))?;
+        Ok(Box::new(Self {
+            tap: ipc.recording_tap::<T>()?,
+            publisher,
+            every,
+            always,
+            sent: None,
+            sent_at: None,
+            pending: None,
+            episode: None,
+        }))
+    }
+
+    fn send(&mut self, sample: T, now: Instant) {
+        match serde_json::to_vec(&sample) {
+            Ok(json) => {
+                if let Err(e) = self.publisher.put(json).wait() {
+                    tracing::debug!(stream = T::STREAM.as_str(), "not sent: {e}");
+                }
+            }
+            Err(e) => tracing::warn!(stream = T::STREAM.as_str(), "cannot encode: {e}"),
+        }
+        self.sent = Some(sample);
+        self.sent_at = Some(now);
+        self.pending = None;
+    }
+}
+
+impl<T: Message + serde::Serialize + Episodic> Forward for Lane<T> {
+    fn forward(&mut self, now: Instant) -> Option<Instant> {
+        let mut arrived = Vec::new();
+        self.tap.poll_each(|s| arrived.push(*s));
+        let seen = (!arrived.is_empty()).then_some(now);
+        for sample in arrived {
+            self.episode = sample.episode().or(self.episode);
+            let due = match (self.every, self.sent_at) {
+                (None, _) | (_, None) => true,
+                (Some(every), Some(at)) => now.duration_since(at) >= every,
+            };
+            if due || (self.always)(&sample, self.sent.as_ref()) {
+                self.send(sample, now);
+            } else {
+                self.pending = Some(sample);
+            }
+        }
+        if let (Some(sample), Some(every), Some(at)) = (self.pending, self.every, self.sent_at) {
+            if now.duration_since(at) >= every {
+                self.send(sample, now);
+            }
+        }
+        seen
+    }
+
+    fn stream(&self) -> &'static str {
+        T::STREAM.as_str()
+    }
+
+    fn episode(&self) -> Option<u32> {
+        self.episode
+    }
+}
+
+/// The episode a sample belongs to, for the streams that carry one.
+trait Episodic {
+    fn episode(&self) -> Option<u32> {
+        None
+    }
+}
+
+impl Episodic for EpisodeEvent {
+    fn episode(&self) -> Option<u32> {
+        Some(self.episode)
+    }
+}
+
+impl Episodic for RawFrame {}
+impl Episodic for SensorSample {}
+impl Episodic for Action {}
+impl Episodic for MotorCommand {}
+impl Episodic for SafetyState {}
+impl Episodic for EpisodeSummary {}
+impl Episodic for LearnerState {}
+
+/// Where a relative `zenoh.config_file` is looked for: beside the robot's config file.
+pub fn resolve_config_file(robot_config: &Path, config: &mut RobotConfig) {
+    if let Some(z) = config.zenoh.as_mut() {
+        if let Some(file) = z.config_file.as_mut() {
+            *file = session::resolve_beside(robot_config, file);
+        }
+    }
+}

@@ -1,0 +1,13 @@
+//! A robot on Zenoh. The `zenoh-gateway` process ([`gateway`]) publishes a robot's streams
+//! under `phototaxis/<robot>/<stream>`, holds its liveliness token, answers its `status`
+//! and `config` queries and takes remote commands ([`commands`]); [`remote`] is the other
+//! side, the verbs of `phototaxis --zenoh ENDPOINT` on another host. [`session`] opens
+//! both kinds of session and refuses an endpoint off loopback without TLS or
+//! user/password; [`keys`] names every key; [`fleet`] makes a fleet's keys and configs.
+
+pub mod commands;
+pub mod fleet;
+pub mod gateway;
+pub mod keys;
+pub mod remote;
+pub mod session;

@@ -1,0 +1,75 @@
+//! The JSON form of a set's status (`phototaxis status --json`, `list --json`, and the
+//! answer of a gateway's `phototaxis/<robot>/status` query): one document, wherever it is
+//! read.
+
+use phototaxis_types::payloads::{ProcessState, ProcessStatus, SetStatus};
+use phototaxis_types::Role;
+use serde_json::{json, Value};
+
+/// One process of a set's status.
+pub fn process_json(role: Role, p: &ProcessStatus) -> Value {
+    json!({
+        "name": role.as_str(),
+        "pid": (p.pid != 0).then_some(p.pid),
+        "state": state_name(p.state),
+        "restarts": p.restarts,
+        "last_exit": (p.last_exit != 0).then_some(p.last_exit),
+        "last_sample_age_ms": p.last_sample_age_ms.is_finite().then_some(p.last_sample_age_ms),
+    })
+}
+
+pub fn state_name(code: u32) -> &'static str {
+    ProcessState::from_u32(code).map_or("unknown", ProcessState::as_str)
+}
+
+/// The status document of `robot`, as its launcher last published it.
+pub fn status_json(robot: &str, status: &SetStatus) -> Value {
+    let processes: Vec<Value> = Role::SERVICE_SET
+        .iter()
+        .zip(status.processes.iter())
+        .map(|(role, p)| process_json(*role, p))
+        .collect();
+    json!({
+        "robot": robot,
+        "launcher_pid": status.launcher_pid,
+        "episodes_done": status.episodes_done,
+        "episodes": status.episodes,
+        "processes": processes,
+    })
+}
+
+/// The text `phototaxis status` prints from a status document (local or remote).
+pub fn status_text(doc: &Value) -> String {
+    let mut text = format!(
+        "robot {}: launcher pid {}, {}/{} episodes",
+        doc["robot"].as_str().unwrap_or_default(),
+        doc["launcher_pid"],
+        doc["episodes_done"],
+        doc["episodes"]
+    );
+    if let Some(host) = doc["host"].as_str() {
+        text += &format!(", on {host}");
+    }
+    text += &format!(
+        "\n{:<10}{:>8}  {:<11}{:>9}  {:>10}  {:>12}",
+        "process", "pid", "state", "restarts", "last exit", "last sample"
+    );
+    for p in doc["processes"].as_array().into_iter().flatten() {
+        let pid = p["pid"].as_u64().map_or("-".to_string(), |p| p.to_string());
+        let last_exit = match p["last_exit"].as_i64() {
+            None => "-".to_string(),
+            Some(code) if code < 0 => format!("signal {}", -code),
+            Some(code) => format!("status {code}"),
+        };
+        let age = p["last_sample_age_ms"]
+            .as_f64()
+            .map_or("none".to_string(), |ms| format!("{ms:.1} ms ago"));
+        text += &format!(
+            "\n{:<10}{pid:>8}  {:<11}{:>9}  {last_exit:>10}  {age:>12}",
+            p["name"].as_str().unwrap_or_default(),
+            p["state"].as_str().unwrap_or_default(),
+            p["restarts"]
+        );
+    }
+    text
+}
