@@ -15,9 +15,10 @@ pub struct RecorderProcess {
 }
 
 impl RecorderProcess {
-    /// Starts `phototaxis record --robot ROBOT --out FILE` (the launcher's own executable) (in its own process group, so a
-    /// terminal's Ctrl-C reaches only the launcher, which then ends it after the set) and
-    /// waits until it is subscribed.
+    /// Starts `phototaxis record --robot ROBOT --out FILE` (the launcher's own executable, in
+    /// its own process group, so a terminal's Ctrl-C reaches only the launcher, which then
+    /// ends it after the set) and waits until it is subscribed. Started before the set, it
+    /// tells replay to build the learner from `config`.
     pub fn start(robot: &str, out: &Path, config: &Path) -> Result<Self> {
         use std::io::BufRead;
         use std::os::unix::process::CommandExt;
@@ -27,6 +28,7 @@ impl RecorderProcess {
             .arg(out)
             .arg("--config")
             .arg(config)
+            .arg("--from-run-start")
             .stdout(std::process::Stdio::piped())
             .process_group(0)
             .spawn()

@@ -14,6 +14,7 @@ use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{RestartPolicy, RobotConfig};
 use phototaxis_types::payloads::{
     ControlKind, Lifecycle, LifecycleState, ProcessState, ProcessStatus, SetStatus, StartMode,
+    MAX_RUN_DIR,
 };
 use phototaxis_types::{exit, Role};
 
@@ -60,7 +61,8 @@ impl ServiceSet {
     ) -> Result<Self> {
         let mut set = ServiceSet {
             config: config.clone(),
-            run_dir: run_dir.to_path_buf(),
+            // Absolute: tools in other folders read the run's config through the status.
+            run_dir: std::path::absolute(run_dir).unwrap_or_else(|_| run_dir.to_path_buf()),
             processes: Vec::new(),
             ports: Some(LauncherPorts::open(robot_ipc, config.learner.generation)?),
             started: false,
@@ -339,14 +341,21 @@ impl ServiceSet {
                 .expect("every role");
             *slot = p.status(ports.last_output_ns(role));
         }
-        let status = SetStatus {
+        let mut status = SetStatus {
             stamp_ns: monotonic_ns(),
             launcher_pid: std::process::id(),
             episodes_done,
             episodes: self.config.run.episodes,
-            reserved: 0,
+            run_dir_len: 0,
             processes,
+            run_dir: [0; MAX_RUN_DIR],
         };
+        // A path that does not fit is not cut: a tool would read another folder.
+        let run_dir = self.run_dir.to_str().unwrap_or_default().as_bytes();
+        if run_dir.len() <= MAX_RUN_DIR {
+            status.run_dir[..run_dir.len()].copy_from_slice(run_dir);
+            status.run_dir_len = run_dir.len() as u32;
+        }
         if let Err(e) = ports.status.send(status) {
             tracing::warn!("cannot publish the set's status: {e}");
         }

@@ -4,23 +4,30 @@
 //! JSON Schema. It ends on Ctrl-C or when the robot's set shuts down, with the file finished
 //! (summary and indexes written), and reports how many samples it wrote per stream, any it
 //! could not write, and any step it did not see (a gap in a stream's sequence numbers).
+//!
+//! The file holds what `phototaxis replay` needs: the run's resolved config (`--config`, or
+//! the run folder's `config.toml`, which the launcher names in its status) and where a replay
+//! starts — the run's first step when the launcher started the recorder before its set, else
+//! the first learner state recorded. The writing itself is a
+//! [`Session`](phototaxis_recording::session::Session), which any other source can feed.
 
-use std::cell::RefCell;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::{bail, Context, Result};
-use phototaxis_recording::writer::{self, wall_clock_ns, ChannelWriter, Sink};
+use anyhow::{anyhow, bail, Context, Result};
+use phototaxis_recording::session::{Recordable, Session, Start};
+use phototaxis_recording::writer::{wall_clock_ns, Sink};
 use phototaxis_runtime::ipc::{Inbox, RobotIpc, Wakeable};
 use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::{WaitMode, WaitSettings};
 use phototaxis_types::payloads::{
-    Action, EpisodeEvent, EpisodeSummary, LearnerState, Message, MotorCommand, RawFrame,
-    SafetyState, SensorSample,
+    Action, EpisodeEvent, EpisodeSummary, LearnerState, MotorCommand, RawFrame, SafetyState,
+    SensorSample,
 };
 
-use crate::inspect::ToolSession;
+use crate::inspect::{fetch_status, ToolSession};
+
+pub use phototaxis_recording::session::{RecordReport, StreamCount};
 
 #[derive(Debug, clap::Args)]
 pub struct RecordArgs {
@@ -30,119 +37,38 @@ pub struct RecordArgs {
     /// The MCAP file to write (replaced if it exists).
     #[arg(long, value_name = "FILE.mcap")]
     pub out: PathBuf,
-    /// The run's resolved config (its run folder's config.toml), kept in the file for
-    /// `phototaxis replay`.
+    /// The run's resolved config, kept in the file for `phototaxis replay` (default: the
+    /// config.toml of the run folder the robot's launcher names in its status).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
+    /// The set has not started yet (the launcher's own recorder of `run --record`): the file
+    /// holds the run from its first step, and replay builds the learner from the config.
+    /// Without it, replay starts from the first learner state recorded.
+    #[arg(long, hide = true)]
+    pub from_run_start: bool,
 }
 
-/// A recorded stream's payload: its stamp, and how to tell a step it did not see.
-trait Recorded: Message + serde::Serialize {
-    /// When the sample was published (the publisher's monotonic clock).
-    fn stamp_ns(&self) -> u64;
-
-    /// The step this sample belongs to, on streams that carry one sample per step.
-    fn step(&self) -> Option<u64> {
-        None
-    }
-}
-
-macro_rules! recorded {
-    (per step: $($stepped:ty),*; unsequenced: $($other:ty),* $(,)?) => {
-        $(impl Recorded for $stepped {
-            fn stamp_ns(&self) -> u64 {
-                self.stamp_ns
-            }
-            fn step(&self) -> Option<u64> {
-                Some(self.seq)
-            }
-        })*
-        $(impl Recorded for $other {
-            fn stamp_ns(&self) -> u64 {
-                self.stamp_ns
-            }
-        })*
-    };
-}
-
-// Safety states come on change, summaries per episode, learner states every
-// `learner.state_every_steps`: no step sequence to check.
-recorded! {
-    per step: RawFrame, SensorSample, Action, MotorCommand, EpisodeEvent;
-    unsequenced: SafetyState, EpisodeSummary, LearnerState,
-}
-
-/// What was recorded of one stream.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct StreamCount {
-    pub written: u64,
-    /// Samples that could not be encoded or written.
-    pub failed: u64,
-    /// Steps between two recorded samples that were never seen (None: not checked).
-    pub gaps: Option<u64>,
-}
-
-/// What a recording holds, per stream (the channel's topic).
-pub type RecordReport = BTreeMap<String, StreamCount>;
-
-/// One stream being recorded (its state in a cell: the wait loop holds the inboxes while
-/// samples are written).
-struct Channel<T: Recorded> {
+/// One stream being recorded.
+struct Channel<T: Recordable> {
     inbox: Inbox<T>,
-    state: RefCell<ChannelState>,
 }
 
-struct ChannelState {
-    writer: ChannelWriter,
-    last_step: Option<u64>,
-    count: StreamCount,
-}
-
-impl<T: Recorded> Channel<T> {
-    fn open(ipc: &RobotIpc, robot: &str) -> Result<Self> {
-        let topic = format!("/{robot}/{}", T::STREAM.as_str());
+impl<T: Recordable> Channel<T> {
+    fn open(ipc: &RobotIpc) -> Result<Self> {
         Ok(Self {
             inbox: ipc.recording_inbox::<T>()?,
-            state: RefCell::new(ChannelState {
-                writer: ChannelWriter::new(topic),
-                last_step: None,
-                count: StreamCount::default(),
-            }),
         })
     }
 
-    /// Writes everything that arrived, showing each sample to `seen` as well; the channel is
-    /// declared with its first sample (its JSON Schema is drawn from it).
-    fn forward(&self, sink: &mut dyn Sink, mut seen: impl FnMut(&T)) -> Result<()> {
-        let mut state = self.state.borrow_mut();
-        let ChannelState {
-            writer,
-            last_step,
-            count,
-        } = &mut *state;
+    /// Writes everything that arrived, showing each sample to `seen` as well. A message
+    /// that cannot be written is counted by the session; the first such error is logged.
+    fn forward<S: Sink>(&self, session: &mut Session<S>, mut seen: impl FnMut(&T)) -> Result<()> {
         let mut failure: Option<anyhow::Error> = None;
         self.inbox.drain(|sample| {
             let log_time = wall_clock_ns();
             seen(sample);
-            if let Some(step) = sample.step() {
-                let gaps = count.gaps.get_or_insert(0);
-                if let Some(last) = *last_step {
-                    // A resent frame repeats its step and a new run counts on: only a step
-                    // skipped forward is a gap.
-                    *gaps += step.saturating_sub(last + 1);
-                }
-                if last_step.is_none_or(|last| step > last) {
-                    *last_step = Some(step);
-                }
-            }
-            let sequence = count.written as u32;
-            match writer.write(sink, sequence, log_time, sample.stamp_ns(), sample) {
-                Ok(true) => count.written += 1,
-                Ok(false) => (),
-                Err(e) => {
-                    count.failed += 1;
-                    failure.get_or_insert(e);
-                }
+            if let Err(e) = session.write(log_time, sample) {
+                failure.get_or_insert(e);
             }
         })?;
         if let Some(e) = failure {
@@ -165,16 +91,20 @@ pub(crate) struct Channels {
 }
 
 impl Channels {
-    pub(crate) fn open(ipc: &RobotIpc, robot: &str) -> Result<Self> {
+    pub(crate) fn open(ipc: &RobotIpc) -> Result<Self> {
         Ok(Self {
-            frame: Channel::open(ipc, robot)?,
-            sample: Channel::open(ipc, robot)?,
-            action: Channel::open(ipc, robot)?,
-            motor: Channel::open(ipc, robot)?,
-            safety: Channel::open(ipc, robot)?,
-            episode: Channel::open(ipc, robot)?,
-            summary: Channel::open(ipc, robot)?,
-            learner_state: Channel::open(ipc, robot)?,
+            // The learner's states first and the samples last (fields are built in this
+            // order): of every step from the first sample received on, every stream's
+            // messages are received, the state that answered the step before it too, so a
+            // replay of a recording that joined a running set checks every recorded step.
+            learner_state: Channel::open(ipc)?,
+            frame: Channel::open(ipc)?,
+            action: Channel::open(ipc)?,
+            motor: Channel::open(ipc)?,
+            safety: Channel::open(ipc)?,
+            episode: Channel::open(ipc)?,
+            summary: Channel::open(ipc)?,
+            sample: Channel::open(ipc)?,
         })
     }
 
@@ -191,57 +121,68 @@ impl Channels {
         ]
     }
 
-    /// Writes everything that arrived to `sink`; every frame is shown to `on_frame` too.
-    pub(crate) fn forward(
+    /// Writes everything that arrived to `session`; every frame is shown to `on_frame` too.
+    pub(crate) fn forward<S: Sink>(
         &self,
-        sink: &mut dyn Sink,
+        session: &mut Session<S>,
         on_frame: impl FnMut(&RawFrame),
     ) -> Result<()> {
-        self.frame.forward(sink, on_frame)?;
-        self.sample.forward(sink, |_| ())?;
-        self.action.forward(sink, |_| ())?;
-        self.motor.forward(sink, |_| ())?;
-        self.safety.forward(sink, |_| ())?;
-        self.episode.forward(sink, |_| ())?;
-        self.summary.forward(sink, |_| ())?;
-        self.learner_state.forward(sink, |_| ())
-    }
-
-    pub(crate) fn report(&self) -> RecordReport {
-        let mut report = RecordReport::new();
-        let mut add = |state: &RefCell<ChannelState>| {
-            let state = state.borrow();
-            report.insert(state.writer.topic().to_string(), state.count.clone());
-        };
-        add(&self.frame.state);
-        add(&self.sample.state);
-        add(&self.action.state);
-        add(&self.motor.state);
-        add(&self.safety.state);
-        add(&self.episode.state);
-        add(&self.summary.state);
-        add(&self.learner_state.state);
-        report
+        self.frame.forward(session, on_frame)?;
+        self.sample.forward(session, |_| ())?;
+        self.action.forward(session, |_| ())?;
+        self.motor.forward(session, |_| ())?;
+        self.safety.forward(session, |_| ())?;
+        self.episode.forward(session, |_| ())?;
+        self.summary.forward(session, |_| ())?;
+        self.learner_state.forward(session, |_| ())
     }
 }
 
 /// How often the recorder looks whether the robot still runs.
 const LIVENESS_EVERY: Duration = Duration::from_millis(200);
 
+/// The resolved config of the running `robot`: `file` if given, else the config.toml of
+/// the run folder its launcher names in its status.
+fn config_of(robot: &str, prefix: &str, file: Option<&Path>) -> Result<(String, PathBuf)> {
+    let path = match file {
+        Some(file) => file.to_path_buf(),
+        None => {
+            let status = fetch_status(robot, prefix)?;
+            let run_dir = status.run_dir().ok_or_else(|| {
+                anyhow!(
+                    "the launcher of {robot:?} names no run folder in its status (its path is not UTF-8 or longer than {} bytes): pass --config RUN_DIR/config.toml",
+                    phototaxis_types::payloads::MAX_RUN_DIR
+                )
+            })?;
+            phototaxis_launcher::config_path(&run_dir)
+        }
+    };
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "cannot read the config of {robot:?} from {}",
+            path.display()
+        )
+    })?;
+    Ok((text, path))
+}
+
 /// Records `args.robot` into `args.out` until Ctrl-C or the robot's set ends; the file is
-/// complete and indexed either way.
-pub fn record(args: &RecordArgs) -> Result<RecordReport> {
+/// complete and indexed either way, and holds the run's config and where a replay starts.
+pub fn record(args: &RecordArgs) -> Result<Recorded> {
     let robot = &args.robot;
-    let session = ToolSession::open(robot, "record")?;
-    let channels = Channels::open(session.ipc(), robot)?;
-    let config = args
-        .config
-        .as_ref()
-        .map(|file| {
-            std::fs::read_to_string(file).with_context(|| format!("cannot read {}", file.display()))
-        })
-        .transpose()?;
-    let mut writer = writer::create(&args.out, config.as_deref())?;
+    let tool = ToolSession::open(robot, "record")?;
+    let (config, config_path) = config_of(robot, &tool.prefix, args.config.as_deref())?;
+    let named = phototaxis_types::config::RobotConfig::parse(&config, &config_path)?.robot;
+    if named != *robot {
+        bail!(
+            "{} is the config of robot {named:?}, not of {robot:?}",
+            config_path.display()
+        );
+    }
+    let start = args.from_run_start.then_some(Start::RunStart);
+    let mut session = Session::create(&args.out, &config, start)
+        .with_context(|| format!("with the config {}", config_path.display()))?;
+    let channels = Channels::open(tool.ipc())?;
     // Subscribed from here on: a launcher that started this recorder may start its set.
     println!("recording {robot} to {}", args.out.display());
     let _ = std::io::Write::flush(&mut std::io::stdout());
@@ -254,38 +195,53 @@ pub fn record(args: &RecordArgs) -> Result<RecordReport> {
     };
     let wakeables = channels.wakeables();
     let end = wait_loop(&wakeables, Ticks::Every(LIVENESS_EVERY), wait, |ticked| {
-        if let Err(e) = channels.forward(&mut writer, |_| ()) {
+        if let Err(e) = channels.forward(&mut session, |_| ()) {
             failure = Some(e);
             return Next::End(LoopEnd::Finished);
         }
-        if ticked && !session.robot_running() {
+        if ticked && !tool.robot_running() {
             return Next::End(LoopEnd::Finished);
         }
         Next::Wait
     });
     // What arrived while the loop ended still goes in.
-    let last = channels.forward(&mut writer, |_| ());
-    writer
-        .finish()
-        .with_context(|| format!("cannot finish {}", args.out.display()))?;
+    let last = channels.forward(&mut session, |_| ());
+    let start = session.start().copied();
+    let streams = session.finish()?;
     if let Some(e) = failure.or(last.err()) {
         return Err(e);
     }
     if let LoopEnd::Failed(e) = end {
         bail!("recording {robot}: {e}");
     }
-    Ok(channels.report())
+    Ok(Recorded { streams, start })
+}
+
+/// What a recording holds: per stream, and where a replay of it starts (None: no learner
+/// state arrived, so it cannot be replayed).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recorded {
+    pub streams: RecordReport,
+    pub start: Option<Start>,
 }
 
 /// The report as the command prints it.
-pub fn describe(report: &RecordReport, path: &Path) -> String {
+pub fn describe(recorded: &Recorded, path: &Path) -> String {
     let mut text = format!("{}:\n", path.display());
-    for (topic, c) in report {
+    for (topic, c) in &recorded.streams {
         let gaps = c.gaps.map_or("not checked".to_string(), |g| g.to_string());
         text += &format!(
             "  {topic:<28} {:>8} messages, {} not written, steps not seen: {gaps}\n",
             c.written, c.failed
         );
     }
-    text.trim_end().to_string()
+    text += &match &recorded.start {
+        Some(Start::RunStart) => "  replay starts at the run's first step".to_string(),
+        Some(Start::Learner(state)) => format!(
+            "  replay starts after run {} step {}, from the learner state recorded for it",
+            state.run, state.last_answered_seq
+        ),
+        None => "  no learner state recorded: the file cannot be replayed".to_string(),
+    };
+    text
 }

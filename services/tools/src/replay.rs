@@ -1,9 +1,11 @@
-//! `phototaxis replay`: feeds the sensor samples of a recording (`phototaxis run --record`)
-//! to a fresh learner, built from the recorded config exactly as `learner-service` builds
-//! it, and checks that it reproduces the recorded actions and learner states (weights bit
-//! for bit, counters, and the exploration generator's position). [`replay_set`] is the
-//! other way to replay: the config of a set that plays a recording's frames into live
-//! services (`phototaxis run --replay`).
+//! `phototaxis replay`: feeds the sensor samples of a recording to a learner and checks that
+//! it reproduces the recorded actions and learner states (weights bit for bit, counters, and
+//! the exploration generator's position). The learner is built from the recorded config
+//! exactly as `learner-service` builds it when the recording holds the run from its start;
+//! a recording that joined a running set starts from the learner state it recorded first,
+//! and every step after the one that state answered is checked. [`replay_set`] is the other
+//! way to replay: the config of a set that plays a recording's frames into live services
+//! (`phototaxis run --replay`).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -11,6 +13,7 @@ use std::path::Path;
 use anyhow::{anyhow, bail, Context, Result};
 use phototaxis_recording::json::{sample_of, state_of, u64_of};
 use phototaxis_recording::reader::Recording;
+use phototaxis_recording::session::Start;
 use phototaxis_types::config::{RobotConfig, SeedStream};
 use phototaxis_types::payloads::LearnerState;
 
@@ -22,6 +25,12 @@ pub struct ReplayReport {
     pub samples: u64,
     pub actions_equal: u64,
     pub states_equal: u64,
+    /// The run and step of the learner state a recording that joined a running set starts
+    /// from (None: it holds the run from its start).
+    pub start: Option<(u32, u64)>,
+    /// Samples recorded up to that step: not checked, the learner's state before them was
+    /// not recorded.
+    pub before_start: u64,
     /// The first difference, if any: the replay did not reproduce the recording.
     pub mismatch: Option<String>,
 }
@@ -42,7 +51,7 @@ fn config_of(recording: &Recording, config: Option<&Path>) -> Result<RobotConfig
         None => {
             let text = recording.config()?.ok_or_else(|| {
                 anyhow!(
-                    "{} holds no config (record with `phototaxis run --record`, or pass --config RUN_DIR/config.toml)",
+                    "{} holds no config (a recording of `phototaxis record` holds it; for an older file pass --config RUN_DIR/config.toml)",
                     path.display()
                 )
             })?;
@@ -124,9 +133,24 @@ pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
         bail!("{}: no sensor samples to replay", path.display());
     }
     let seed_for_run = |run: u32| config.run.seed_for_run(SeedStream::Learner, run);
-    let mut learner = Learner::new(&config.learner, seed_for_run(0));
     let mut report = ReplayReport::default();
+    // A file that does not say where it starts was written by `run --record`: from the start.
+    let mut learner = match recording.start()?.unwrap_or(Start::RunStart) {
+        Start::RunStart => Learner::new(&config.learner, seed_for_run(0)),
+        Start::Learner(state) => {
+            let mut learner = Learner::for_run(&config.learner, seed_for_run(state.run), state.run);
+            learner.restore(&state);
+            report.start = Some((state.run, state.last_answered_seq));
+            learner
+        }
+    };
     for sample in &samples {
+        if let Some((run, step)) = report.start {
+            if sample.run < run || (sample.run == run && sample.seq <= step) {
+                report.before_start += 1;
+                continue;
+            }
+        }
         if sample.run < learner.run() {
             continue;
         }
@@ -159,6 +183,12 @@ pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
             }
             report.states_equal += 1;
         }
+    }
+    if let (Some((run, step)), 0) = (report.start, report.samples) {
+        bail!(
+            "{}: no sensor sample after run {run} step {step}, the learner state it starts from",
+            path.display()
+        );
     }
     Ok(report)
 }

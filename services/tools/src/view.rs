@@ -15,6 +15,7 @@ use foxglove::schemas::{
     SceneEntity, SceneUpdate, SpherePrimitive, TextPrimitive, Timestamp, Vector3,
 };
 use foxglove::{Channel, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use phototaxis_recording::session::Session;
 use phototaxis_runtime::wait::{wait_loop, LoopEnd, Next, Ticks};
 use phototaxis_types::config::{RobotConfig, WaitSettings, WorldConfig};
 use phototaxis_types::payloads::RawFrame;
@@ -273,7 +274,7 @@ pub fn view(args: &ViewArgs, on_ready: impl FnOnce(u16)) -> Result<RecordReport>
         None => WorldConfig::default(),
     };
     let session = ToolSession::open(robot, "view")?;
-    let channels = Channels::open(session.ipc(), robot)?;
+    let channels = Channels::open(session.ipc())?;
     let context = Context::new();
     let server = WebSocketServer::new()
         .name(format!("phototaxis {robot}"))
@@ -288,10 +289,13 @@ pub fn view(args: &ViewArgs, on_ready: impl FnOnce(u16)) -> Result<RecordReport>
         })?;
     let scene_channel: Channel<SceneUpdate> =
         context.channel_builder(format!("/{robot}/scene")).build();
-    let mut sink = LiveSink {
-        context: context.clone(),
-        channels: Vec::new(),
-    };
+    let mut live = Session::new(
+        LiveSink {
+            context: context.clone(),
+            channels: Vec::new(),
+        },
+        robot,
+    );
     on_ready(server.port());
     let mut scene = Scene::new(world);
     let mut scene_sent = Instant::now() - SCENE_EVERY;
@@ -307,7 +311,7 @@ pub fn view(args: &ViewArgs, on_ready: impl FnOnce(u16)) -> Result<RecordReport>
         if ticked {
             looked = Instant::now();
         }
-        let forwarded = channels.forward(&mut sink, |frame| {
+        let forwarded = channels.forward(&mut live, |frame| {
             scene.see(frame);
             changed = true;
         });
@@ -338,7 +342,7 @@ pub fn view(args: &ViewArgs, on_ready: impl FnOnce(u16)) -> Result<RecordReport>
     if let LoopEnd::Failed(e) = end {
         bail!("viewing {robot}: {e}");
     }
-    Ok(channels.report())
+    Ok(live.report())
 }
 
 #[cfg(test)]

@@ -1,12 +1,19 @@
-//! Reading a recording back: the messages of an MCAP file written by `phototaxis record`
-//! (each a payload's JSON on its stream's channel) and the resolved config it holds. The one
-//! reader of `replay`, `plot` and the bridge's playback (`run --replay`); every error names
-//! the file, and the channel when a message is at fault.
+//! Reading a recording back: the messages of an MCAP file written through a
+//! [`crate::session::Session`] (each a payload's JSON on its stream's channel), the resolved
+//! config it holds and where a replay of it starts. The one reader of `replay`, `plot` and
+//! the bridge's playback (`run --replay`); every error names the file, and the channel when a
+//! message is at fault.
 
 use std::borrow::Cow;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use crate::writer::{CONFIG_KEY, CONFIG_METADATA};
+use crate::json::state_of;
+use crate::session::Start;
+use crate::writer::{
+    CONFIG_KEY, CONFIG_METADATA, START_FROM_KEY, START_FROM_RUN, START_FROM_STATE, START_METADATA,
+    START_STATE_KEY,
+};
 
 /// What is wrong with a recording.
 #[derive(Debug, thiserror::Error)]
@@ -18,6 +25,12 @@ pub enum ReadError {
     },
     #[error("{path}: not an MCAP file: {detail}")]
     NotMcap { path: PathBuf, detail: String },
+    #[error("{path}: metadata {record:?}: {detail}")]
+    BadMetadata {
+        path: PathBuf,
+        record: String,
+        detail: String,
+    },
     #[error("{path}: {topic}: not JSON: {detail}")]
     NotJson {
         path: PathBuf,
@@ -82,18 +95,54 @@ impl Recording {
         }
     }
 
-    /// The resolved config `phototaxis run --record` keeps in the file, if it holds one.
-    pub fn config(&self) -> Result<Option<String>, ReadError> {
+    /// The last metadata record called `name`, if the file holds one.
+    fn metadata(&self, name: &str) -> Result<Option<BTreeMap<String, String>>, ReadError> {
         let mut recorded = None;
         let reader = mcap::read::LinearReader::new(&self.bytes).map_err(|e| self.not_mcap(e))?;
         for record in reader {
             if let mcap::records::Record::Metadata(m) = record.map_err(|e| self.not_mcap(e))? {
-                if m.name == CONFIG_METADATA {
-                    recorded = m.metadata.get(CONFIG_KEY).cloned();
+                if m.name == name {
+                    recorded = Some(m.metadata);
                 }
             }
         }
         Ok(recorded)
+    }
+
+    /// The resolved config the file holds, if it holds one.
+    pub fn config(&self) -> Result<Option<String>, ReadError> {
+        Ok(self
+            .metadata(CONFIG_METADATA)?
+            .and_then(|m| m.get(CONFIG_KEY).cloned()))
+    }
+
+    /// Where a replay of the file starts, if it says; a file that does not (written before
+    /// recordings said it, by `run --record`) holds its run from the start.
+    pub fn start(&self) -> Result<Option<Start>, ReadError> {
+        let Some(entries) = self.metadata(START_METADATA)? else {
+            return Ok(None);
+        };
+        let bad = |detail: String| ReadError::BadMetadata {
+            path: self.path.clone(),
+            record: START_METADATA.to_string(),
+            detail,
+        };
+        match entries.get(START_FROM_KEY).map(String::as_str) {
+            Some(START_FROM_RUN) => Ok(Some(Start::RunStart)),
+            Some(START_FROM_STATE) => {
+                let json = entries
+                    .get(START_STATE_KEY)
+                    .ok_or_else(|| bad(format!("key {START_STATE_KEY:?} is missing")))?;
+                let value: serde_json::Value = serde_json::from_str(json)
+                    .map_err(|e| bad(format!("{START_STATE_KEY}: not JSON: {e}")))?;
+                let state =
+                    state_of(&value).map_err(|e| bad(format!("{START_STATE_KEY}: {e}")))?;
+                Ok(Some(Start::Learner(state)))
+            }
+            other => Err(bad(format!(
+                "key {START_FROM_KEY:?} is {other:?}, not {START_FROM_RUN:?} or {START_FROM_STATE:?}"
+            ))),
+        }
     }
 
     /// Every message, in the file's order.

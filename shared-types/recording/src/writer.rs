@@ -1,7 +1,8 @@
 //! Writing a robot's streams in the recording format: one channel per stream, each
 //! message the payload's JSON, the channel declared with a JSON Schema drawn from its first
 //! message. The same channels go to an MCAP file (`phototaxis record`) or to a live viewer
-//! (`phototaxis view`'s Foxglove server): both are a [`Sink`].
+//! (`phototaxis view`'s Foxglove server): both are a [`Sink`], fed through a
+//! [`crate::session::Session`].
 
 use std::collections::BTreeMap;
 use std::io::BufWriter;
@@ -13,6 +14,14 @@ use anyhow::{anyhow, Context, Result};
 /// The MCAP metadata record that holds the run's resolved config.
 pub const CONFIG_METADATA: &str = "phototaxis";
 pub const CONFIG_KEY: &str = "config.toml";
+/// The MCAP metadata record that says where a replay starts: key [`START_FROM_KEY`] is
+/// [`START_FROM_RUN`] (the learner built from the config) or [`START_FROM_STATE`] (the
+/// learner state under [`START_STATE_KEY`], as JSON).
+pub const START_METADATA: &str = "phototaxis-start";
+pub const START_FROM_KEY: &str = "from";
+pub const START_FROM_RUN: &str = "run-start";
+pub const START_FROM_STATE: &str = "learner-state";
+pub const START_STATE_KEY: &str = "learner-state.json";
 
 /// Where a robot's streams go. Messages are JSON, one channel per stream, declared with a
 /// JSON Schema.
@@ -22,6 +31,11 @@ pub trait Sink {
     /// False while nobody reads `channel` (its samples are then not even encoded).
     fn wants(&self, _channel: u16) -> bool {
         true
+    }
+    /// Keeps a metadata record `name` (what `replay` needs: the config, where it starts); a
+    /// live viewer has nowhere to keep it.
+    fn metadata(&mut self, _name: &str, _entries: BTreeMap<String, String>) -> Result<()> {
+        Ok(())
     }
     /// Writes one message; times are nanoseconds (`log_time` the wall clock at receipt,
     /// `publish_time` the sample's own stamp).
@@ -75,16 +89,38 @@ pub fn wall_clock_ns() -> u64 {
 #[derive(Debug)]
 pub struct ChannelWriter {
     topic: String,
+    schema_name: &'static str,
     id: Option<u16>,
 }
 
 impl ChannelWriter {
-    pub fn new(topic: String) -> Self {
-        Self { topic, id: None }
+    /// The channel `topic` of messages whose schema is called `schema_name`.
+    pub fn new(topic: String, schema_name: &'static str) -> Self {
+        Self {
+            topic,
+            schema_name,
+            id: None,
+        }
     }
 
     pub fn topic(&self) -> &str {
         &self.topic
+    }
+
+    /// The channel's id, declared with `example` (its JSON Schema is drawn from it) if this
+    /// is its first message.
+    fn channel(
+        &mut self,
+        sink: &mut dyn Sink,
+        example: impl FnOnce() -> Result<serde_json::Value>,
+    ) -> Result<u16> {
+        if let Some(channel) = self.id {
+            return Ok(channel);
+        }
+        let schema = json_schema(self.schema_name, &example()?).to_string();
+        let channel = sink.declare(&self.topic, self.schema_name, schema.as_bytes())?;
+        self.id = Some(channel);
+        Ok(channel)
     }
 
     /// Writes `sample` as message number `sequence`; false when nobody reads the channel
@@ -97,28 +133,32 @@ impl ChannelWriter {
         publish_time: u64,
         sample: &T,
     ) -> Result<bool> {
-        let topic = &self.topic;
-        let channel = match self.id {
-            Some(channel) => channel,
-            None => {
-                let name = std::any::type_name::<T>()
-                    .rsplit("::")
-                    .next()
-                    .unwrap_or("payload");
-                let example = serde_json::to_value(sample)
-                    .map_err(|e| anyhow!("{topic}: cannot encode: {e}"))?;
-                let schema = json_schema(name, &example).to_string();
-                let channel = sink.declare(topic, name, schema.as_bytes())?;
-                self.id = Some(channel);
-                channel
-            }
-        };
+        let topic = self.topic.clone();
+        let encoding = |e: serde_json::Error| anyhow!("{topic}: cannot encode: {e}");
+        let channel = self.channel(sink, || serde_json::to_value(sample).map_err(encoding))?;
         if !sink.wants(channel) {
             return Ok(false);
         }
-        let json =
-            serde_json::to_vec(sample).map_err(|e| anyhow!("{topic}: cannot encode: {e}"))?;
+        let json = serde_json::to_vec(sample).map_err(encoding)?;
         sink.write(channel, sequence, log_time, publish_time, &json)?;
+        Ok(true)
+    }
+
+    /// Writes a message already in JSON (`json`, parsed as `value`) as message number
+    /// `sequence`; false when nobody reads the channel.
+    pub fn write_json(
+        &mut self,
+        sink: &mut dyn Sink,
+        sequence: u32,
+        times: (u64, u64),
+        value: &serde_json::Value,
+        json: &[u8],
+    ) -> Result<bool> {
+        let channel = self.channel(sink, || Ok(value.clone()))?;
+        if !sink.wants(channel) {
+            return Ok(false);
+        }
+        sink.write(channel, sequence, times.0, times.1, json)?;
         Ok(true)
     }
 }
@@ -148,23 +188,24 @@ impl Sink for McapWriter {
         };
         Ok(self.write_to_known_channel(&header, json)?)
     }
+
+    fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<()> {
+        Ok(self.write_metadata(&mcap::records::Metadata {
+            name: name.into(),
+            metadata: entries,
+        })?)
+    }
 }
 
-/// Creates the MCAP file at `path` (and its folder; a file there is replaced), holding the
-/// resolved config `config` when given, for `replay`.
-pub fn create(path: &Path, config: Option<&str>) -> Result<McapWriter> {
+/// Creates the MCAP file at `path` (and its folder; a file there is replaced). What `replay`
+/// needs (the config, where it starts) is written by the [`crate::session::Session`] that
+/// owns it.
+pub fn create(path: &Path) -> Result<McapWriter> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let file =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut writer = mcap::Writer::new(BufWriter::new(file))
-        .with_context(|| format!("cannot start {}", path.display()))?;
-    if let Some(text) = config {
-        writer.write_metadata(&mcap::records::Metadata {
-            name: CONFIG_METADATA.into(),
-            metadata: BTreeMap::from([(CONFIG_KEY.to_string(), text.to_string())]),
-        })?;
-    }
-    Ok(writer)
+    mcap::Writer::new(BufWriter::new(file))
+        .with_context(|| format!("cannot start {}", path.display()))
 }

@@ -84,10 +84,14 @@ impl ProcessState {
     }
 }
 
+/// Longest run-folder path a [`SetStatus`] can carry.
+pub const MAX_RUN_DIR: usize = 512;
+
 /// The launcher's status of its set, published periodically (history 1) for `phototaxis
-/// status` and `phototaxis kill`.
+/// status`, `phototaxis kill` and `phototaxis record` (which reads the run's config from
+/// the run folder).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::SetStatus::v2")]
+#[type_name("phototaxis::SetStatus::v3")]
 #[repr(C)]
 pub struct SetStatus {
     pub stamp_ns: u64,
@@ -95,7 +99,19 @@ pub struct SetStatus {
     /// Episodes finished so far, of `episodes`.
     pub episodes_done: u32,
     pub episodes: u32,
-    pub reserved: u32,
+    /// Bytes of `run_dir` used; 0 when its absolute path does not fit.
+    pub run_dir_len: u32,
     /// In the order of [`crate::Role::SERVICE_SET`].
     pub processes: [ProcessStatus; 5],
+    /// The absolute path of the run folder (UTF-8), which holds the resolved `config.toml`.
+    pub run_dir: [u8; MAX_RUN_DIR],
+}
+
+impl SetStatus {
+    /// The run folder, when the launcher could say it.
+    pub fn run_dir(&self) -> Option<std::path::PathBuf> {
+        let len = (self.run_dir_len as usize).min(MAX_RUN_DIR);
+        let text = std::str::from_utf8(&self.run_dir[..len]).ok()?;
+        (!text.is_empty()).then(|| text.into())
+    }
 }

@@ -19,7 +19,9 @@ pub mod watchdog_to_all;
 
 pub use actuator_to_bridge::MotorCommand;
 pub use bridge_to_sensor::RawFrame;
-pub use launcher_to_all::{ControlCommand, ControlKind, ProcessState, ProcessStatus, SetStatus};
+pub use launcher_to_all::{
+    ControlCommand, ControlKind, ProcessState, ProcessStatus, SetStatus, MAX_RUN_DIR,
+};
 pub use learner_to_actuator::Action;
 pub use learner_to_all::LearnerState;
 pub use learner_to_learner::{Handover, HandoverKind};
@@ -94,7 +96,7 @@ mod layout_tests {
             ControlCommand => 32,
             Lifecycle => 32,
             ProcessStatus => 32,
-            SetStatus => 184,
+            SetStatus => 696,
             Handover => 288,
             AdminRequest => 800,
             AdminReply => 304,

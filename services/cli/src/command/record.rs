@@ -6,7 +6,7 @@ use phototaxis_tools::record::{self, RecordArgs};
 use crate::error::Failure;
 
 pub fn execute(args: RecordArgs) -> Result<(), Failure> {
-    let report = record::record(&args).map_err(|e| Failure::runtime(format!("record: {e:#}")))?;
-    println!("{}", record::describe(&report, &args.out));
+    let recorded = record::record(&args).map_err(|e| Failure::runtime(format!("record: {e:#}")))?;
+    println!("{}", record::describe(&recorded, &args.out));
     Ok(())
 }
