@@ -1,12 +1,21 @@
 //! Recording a run to MCAP: complete from its first frame, readable by a reader this project
 //! did not write (the Python `mcap` package, installed by `.ci/run`), and drawn as the
-//! robot's paths and learning curve.
+//! robot's paths and learning curve; a recorder attached to a running set writes a file
+//! that replays from where it starts.
 
 use std::collections::BTreeMap;
-use std::process::Command;
+use std::io::{BufRead, BufReader, Read};
+use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use phototaxis_recording::json::sample_of;
+use phototaxis_recording::reader::Recording;
+use phototaxis_recording::session::Start;
 use phototaxis_system_tests::*;
+
+const BOUND: Duration = Duration::from_secs(120);
 
 /// Messages per topic, as the Python `mcap` reader counts them.
 fn count_with_python(path: &std::path::Path) -> BTreeMap<String, u64> {
@@ -142,4 +151,159 @@ fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
             path.len()
         );
     }
+}
+
+/// A `phototaxis record` attached by the test: killed if the test ends before it is stopped.
+struct Recorder(Option<Child>);
+
+impl Recorder {
+    /// Attaches to `robot` and waits until it is subscribed (its first line).
+    fn attach(robot: &str, file: &std::path::Path) -> (Self, BufReader<std::process::ChildStdout>) {
+        let mut command = Command::new(bin("phototaxis"));
+        command
+            .args(["record", "--robot", robot, "--out"])
+            .arg(file)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = spawn_tied(command, Signal::SIGINT).expect("start phototaxis record");
+        let mut stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
+        let recorder = Self(Some(child));
+        let mut first = String::new();
+        stdout
+            .read_line(&mut first)
+            .expect("the recorder's first line");
+        assert!(first.starts_with("recording "), "{first:?}");
+        (recorder, stdout)
+    }
+
+    /// Ctrl-C, as a user ends it: the file is finished. Returns its report.
+    fn stop(mut self, mut stdout: BufReader<std::process::ChildStdout>) -> String {
+        let mut child = self.0.take().expect("running");
+        let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGINT);
+        let ended = wait_until(BOUND, || matches!(child.try_wait(), Ok(Some(_))));
+        if !ended {
+            let _ = child.kill();
+        }
+        let status = child.wait().expect("wait for the recorder");
+        let mut report = String::new();
+        stdout.read_to_string(&mut report).expect("its report");
+        let mut stderr = String::new();
+        if let Some(mut pipe) = child.stderr.take() {
+            let _ = pipe.read_to_string(&mut stderr);
+        }
+        assert!(ended && status.success(), "{status}: {report}\n{stderr}");
+        report
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+/// The number in `text` right before `what` (e.g. "812 samples").
+fn count_before(text: &str, what: &str) -> u64 {
+    let at = text
+        .find(what)
+        .unwrap_or_else(|| panic!("no {what:?} in {text}"));
+    text[..at]
+        .split_whitespace()
+        .last()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count before {what:?} in {text}"))
+}
+
+#[test]
+fn a_recording_attached_to_a_running_set_replays_from_where_it_starts() {
+    let robot = unique_robot("midrec");
+    let dir = tempfile::tempdir().expect("temp dir");
+    let file = dir.path().join("attached.mcap");
+    let file_arg = file.display().to_string();
+    // Lockstep and seeded, with far more episodes than the test waits for: the set still
+    // runs when the recorder joins and when it leaves.
+    let set = LauncherGuard::run(&robot, &["--episodes", "100000", "--seed", "8", "--quiet"]);
+    set.wait_up(BOUND);
+    let mut obs = Observer::new(&robot);
+    let done = |o: &Observer| o.status.latest().map_or(0, |s| s.episodes_done);
+    assert!(
+        obs.wait_for(BOUND, |o| done(o) >= 2),
+        "{robot}: {} episodes before the recorder joined",
+        done(&obs)
+    );
+    let (recorder, stdout) = Recorder::attach(&robot, &file);
+    // Subscribed now: from the newest frame seen, 300 more steps and two more episodes.
+    obs.poll();
+    let (joined, from) = (done(&obs), obs.frame_log.last().map_or(0, |f| f.seq));
+    let last = |o: &Observer| o.frame_log.last().map_or(0, |f| f.seq);
+    assert!(
+        obs.wait_for(BOUND, |o| done(o) >= joined + 2 && last(o) >= from + 300),
+        "{robot}: {} episodes and {} steps while recording",
+        done(&obs) - joined,
+        last(&obs) - from
+    );
+    let report = recorder.stop(stdout);
+    drop(obs);
+    let set = set.interrupt(BOUND);
+
+    // The file holds the run folder's config and the state of the step before its first
+    // sample, well into the run.
+    let recording = Recording::read(&file).expect("read the recording");
+    let config = std::fs::read_to_string(set.out.path().join("config.toml")).expect("config");
+    assert_eq!(
+        recording.config().expect("its config"),
+        Some(config.clone())
+    );
+    let Some(Start::Learner(start)) = recording.start().expect("its start") else {
+        panic!("no learner state to start from: {report}");
+    };
+    assert!(start.last_answered_seq > 50, "{start:?}");
+    let mut samples = Vec::new();
+    for message in recording.messages().expect("messages") {
+        let message = message.expect("a message");
+        if message.is("sample") {
+            samples.push(sample_of(&message.json().expect("JSON")).expect("a sample"));
+        }
+    }
+    let after = samples
+        .iter()
+        .filter(|s| s.seq > start.last_answered_seq)
+        .count() as u64;
+    assert!(
+        after > 100,
+        "{after} samples recorded after the start: {report}"
+    );
+
+    // Replayed from that state, every step after it is checked, and reproduced.
+    let replayed = phototaxis_ok(&["replay", &file_arg]);
+    assert_eq!(count_before(&replayed, "samples:"), after, "{replayed}");
+    assert_eq!(
+        count_before(&replayed, "samples up to it not checked"),
+        samples.len() as u64 - after,
+        "{replayed}"
+    );
+    assert!(
+        count_before(&replayed, "learner states reproduced") + 3 >= after,
+        "{replayed}"
+    );
+    assert!(
+        replayed.contains(&format!("run 0 step {}", start.last_answered_seq)),
+        "{replayed}"
+    );
+    // ...and a learner with another step size does not: the check can fail.
+    let other = dir.path().join("other.toml");
+    std::fs::write(&other, config.replace("alpha = 0.5", "alpha = 0.25")).expect("write");
+    let differs = Command::new(bin("phototaxis"))
+        .args(["replay", &file_arg, "--config"])
+        .arg(&other)
+        .output_tied()
+        .expect("run phototaxis replay");
+    let stderr = String::from_utf8_lossy(&differs.stderr);
+    assert!(
+        !differs.status.success() && stderr.contains("differs"),
+        "{stderr}"
+    );
 }

@@ -62,7 +62,11 @@ impl RecorderProcess {
         use nix::unistd::Pid;
         let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGINT);
         let status = self.child.wait().context("cannot wait for the recorder")?;
-        let report: Vec<String> = self.lines.try_iter().collect();
+        // Its output ends with it; the reader thread may still be passing the last lines on.
+        let mut report = Vec::new();
+        while let Ok(line) = self.lines.recv_timeout(Duration::from_secs(5)) {
+            report.push(line);
+        }
         if !status.success() {
             bail!("the recorder failed ({status}): {}", report.join("\n"));
         }

@@ -103,6 +103,12 @@ pub fn fetch_status(robot: &str, prefix: &str) -> Result<SetStatus> {
         bail!("robot {robot:?} is not running (no launcher found over iceoryx2)");
     }
     let ipc = RobotIpc::open_tool(robot, prefix, "status")?;
+    status_through(&ipc, robot)
+}
+
+/// The newest status the launcher of `robot` published, read through a tool's own node (a
+/// second node would take the process's signal handlers with it when it goes).
+pub fn status_through(ipc: &RobotIpc, robot: &str) -> Result<SetStatus> {
     let mut tap = ipc.tap::<SetStatus>()?;
     let deadline = Instant::now() + Duration::from_secs(3);
     loop {

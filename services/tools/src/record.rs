@@ -25,7 +25,7 @@ use phototaxis_types::payloads::{
     SensorSample,
 };
 
-use crate::inspect::{fetch_status, ToolSession};
+use crate::inspect::{status_through, ToolSession};
 
 pub use phototaxis_recording::session::{RecordReport, StreamCount};
 
@@ -141,13 +141,14 @@ impl Channels {
 /// How often the recorder looks whether the robot still runs.
 const LIVENESS_EVERY: Duration = Duration::from_millis(200);
 
-/// The resolved config of the running `robot`: `file` if given, else the config.toml of
-/// the run folder its launcher names in its status.
-fn config_of(robot: &str, prefix: &str, file: Option<&Path>) -> Result<(String, PathBuf)> {
+/// The resolved config of the running robot: `file` if given, else the config.toml of the
+/// run folder its launcher names in its status.
+fn config_of(tool: &ToolSession, file: Option<&Path>) -> Result<(String, PathBuf)> {
+    let robot = &tool.robot;
     let path = match file {
         Some(file) => file.to_path_buf(),
         None => {
-            let status = fetch_status(robot, prefix)?;
+            let status = status_through(tool.ipc(), robot)?;
             let run_dir = status.run_dir().ok_or_else(|| {
                 anyhow!(
                     "the launcher of {robot:?} names no run folder in its status (its path is not UTF-8 or longer than {} bytes): pass --config RUN_DIR/config.toml",
@@ -171,7 +172,7 @@ fn config_of(robot: &str, prefix: &str, file: Option<&Path>) -> Result<(String, 
 pub fn record(args: &RecordArgs) -> Result<Recorded> {
     let robot = &args.robot;
     let tool = ToolSession::open(robot, "record")?;
-    let (config, config_path) = config_of(robot, &tool.prefix, args.config.as_deref())?;
+    let (config, config_path) = config_of(&tool, args.config.as_deref())?;
     let named = phototaxis_types::config::RobotConfig::parse(&config, &config_path)?.robot;
     if named != *robot {
         bail!(
@@ -183,6 +184,12 @@ pub fn record(args: &RecordArgs) -> Result<Recorded> {
     let mut session = Session::create(&args.out, &config, start)
         .with_context(|| format!("with the config {}", config_path.display()))?;
     let channels = Channels::open(tool.ipc())?;
+    // iceoryx2 installs its SIGINT/SIGTERM handlers the first time it is asked for a signal,
+    // and the loop asks only when idle: a recorder kept busy by a lockstep set would die of
+    // Ctrl-C with its file unfinished. Asked now, a Ctrl-C ends the loop.
+    if phototaxis_runtime::wait::requested_end().is_some() {
+        bail!("recording {robot}: ended by a signal before it began");
+    }
     // Subscribed from here on: a launcher that started this recorder may start its set.
     println!("recording {robot} to {}", args.out.display());
     let _ = std::io::Write::flush(&mut std::io::stdout());

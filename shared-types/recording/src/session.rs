@@ -132,6 +132,8 @@ impl Recordable for LearnerState {
 }
 
 /// Where a replay of the recording starts.
+// One per recording: not worth a box.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Start {
     /// The recording holds the run from its first step: replay builds the learner from the

@@ -7,9 +7,11 @@ use crate::reader::Recording;
 use phototaxis_types::payloads::SensorSample;
 
 fn config_text(robot: &str) -> String {
-    let mut config = RobotConfig::default();
-    config.robot = robot.to_string();
-    config.to_toml()
+    RobotConfig {
+        robot: robot.to_string(),
+        ..RobotConfig::default()
+    }
+    .to_toml()
 }
 
 fn state(seq: u64) -> LearnerState {
