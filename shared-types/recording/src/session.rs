@@ -371,7 +371,7 @@ impl<S: Sink> Session<S> {
         }
         waiting.first_sample = Some(step);
         match waiting.latest {
-            Some(latest) if latest.last_answered_seq + 1 >= step => {
+            Some(latest) if latest.last_answered_seq.saturating_add(1) >= step => {
                 self.set_start(Start::Learner(latest))
             }
             _ => Ok(()),
@@ -387,7 +387,7 @@ impl<S: Sink> Session<S> {
                 waiting.latest = Some(*state);
                 Ok(())
             }
-            Some(first) if state.last_answered_seq + 1 >= first => {
+            Some(first) if state.last_answered_seq.saturating_add(1) >= first => {
                 self.set_start(Start::Learner(*state))
             }
             Some(_) => Ok(()),
