@@ -15,9 +15,10 @@ pub struct RecorderProcess {
 }
 
 impl RecorderProcess {
-    /// Starts `phototaxis record --robot ROBOT --out FILE` (the launcher's own executable) (in its own process group, so a
-    /// terminal's Ctrl-C reaches only the launcher, which then ends it after the set) and
-    /// waits until it is subscribed.
+    /// Starts `phototaxis record --robot ROBOT --out FILE` (the launcher's own executable, in
+    /// its own process group, so a terminal's Ctrl-C reaches only the launcher, which then
+    /// ends it after the set) and waits until it is subscribed. Started before the set, it
+    /// tells replay to build the learner from `config`.
     pub fn start(robot: &str, out: &Path, config: &Path) -> Result<Self> {
         use std::io::BufRead;
         use std::os::unix::process::CommandExt;
@@ -27,6 +28,7 @@ impl RecorderProcess {
             .arg(out)
             .arg("--config")
             .arg(config)
+            .arg("--from-run-start")
             .stdout(std::process::Stdio::piped())
             .process_group(0)
             .spawn()
@@ -60,7 +62,11 @@ impl RecorderProcess {
         use nix::unistd::Pid;
         let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGINT);
         let status = self.child.wait().context("cannot wait for the recorder")?;
-        let report: Vec<String> = self.lines.try_iter().collect();
+        // Its output ends with it; the reader thread may still be passing the last lines on.
+        let mut report = Vec::new();
+        while let Ok(line) = self.lines.recv_timeout(Duration::from_secs(5)) {
+            report.push(line);
+        }
         if !status.success() {
             bail!("the recorder failed ({status}): {}", report.join("\n"));
         }
