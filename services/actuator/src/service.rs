@@ -215,7 +215,7 @@ mod tests {
             stopped: stopped as u32,
             reason: reason as u32,
             detail: 0,
-            reserved: 0,
+            held: 0,
         }
     }
 

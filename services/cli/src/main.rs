@@ -9,8 +9,8 @@ mod tests;
 
 use clap::{Parser, Subcommand};
 use command::{
-    bench, chaos, echo, experiment, kill, list, plot, record, replay, run, status, swap_learner,
-    view,
+    bench, chaos, echo, experiment, kill, list, plot, record, replay, run, status, stop,
+    swap_learner, view,
 };
 use error::Failure;
 use phototaxis_runtime::process::init_logging;
@@ -32,6 +32,11 @@ enum Command {
     Run(run::RunArgs),
     /// Show the processes of a running set: pid, state, restarts, age of the last sample.
     Status(args::RobotArgs),
+    /// Stop a running robot and hold it stopped until `phototaxis resume`; returns once its
+    /// watchdog holds the safe stop.
+    Stop(args::RobotArgs),
+    /// Lift the operator's stop of a running robot (and no other safe stop).
+    Resume(args::RobotArgs),
     /// Every robot's service set running on this machine, with its processes.
     List(list::ListArgs),
     /// Print one stream of a running robot live (text or JSON lines), or its rate (--hz).
@@ -70,6 +75,8 @@ impl Command {
         match self {
             Command::Run(args) => run::execute(args),
             Command::Status(args) => status::execute(args),
+            Command::Stop(args) => stop::execute_stop(args),
+            Command::Resume(args) => stop::execute_resume(args),
             Command::List(args) => list::execute(args),
             Command::Echo(args) => echo::execute(args),
             Command::Record(args) => record::execute(args),

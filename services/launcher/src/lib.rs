@@ -7,6 +7,9 @@
 //! - [`hang`]: telling a process that has stopped answering.
 //! - `orphans`: ending the processes a crashed run left alive.
 //! - [`swap`]: the learner hand-over.
+//! - [`operator`]: the operator's stop and resume, held by the watchdog.
+//! - [`client`]: what a tool (the `phototaxis` verbs, a gateway) calls to ask a running
+//!   launcher for a stop or a resume.
 //! - [`run_folder`]: what a run writes and keeps in its folder.
 //! - [`ports`]: the launcher's iceoryx2 ports.
 //! - [`recorder`]: the recorder process of `run --record`.
@@ -14,7 +17,9 @@
 //! Something that wants to act on a running set from outside the launcher's own logic (the
 //! chaos mode of `phototaxis chaos`) watches it as a [`SetObserver`], tick by tick.
 
+pub mod client;
 pub mod hang;
+pub mod operator;
 mod orphans;
 pub mod ports;
 pub mod recorder;
@@ -236,6 +241,7 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
                 set.finish_swap(&ready);
                 set.reap_retiring();
                 set.ports().poll_taps();
+                set.finish_operator();
                 if let Some(observer) = observer.as_mut() {
                     let tick = Tick {
                         ready: &ready,

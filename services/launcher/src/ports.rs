@@ -11,7 +11,8 @@ use phototaxis_runtime::tap::Tap;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::payloads::{
     Action, AdminReply, AdminRequest, ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary,
-    Handover, LearnerState, Lifecycle, MotorCommand, RawFrame, SensorSample, SetStatus,
+    Handover, LearnerState, Lifecycle, MotorCommand, RawFrame, SafetyState, SensorSample,
+    SetStatus,
 };
 use phototaxis_types::Role;
 
@@ -46,6 +47,8 @@ pub(crate) struct LauncherPorts {
     pub(crate) motors: Tap<MotorCommand>,
     pub(crate) verdicts: Tap<EpisodeEvent>,
     pub(crate) learner_states: Tap<LearnerState>,
+    /// The watchdog's safety states: what carried out an operator's stop or resume.
+    pub(crate) safety: Tap<SafetyState>,
     /// Who owes whom an answer, from what the taps saw.
     pub(crate) flow: Flow,
     // Dropped last: the ports above belong to it.
@@ -65,6 +68,7 @@ impl LauncherPorts {
             motors: robot_ipc.tap()?,
             verdicts: robot_ipc.tap()?,
             learner_states: robot_ipc.tap()?,
+            safety: robot_ipc.tap()?,
             flow: Flow::new(learner_generation),
             ipc: robot_ipc,
         })
@@ -78,6 +82,7 @@ impl LauncherPorts {
         self.motors.poll_each(|m| flow.motor(m.seq));
         self.verdicts.poll_each(|v| flow.verdict(v.seq));
         self.learner_states.poll();
+        self.safety.poll();
     }
 
     /// Stamp of the newest sample `role` published.

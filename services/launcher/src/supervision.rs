@@ -17,6 +17,7 @@ use phototaxis_types::payloads::{
 };
 use phototaxis_types::{exit, Role};
 
+use crate::operator::OperatorHold;
 use crate::ports::LauncherPorts;
 use crate::spawn::{describe_status, executable, spawn, status_code, Supervised};
 use crate::swap::PendingSwap;
@@ -37,6 +38,8 @@ pub struct ServiceSet {
     /// Learners that handed over (or were replaced) and must end by the deadline.
     pub(crate) retiring: Vec<(Child, Instant)>,
     pub(crate) learner_generation: u64,
+    /// The operator's stop, held until the operator's resume.
+    pub(crate) operator: OperatorHold,
 }
 
 impl std::fmt::Debug for ServiceSet {
@@ -68,6 +71,7 @@ impl ServiceSet {
             swap: None,
             retiring: Vec::new(),
             learner_generation: config.learner.generation,
+            operator: OperatorHold::default(),
         };
         for role in Role::SERVICE_SET {
             let extra = match role {
@@ -152,6 +156,9 @@ impl ServiceSet {
         if self.started && respawned {
             self.ports().send_control(ControlKind::Start);
             self.ports().flow.started();
+            if became_ready.iter().any(|(role, _)| *role == Role::Watchdog) {
+                self.hold_again_after_respawn();
+            }
         }
         Ok(became_ready)
     }
@@ -283,13 +290,20 @@ impl ServiceSet {
             if self.processes[i].respawn_at.is_some_and(|t| t <= now) {
                 // Resources of the dead process go before its successor opens its ports.
                 self.ports().ipc.node().try_cleanup_dead_nodes();
+                let held = self.operator.held;
                 let p = &mut self.processes[i];
+                let mut args = p.extra_args.clone();
+                // A watchdog that starts clear would let the robot drive until it is told
+                // the hold again.
+                if p.role == Role::Watchdog && held {
+                    args.push("--held".to_string());
+                }
                 let child = spawn(
                     p.role,
                     &p.exe,
                     &p.config_file,
                     p.resume_file.as_deref(),
-                    &p.extra_args,
+                    &args,
                 )?;
                 p.pid = child.id();
                 p.all_pids.push(p.pid);
@@ -344,7 +358,7 @@ impl ServiceSet {
             launcher_pid: std::process::id(),
             episodes_done,
             episodes: self.config.run.episodes,
-            reserved: 0,
+            held: self.operator.held as u32,
             processes,
         };
         if let Err(e) = ports.status.send(status) {
@@ -354,6 +368,7 @@ impl ServiceSet {
 
     /// Stop the motors first (bridge), then every other child, then remove the robot's files.
     pub(crate) fn shutdown(&mut self) {
+        self.refuse_operator_requests();
         if let Some(ports) = &self.ports {
             ports.send_control(ControlKind::Stop);
         }

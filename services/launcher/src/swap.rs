@@ -41,33 +41,47 @@ impl ServiceSet {
             stamp_ns: monotonic_ns(),
             generation,
             handover_ns,
+            safety_seq: 0,
+            safety_stamp_ns: 0,
             ok: ok as u32,
             mode,
             message_len: 0,
-            reserved: 0,
+            changed: 0,
             message: [0; MAX_MESSAGE],
         };
         reply.message_len = put_str(&mut reply.message, message);
+        self.send_reply(reply);
+    }
+
+    pub(crate) fn send_reply(&self, reply: AdminReply) {
         if let Some(ports) = &self.ports {
             if let Err(e) = ports.admin_reply.send(reply) {
-                tracing::warn!("cannot reply to request {}: {e}", request.id);
+                tracing::warn!("cannot reply to request {}: {e}", reply.id);
             }
         }
     }
 
-    /// Starts a learner hand-over: the successor (next generation, possibly another
-    /// executable or other learner options) takes over from the running learner.
+    /// Carries out a tool's request: a learner hand-over, or the operator's stop or resume
+    /// ([`crate::operator`]).
     pub(crate) fn handle_admin(&mut self, request: &AdminRequest) {
-        if request.kind != AdminKind::SwapLearner as u32 {
-            return self.reply(
+        match AdminKind::from_u32(request.kind) {
+            Some(AdminKind::SwapLearner) => self.handle_swap(request),
+            Some(AdminKind::Stop) => self.handle_operator(request, true),
+            Some(AdminKind::Resume) => self.handle_operator(request, false),
+            None => self.reply(
                 request,
                 false,
                 0,
                 0,
                 0,
                 &format!("unknown request kind {}", request.kind),
-            );
+            ),
         }
+    }
+
+    /// Starts a learner hand-over: the successor (next generation, possibly another
+    /// executable or other learner options) takes over from the running learner.
+    fn handle_swap(&mut self, request: &AdminRequest) {
         match self.start_swap(request) {
             Ok(()) => {}
             Err(e) => self.reply(

@@ -1,19 +1,50 @@
 //! The safe stop: when the watchdog stops the motors (a process of the set dead or missing,
-//! or the sample stream stale) and when it lifts the stop again (every process alive and a
-//! sample that arrived after the stop). Pure logic over times and sequence numbers; the
-//! service sends the states it returns.
+//! the sample stream stale, or the operator's stop) and when it lifts the stop again (every
+//! process alive, a sample that arrived after the stop, and no operator's hold). Pure logic
+//! over times and sequence numbers; the service sends the states it returns.
+//!
+//! The operator's stop ([`Safety::hold`]) is a layer of its own: it holds the stop whatever
+//! the set does until the operator's resume ([`Safety::release`]), which lifts only the
+//! hold. A process found dead or samples gone stale keep the robot stopped after a resume as
+//! they would without one.
 
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::payloads::{SafetyReason, SafetyState};
 use phototaxis_types::Role;
 
 /// The watchdog's safety state and how many safe stops it commanded.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Safety {
     seq: u64,
     stopped: bool,
     stopped_since_ns: u64,
     safe_stops: u64,
+    /// The operator's stop holds until the operator's resume.
+    held: bool,
+    /// What the last state sent said.
+    last: SafetyState,
+}
+
+impl Default for Safety {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stopped: false,
+            stopped_since_ns: 0,
+            safe_stops: 0,
+            held: false,
+            last: SafetyState {
+                seq: 0,
+                stamp_ns: 0,
+                last_sample_seq: 0,
+                safe_stops: 0,
+                stopped: 0,
+                reason: SafetyReason::Clear as u32,
+                detail: 0,
+                held: 0,
+            },
+        }
+    }
 }
 
 /// What the watchdog last saw of the sample stream.
@@ -24,9 +55,24 @@ pub struct LastSample {
     pub arrived_ns: u64,
 }
 
+/// What an operator's stop or resume did, and the state that says so (always sent, so the
+/// launcher sees that the watchdog carried the request out).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HoldOutcome {
+    /// False when the hold already was as asked.
+    pub changed: bool,
+    /// True when the state begins a safe stop (counted).
+    pub new_stop: bool,
+    pub state: SafetyState,
+}
+
 impl Safety {
     pub fn stopped(&self) -> bool {
         self.stopped
+    }
+
+    pub fn held(&self) -> bool {
+        self.held
     }
 
     pub fn safe_stops(&self) -> u64 {
@@ -42,6 +88,13 @@ impl Safety {
         self.state_at(stop, last_sample_seq, monotonic_ns())
     }
 
+    /// The first state of a watchdog that starts under the operator's hold (one respawned
+    /// while the robot was held).
+    pub fn start_held(&mut self) -> SafetyState {
+        self.held = true;
+        self.state(Some((SafetyReason::OperatorStop, 0)), 0)
+    }
+
     fn state_at(
         &mut self,
         stop: Option<(SafetyReason, u32)>,
@@ -54,7 +107,7 @@ impl Safety {
         }
         self.stopped = stop.is_some();
         let (reason, detail) = stop.unwrap_or((SafetyReason::Clear, 0));
-        SafetyState {
+        self.last = SafetyState {
             seq: self.seq,
             stamp_ns: now_ns,
             last_sample_seq,
@@ -62,13 +115,31 @@ impl Safety {
             stopped: self.stopped as u32,
             reason: reason as u32,
             detail,
-            reserved: 0,
+            held: self.held as u32,
+        };
+        self.last
+    }
+
+    /// Why the set itself (not the operator) wants the robot stopped.
+    fn cause(
+        dead: Option<Role>,
+        last: LastSample,
+        now_ns: u64,
+        stale_ns: u64,
+    ) -> Option<(SafetyReason, u32)> {
+        match dead {
+            Some(role) => Some((SafetyReason::ServiceDead, role as u32)),
+            None if now_ns.saturating_sub(last.arrived_ns) > stale_ns => {
+                Some((SafetyReason::SampleStale, 0))
+            }
+            None => None,
         }
     }
 
     /// Looks at the set at `now_ns`: `dead` is the first process found dead or missing,
     /// `last` the newest sample, `stale_ns` how old it may be. Returns the state to send when
     /// the stop begins (a new safe stop, counted) or is lifted; `None` when nothing changes.
+    /// Under the operator's hold the stop is never lifted.
     pub fn decide(
         &mut self,
         dead: Option<Role>,
@@ -76,13 +147,8 @@ impl Safety {
         now_ns: u64,
         stale_ns: u64,
     ) -> Option<SafetyState> {
-        let wanted = match dead {
-            Some(role) => Some((SafetyReason::ServiceDead, role as u32)),
-            None if now_ns.saturating_sub(last.arrived_ns) > stale_ns => {
-                Some((SafetyReason::SampleStale, 0))
-            }
-            None => None,
-        };
+        let wanted = Self::cause(dead, last, now_ns, stale_ns)
+            .or(self.held.then_some((SafetyReason::OperatorStop, 0)));
         match wanted {
             Some((reason, detail)) if !self.stopped => {
                 self.safe_stops += 1;
@@ -98,6 +164,72 @@ impl Safety {
                 Some(self.state_at(None, last.seq, now_ns))
             }
             _ => None,
+        }
+    }
+
+    /// The operator's stop at `now_ns`: the robot is stopped (a new safe stop, counted,
+    /// unless it already was) and stays stopped until [`Safety::release`].
+    pub fn hold(&mut self, last_sample_seq: u64, now_ns: u64) -> HoldOutcome {
+        let changed = !self.held;
+        let new_stop = !self.stopped;
+        self.held = true;
+        if new_stop {
+            self.safe_stops += 1;
+        }
+        if changed {
+            tracing::warn!(seq = last_sample_seq, "operator's stop: held until resumed");
+        }
+        let state = self.state_at(
+            Some((SafetyReason::OperatorStop, 0)),
+            last_sample_seq,
+            now_ns,
+        );
+        HoldOutcome {
+            changed,
+            new_stop,
+            state,
+        }
+    }
+
+    /// The operator's resume at `now_ns`: lifts the hold and nothing else. The state sent
+    /// says what the set itself wants (`dead`, `last` and `stale_ns` as for
+    /// [`Safety::decide`]): stopped for its own cause, clear when samples came after the
+    /// stop, else still stopped until [`Safety::decide`] sees the next fresh sample.
+    pub fn release(
+        &mut self,
+        dead: Option<Role>,
+        last: Option<LastSample>,
+        now_ns: u64,
+        stale_ns: u64,
+    ) -> HoldOutcome {
+        let changed = self.held;
+        self.held = false;
+        let last_seq = last.map_or(self.last.last_sample_seq, |l| l.seq);
+        let state = if !changed {
+            // Nothing to lift: what was said last, numbered anew.
+            let stop = (self.last.stopped != 0)
+                .then(|| (SafetyReason::from_u32(self.last.reason), self.last.detail));
+            self.state_at(stop, last_seq, now_ns)
+        } else {
+            let cause = last.and_then(|l| Self::cause(dead, l, now_ns, stale_ns));
+            let fresh = last.is_some_and(|l| l.arrived_ns > self.stopped_since_ns);
+            match cause {
+                Some(cause) => self.state_at(Some(cause), last_seq, now_ns),
+                None if fresh => self.state_at(None, last_seq, now_ns),
+                None => self.state_at(Some((SafetyReason::OperatorStop, 0)), last_seq, now_ns),
+            }
+        };
+        if changed {
+            tracing::warn!(
+                seq = last_seq,
+                stopped = state.stopped != 0,
+                "operator's resume: hold lifted"
+            );
+        }
+        HoldOutcome {
+            changed,
+            new_stop: false,
+            state,
         }
     }
 }
@@ -175,5 +307,123 @@ mod tests {
             .expect("stale");
         assert_eq!((first.seq, stop.seq), (1, 2));
         assert_eq!(stop.safe_stops, 1);
+    }
+
+    #[test]
+    fn the_operators_stop_holds_through_fresh_samples_until_the_resume() {
+        let mut safety = Safety::default();
+        assert_eq!(
+            safety.decide(None, sample(1, 10 * MS), 11 * MS, 60 * MS),
+            None
+        );
+        let held = safety.hold(1, 12 * MS);
+        assert!(held.changed && held.new_stop);
+        assert_eq!((held.state.stopped, held.state.held), (1, 1));
+        assert_eq!(
+            SafetyReason::from_u32(held.state.reason),
+            SafetyReason::OperatorStop
+        );
+        assert_eq!(safety.safe_stops(), 1);
+        // The set goes on (idle frames): fresh samples, all alive, still held.
+        for seq in 2..50 {
+            let at = (12 + seq) * MS;
+            assert_eq!(safety.decide(None, sample(seq, at), at, 60 * MS), None);
+        }
+        assert!(safety.stopped() && safety.held());
+        // A stop again changes nothing but is answered with a state.
+        let again = safety.hold(49, 70 * MS);
+        assert!(!again.changed && !again.new_stop);
+        assert_eq!((again.state.stopped, again.state.held), (1, 1));
+        assert_eq!(safety.safe_stops(), 1, "not a second safe stop");
+        // The resume lifts it at once: samples came after the stop.
+        let resumed = safety.release(None, Some(sample(50, 71 * MS)), 72 * MS, 60 * MS);
+        assert!(resumed.changed && !resumed.new_stop);
+        assert_eq!((resumed.state.stopped, resumed.state.held), (0, 0));
+        assert!(!safety.stopped());
+        // A resume when not held says so and lifts nothing.
+        let not_held = safety.release(None, Some(sample(51, 73 * MS)), 73 * MS, 60 * MS);
+        assert!(!not_held.changed);
+        assert_eq!(not_held.state.stopped, 0);
+    }
+
+    #[test]
+    fn the_resume_lifts_only_the_operators_hold_never_another_stop() {
+        let mut safety = Safety::default();
+        safety.hold(1, 10 * MS);
+        // The learner dies while held: no new state, the hold is what is shown.
+        assert_eq!(
+            safety.decide(Some(Role::Learner), sample(2, 11 * MS), 11 * MS, 60 * MS),
+            None
+        );
+        let resumed = safety.release(
+            Some(Role::Learner),
+            Some(sample(3, 12 * MS)),
+            12 * MS,
+            60 * MS,
+        );
+        assert!(resumed.changed);
+        assert_eq!((resumed.state.stopped, resumed.state.held), (1, 0));
+        assert_eq!(
+            SafetyReason::from_u32(resumed.state.reason),
+            SafetyReason::ServiceDead
+        );
+        assert_eq!(resumed.state.detail, Role::Learner as u32);
+        // Still dead: still stopped. Back and a fresh sample: lifted as after any stop.
+        assert_eq!(
+            safety.decide(Some(Role::Learner), sample(4, 13 * MS), 13 * MS, 60 * MS),
+            None
+        );
+        let lifted = safety.decide(None, sample(5, 14 * MS), 14 * MS, 60 * MS);
+        assert!(lifted.is_some_and(|s| s.stopped == 0));
+        // A stale stream at the resume keeps the robot stopped too.
+        safety.hold(5, 15 * MS);
+        let stale = safety.release(None, Some(sample(5, 14 * MS)), 200 * MS, 60 * MS);
+        assert_eq!(
+            (
+                stale.state.stopped,
+                SafetyReason::from_u32(stale.state.reason)
+            ),
+            (1, SafetyReason::SampleStale)
+        );
+    }
+
+    #[test]
+    fn a_hold_during_another_stop_is_not_a_new_stop_and_outlasts_it() {
+        let mut safety = Safety::default();
+        safety
+            .decide(None, sample(1, 0), 100 * MS, 60 * MS)
+            .expect("stale");
+        let held = safety.hold(1, 101 * MS);
+        assert!(held.changed && !held.new_stop);
+        assert_eq!(safety.safe_stops(), 1);
+        // The stream is fresh again: the stale stop would lift, the hold keeps the robot.
+        assert_eq!(
+            safety.decide(None, sample(2, 102 * MS), 102 * MS, 60 * MS),
+            None
+        );
+        assert!(safety.stopped());
+        // A resume right after the stop, before any sample after it: stopped until one.
+        let mut quick = Safety::default();
+        quick.decide(None, sample(1, 10 * MS), 10 * MS, 60 * MS);
+        quick.hold(1, 20 * MS);
+        let resumed = quick.release(None, Some(sample(1, 10 * MS)), 21 * MS, 60 * MS);
+        assert_eq!((resumed.state.stopped, resumed.state.held), (1, 0));
+        let lifted = quick.decide(None, sample(2, 22 * MS), 22 * MS, 60 * MS);
+        assert!(lifted.is_some_and(|s| s.stopped == 0 && s.held == 0));
+    }
+
+    #[test]
+    fn a_watchdog_started_held_stays_stopped_until_the_resume() {
+        let mut safety = Safety::default();
+        let first = safety.start_held();
+        assert_eq!((first.stopped, first.held), (1, 1));
+        let t0 = first.stamp_ns;
+        for seq in 1..10 {
+            let at = t0 + seq * MS;
+            assert_eq!(safety.decide(None, sample(seq, at), at, 60 * MS), None);
+        }
+        let at = t0 + 10 * MS;
+        let resumed = safety.release(None, Some(sample(10, at)), at, 60 * MS);
+        assert_eq!((resumed.state.stopped, resumed.state.held), (0, 0));
     }
 }

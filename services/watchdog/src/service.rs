@@ -4,22 +4,25 @@
 //! with a check timer; allocates nothing per sample. The first sample of the set's next run
 //! starts its episodes afresh; with several runs in flight (`run.in_flight`) each lane (run
 //! `i` in lane `i % in_flight`) has its own episodes, and the watchdog cannot be resumed.
+//! The operator's stop and resume come from the launcher on the control stream; a watchdog
+//! respawned while the robot is held starts held (`--held`).
 
 use std::time::Duration;
 
 use phototaxis_runtime::ipc::{Inbox, IpcError, Outbox, RobotIpc, Wakeable};
 use phototaxis_runtime::process::{ServiceArgs, ServiceProcess};
-use phototaxis_runtime::service::{next_after, NoArgs, Service};
+use phototaxis_runtime::service::{next_after, Service};
 use phototaxis_runtime::wait::{LoopEnd, Next, Ticks};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::RobotConfig;
 use phototaxis_types::payloads::{
-    ControlCommand, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState, SensorSample,
+    ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState,
+    SensorSample,
 };
 use phototaxis_types::Role;
 
 use crate::liveness::Liveness;
-use crate::safety::{LastSample, Safety};
+use crate::safety::{HoldOutcome, LastSample, Safety};
 use crate::EpisodeJudge;
 
 /// What the watchdog receives and sends.
@@ -30,6 +33,15 @@ pub struct WatchdogPorts {
     pub episodes: Outbox<EpisodeEvent>,
     pub summaries: Outbox<EpisodeSummary>,
     pub safety: Outbox<SafetyState>,
+}
+
+/// The watchdog's options beyond the common ones.
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub struct WatchdogArgs {
+    /// Start under the operator's stop (the launcher respawns a watchdog so while the robot
+    /// is held): the robot stays stopped until the operator's resume.
+    #[arg(long)]
+    pub held: bool,
 }
 
 /// The watchdog of one set.
@@ -80,10 +92,32 @@ impl WatchdogService {
     }
 
     /// The first safety state: clear, or stopped for a resumed watchdog, which lifts the
-    /// stop once it has seen the set whole and a fresh sample.
-    pub fn initial_state(&mut self, resumed: bool) -> SafetyState {
+    /// stop once it has seen the set whole and a fresh sample; under the operator's stop
+    /// when `held`, until the operator's resume.
+    pub fn initial_state(&mut self, resumed: bool, held: bool) -> SafetyState {
+        if held {
+            return self.safety.start_held();
+        }
         let stop = resumed.then_some((SafetyReason::ServiceDead, Role::Watchdog as u32));
         self.safety.state(stop, 0)
+    }
+
+    /// The operator's stop (`hold`) or resume at `now_ns`: the state to send, which the
+    /// launcher waits for before it answers the operator.
+    pub fn on_operator(&mut self, hold: bool, now_ns: u64) -> HoldOutcome {
+        let outcome = if hold {
+            let seq = self.last_sample.map_or(0, |s| s.seq);
+            self.safety.hold(seq, now_ns)
+        } else {
+            self.safety
+                .release(self.dead, self.last_sample, now_ns, self.stale_ns)
+        };
+        if outcome.new_stop {
+            self.judges
+                .iter_mut()
+                .for_each(EpisodeJudge::count_safe_stop);
+        }
+        outcome
     }
 
     /// The verdict on `sample` (and the episode's summary when it ends one), arrived at
@@ -113,8 +147,9 @@ impl WatchdogService {
         if ticked {
             self.dead = self.liveness.first_dead();
         }
+        let stops = self.safety.safe_stops();
         let state = self.safety.decide(self.dead, last, now_ns, self.stale_ns)?;
-        if state.stopped != 0 {
+        if self.safety.safe_stops() > stops {
             self.judges
                 .iter_mut()
                 .for_each(EpisodeJudge::count_safe_stop);
@@ -132,7 +167,7 @@ impl WatchdogService {
 impl Service for WatchdogService {
     const ROLE: Role = Role::Watchdog;
     const ABOUT: &'static str = "phototaxis watchdog-service: episodes, resets and safe stops";
-    type Args = NoArgs;
+    type Args = WatchdogArgs;
     type Ports = WatchdogPorts;
 
     fn open(ipc: &RobotIpc) -> Result<WatchdogPorts, IpcError> {
@@ -152,7 +187,7 @@ impl Service for WatchdogService {
     fn new(
         process: &mut ServiceProcess,
         args: &ServiceArgs,
-        _: &NoArgs,
+        extra: &WatchdogArgs,
         ports: &WatchdogPorts,
     ) -> Self {
         let config = &process.config;
@@ -163,7 +198,7 @@ impl Service for WatchdogService {
         );
         let resumed = process.resume_state::<EpisodeEvent>(args);
         let mut watchdog = Self::from_config(config, liveness, resumed.as_ref());
-        let initial = watchdog.initial_state(resumed.is_some());
+        let initial = watchdog.initial_state(resumed.is_some(), extra.held);
         process.ipc(ports.safety.send(initial));
         watchdog
     }
@@ -173,11 +208,23 @@ impl Service for WatchdogService {
     }
 
     fn on_wake(&mut self, _: &mut ServiceProcess, ports: &WatchdogPorts, ticked: bool) -> Next {
-        let stop = match ports.control.stop_requested() {
-            Ok(stop) => stop,
-            Err(e) => return Next::End(LoopEnd::Failed(e.to_string())),
-        };
+        let mut stop = false;
         let mut sent = Ok(());
+        let control = ports
+            .control
+            .drain(|c| match ControlKind::from_u32(c.kind) {
+                Some(ControlKind::Stop) => stop = true,
+                Some(kind @ (ControlKind::Hold | ControlKind::Release)) => {
+                    let outcome = self.on_operator(kind == ControlKind::Hold, monotonic_ns());
+                    if sent.is_ok() {
+                        sent = ports.safety.send(outcome.state);
+                    }
+                }
+                Some(ControlKind::Start) | None => {}
+            });
+        if let Err(e) = control {
+            return Next::End(LoopEnd::Failed(e.to_string()));
+        }
         let drained = ports.samples.drain(|sample| {
             if sent.is_err() {
                 return;

@@ -188,6 +188,8 @@ impl BridgeInboxes {
             .drain(|c| match ControlKind::from_u32(c.kind) {
                 Some(ControlKind::Start) => wake.start = true,
                 Some(ControlKind::Stop) => wake.stop = true,
+                // The watchdog's: the bridge follows the safe stop it publishes.
+                Some(ControlKind::Hold | ControlKind::Release) => {}
                 None => tracing::warn!(kind = c.kind, "unknown control command ignored"),
             })?;
         let was_safe_stop = held.iter().any(|h| h.safe_stop);

@@ -8,7 +8,7 @@ use iceoryx2::prelude::*;
 pub struct ControlCommand {
     pub seq: u64,
     pub stamp_ns: u64,
-    /// Command argument (unused by `Start`/`Stop`).
+    /// Command argument (unused so far).
     pub argument: u64,
     /// A [`ControlKind`] code.
     pub kind: u32,
@@ -22,6 +22,11 @@ pub enum ControlKind {
     Start = 1,
     /// Stop the motors and produce no more frames.
     Stop = 2,
+    /// For the watchdog: the operator's stop; hold a safe stop until [`ControlKind::Release`].
+    /// Every other process ignores it (it obeys the watchdog's safe stop).
+    Hold = 3,
+    /// For the watchdog: the operator's resume; lift the operator's hold (and nothing else).
+    Release = 4,
 }
 
 impl ControlKind {
@@ -29,6 +34,8 @@ impl ControlKind {
         match value {
             1 => Some(ControlKind::Start),
             2 => Some(ControlKind::Stop),
+            3 => Some(ControlKind::Hold),
+            4 => Some(ControlKind::Release),
             _ => None,
         }
     }
@@ -87,7 +94,7 @@ impl ProcessState {
 /// The launcher's status of its set, published periodically (history 1) for `phototaxis
 /// status` and `phototaxis kill`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::SetStatus::v2")]
+#[type_name("phototaxis::SetStatus::v3")]
 #[repr(C)]
 pub struct SetStatus {
     pub stamp_ns: u64,
@@ -95,7 +102,8 @@ pub struct SetStatus {
     /// Episodes finished so far, of `episodes`.
     pub episodes_done: u32,
     pub episodes: u32,
-    pub reserved: u32,
+    /// 1 while an operator's stop holds the robot (`phototaxis stop` until `resume`).
+    pub held: u32,
     /// In the order of [`crate::Role::SERVICE_SET`].
     pub processes: [ProcessStatus; 5],
 }

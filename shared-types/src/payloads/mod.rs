@@ -97,7 +97,7 @@ mod layout_tests {
             SetStatus => 184,
             Handover => 288,
             AdminRequest => 800,
-            AdminReply => 304,
+            AdminReply => 320,
         }
     }
 

@@ -32,24 +32,45 @@ pub struct AdminRequest {
 #[repr(u32)]
 pub enum AdminKind {
     SwapLearner = 1,
+    /// The operator's stop: a safe stop held until [`AdminKind::Resume`].
+    Stop = 2,
+    /// The operator's resume: lifts the operator's stop, never another stop reason.
+    Resume = 3,
+}
+
+impl AdminKind {
+    pub fn from_u32(value: u32) -> Option<Self> {
+        match value {
+            1 => Some(AdminKind::SwapLearner),
+            2 => Some(AdminKind::Stop),
+            3 => Some(AdminKind::Resume),
+            _ => None,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::AdminReply::v1")]
+#[type_name("phototaxis::AdminReply::v2")]
 #[repr(C)]
 pub struct AdminReply {
     pub id: u64,
     pub stamp_ns: u64,
-    /// The generation now active.
+    /// Swap: the generation now active.
     pub generation: u64,
-    /// Request received → new learner active.
+    /// Swap: request received → new learner active.
     pub handover_ns: u64,
+    /// Stop and resume: the watchdog's safety state (its `seq` and `stamp_ns`) that carried
+    /// out the request, or for one that changed nothing the state that did it before.
+    pub safety_seq: u64,
+    pub safety_stamp_ns: u64,
     /// 1 = done.
     pub ok: u32,
-    /// A [`crate::payloads::StartMode`] code of the new learner.
+    /// Swap: a [`crate::payloads::StartMode`] code of the new learner.
     pub mode: u32,
     pub message_len: u32,
-    pub reserved: u32,
+    /// Stop and resume: 1 when the request changed the operator's hold, 0 when the robot
+    /// already was as asked ("already stopped", "not stopped").
+    pub changed: u32,
     pub message: [u8; MAX_MESSAGE],
 }
 

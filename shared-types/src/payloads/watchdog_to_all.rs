@@ -4,7 +4,7 @@ use iceoryx2::prelude::*;
 
 /// Whether the robot must stand still, and why.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
-#[type_name("phototaxis::SafetyState::v2")]
+#[type_name("phototaxis::SafetyState::v3")]
 #[repr(C)]
 pub struct SafetyState {
     /// Counts safety publications.
@@ -20,7 +20,9 @@ pub struct SafetyState {
     pub reason: u32,
     /// For [`SafetyReason::ServiceDead`]: the [`crate::Role`] code of the first dead process.
     pub detail: u32,
-    pub reserved: u32,
+    /// 1 while an operator's stop holds the robot (until the operator's resume), whatever
+    /// `reason` says; the stop is not lifted while it is 1.
+    pub held: u32,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -33,6 +35,9 @@ pub enum SafetyReason {
     NotRunning = 2,
     /// A process of the set is dead or missing (iceoryx2 node state).
     ServiceDead = 3,
+    /// The operator stopped the robot (`phototaxis stop`); held until the operator's
+    /// resume. With `held` 0 the resume came and the stop lifts with the next fresh sample.
+    OperatorStop = 4,
 }
 
 impl SafetyReason {
@@ -41,6 +46,7 @@ impl SafetyReason {
             1 => SafetyReason::SampleStale,
             2 => SafetyReason::NotRunning,
             3 => SafetyReason::ServiceDead,
+            4 => SafetyReason::OperatorStop,
             _ => SafetyReason::Clear,
         }
     }

@@ -11,5 +11,6 @@ pub mod record;
 pub mod replay;
 pub mod run;
 pub mod status;
+pub mod stop;
 pub mod swap_learner;
 pub mod view;

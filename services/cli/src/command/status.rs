@@ -18,13 +18,19 @@ pub fn execute(args: RobotArgs) -> Result<(), Failure> {
             "launcher_pid": status.launcher_pid,
             "episodes_done": status.episodes_done,
             "episodes": status.episodes,
+            "held": status.held != 0,
             "processes": processes,
         });
         println!("{doc}");
         return Ok(());
     }
+    let held = if status.held != 0 {
+        ", held by the operator's stop (phototaxis resume lifts it)"
+    } else {
+        ""
+    };
     println!(
-        "robot {}: launcher pid {}, {}/{} episodes",
+        "robot {}: launcher pid {}, {}/{} episodes{held}",
         args.robot, status.launcher_pid, status.episodes_done, status.episodes
     );
     println!(
