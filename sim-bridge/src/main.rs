@@ -9,7 +9,8 @@
 //! (`run.in_flight`) each lane has its own world and goes the same way on its own, its
 //! frames numbered `lane + k * lanes`. Frame n is published again when it goes unanswered
 //! for `run.lockstep_resend_ms` (a sample lost while a process was respawned). Real time: one frame per period, on time (the loop polls up to each tick).
-//! In both, a command past its own deadline, for another frame, or under a safe stop is
+//! Under the operator's stop a lockstep lane sends one idle frame per resend period. In
+//! both, a command past its own deadline, for another frame, or under a safe stop is
 //! never driven (the bridge's dead-man), and every drive and stop goes to the motor log.
 //! The bridge times every hop of the loop (`latency.csv`). A respawned bridge of one lane
 //! resumes from the last frame its predecessor published. Per step nothing is allocated.
@@ -221,10 +222,17 @@ fn main() {
                     if lane_done[lane] {
                         continue;
                     }
-                    let ready = match clock {
-                        Clock::Lockstep => held[lane].answered(),
-                        Clock::Realtime => ticked,
-                    };
+                    // Under the operator's hold nothing moves: lockstep's idle frames go out
+                    // once per resend period instead of as fast as the set answers, which
+                    // would keep every process busy. The resume wakes the bridge at once.
+                    let paced = clock == Clock::Lockstep
+                        && held[lane].operator_hold()
+                        && now - last_sent_ns[lane] < resend_ns;
+                    let ready = !paced
+                        && match clock {
+                            Clock::Lockstep => held[lane].answered(),
+                            Clock::Realtime => ticked,
+                        };
                     if !ready {
                         // Lockstep: an unanswered frame goes out again, after a while or at
                         // once when the launcher says a process was respawned (a repeated

@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 
 use phototaxis_runtime::motor_log::{self, MotorEvent, MotorLogEntry};
 use phototaxis_system_tests::*;
-use phototaxis_types::payloads::bridge_to_sensor::FRAME_IDLE;
 use phototaxis_types::payloads::ProcessState;
 use phototaxis_types::Role;
 
@@ -40,7 +39,8 @@ fn operator(verb: &str, robot: &str) -> serde_json::Value {
 }
 
 /// Watches the held robot for `spell`: the motor log gets no drive after `stopped_ns`,
-/// and frames keep coming, none of them after a step (so no step is counted).
+/// and frames keep coming, none of them after a step (idle, or a placement whose verdict
+/// came just before the stop), so no step is counted.
 fn assert_held(set: &LauncherGuard, obs: &mut Observer, stopped_ns: u64, spell: Duration) {
     let from_ns = monotonic_ns();
     let until = Instant::now() + spell;
@@ -62,10 +62,7 @@ fn assert_held(set: &LauncherGuard, obs: &mut Observer, stopped_ns: u64, spell: 
         fresh > 0,
         "no frame while held since {from_ns}: the set stalled"
     );
-    let stepped: Vec<_> = held_frames
-        .iter()
-        .filter(|f| f.flags & FRAME_IDLE == 0)
-        .collect();
+    let stepped: Vec<_> = held_frames.iter().filter(|f| f.follows_action()).collect();
     assert!(
         stepped.is_empty(),
         "frames after a step while held: {stepped:?}"
@@ -211,6 +208,50 @@ fn the_operators_stop_holds_through_process_kills_until_resume() {
     assert!(
         held_episode.idle_steps >= held_frames / 2,
         "the held frames are not counted as idle: {held_episode:?}"
+    );
+    assert_no_leftovers(&robot);
+}
+
+/// Lockstep: a held set sends its idle frames at the resend pace (not as fast as it can),
+/// counts no step, and after the resume completes every episode of its run.
+#[test]
+fn a_held_lockstep_run_idles_at_the_resend_pace_and_completes_after_resume() {
+    let robot = unique_robot("opstop-lockstep");
+    const EPISODES: usize = 300;
+    const RESEND_MS: u64 = 100;
+    let episodes = EPISODES.to_string();
+    let mut set = LauncherGuard::run(&robot, &["--episodes", &episodes, "--seed", "3", "--quiet"]);
+    set.wait_up(BOUND);
+    let mut obs = Observer::new(&robot);
+    let running = obs.wait_for(BOUND, |o| o.frame_log.len() >= 50);
+    assert!(running, "{robot}: no frames");
+    let stopped = operator("stop", &robot);
+    assert_eq!(stopped["changed"], true, "{stopped}");
+    let stop_ns = stopped["safety_stamp_ns"].as_u64().expect("a stamp");
+    let spell = Duration::from_secs(1);
+    assert_held(&set, &mut obs, stop_ns, spell);
+    let held_frames = obs
+        .frame_log
+        .iter()
+        .filter(|f| f.stamp_ns > stop_ns + 2 * RESEND_MS * 1_000_000)
+        .count() as u64;
+    let most = spell.as_millis() as u64 / RESEND_MS + 2;
+    assert!(
+        held_frames <= most,
+        "{held_frames} frames in {spell:?} while held: not paced (at most {most})"
+    );
+    let resumed = operator("resume", &robot);
+    assert_eq!(resumed["changed"], true, "{resumed}");
+    drop(obs);
+    let (status, stdout, stderr) = set.wait(Duration::from_secs(300));
+    assert!(status.success(), "{status}\n{stdout}\n{stderr}");
+    let rows = read_episodes(&set.episodes_csv());
+    assert_eq!(rows.len(), EPISODES, "the run did not complete");
+    assert_eq!(
+        rows.iter().map(|e| e.safe_stops).sum::<u32>(),
+        1,
+        "one safe stop, the operator's: {:?}",
+        rows.iter().filter(|e| e.safe_stops > 0).collect::<Vec<_>>()
     );
     assert_no_leftovers(&robot);
 }

@@ -196,6 +196,7 @@ impl BridgeInboxes {
         self.safety.drain(|s| {
             for h in held.iter_mut() {
                 h.safe_stop = s.stopped != 0;
+                h.operator_hold = s.held != 0;
                 h.stop_reason = SafetyReason::from_u32(s.reason);
             }
         })?;
@@ -228,6 +229,7 @@ pub struct Held {
     motor: Option<MotorCommand>,
     verdict: Option<EpisodeEvent>,
     safe_stop: bool,
+    operator_hold: bool,
     stop_reason: SafetyReason,
 }
 
@@ -237,6 +239,7 @@ impl Default for Held {
             motor: None,
             verdict: None,
             safe_stop: false,
+            operator_hold: false,
             stop_reason: SafetyReason::Clear,
         }
     }
@@ -245,6 +248,11 @@ impl Default for Held {
 impl Held {
     pub fn safe_stop(&self) -> bool {
         self.safe_stop
+    }
+
+    /// The operator's stop holds the robot (until the operator's resume).
+    pub fn operator_hold(&self) -> bool {
+        self.operator_hold
     }
 
     /// Both halves of the answer to the current frame are here (lockstep's condition).
