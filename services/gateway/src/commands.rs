@@ -5,7 +5,7 @@
 //! policy's business (docs/fleet.md): a viewer's query never reaches this queryable.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -13,6 +13,8 @@ use anyhow::{anyhow, Result};
 use serde_json::{json, Value};
 use zenoh::bytes::Encoding;
 use zenoh::Wait;
+
+use phototaxis_launcher::client::{self, OperatorOutcome};
 
 use crate::keys;
 
@@ -25,14 +27,8 @@ pub struct CommandHandler {
 }
 
 impl CommandHandler {
-    /// Declares `phototaxis/<robot>/cmd/**`; `held` follows the operator's hold as the
-    /// commands leave it, for the status document.
-    pub fn start(
-        session: &zenoh::Session,
-        robot: &str,
-        prefix: &str,
-        held: Arc<Mutex<Option<bool>>>,
-    ) -> Result<Self> {
+    /// Declares `phototaxis/<robot>/cmd/**`.
+    pub fn start(session: &zenoh::Session, robot: &str, prefix: &str) -> Result<Self> {
         let queries = session
             .declare_queryable(keys::command(robot, "**"))
             .wait()
@@ -54,11 +50,6 @@ impl CommandHandler {
                     .unwrap_or(Value::Null);
                 tracing::info!(robot, verb, "remote command");
                 let outcome = execute(&robot, &prefix, &verb, &body);
-                if let Ok(reply) = &outcome {
-                    if let Some(h) = reply["held"].as_bool() {
-                        *held.lock().expect("held") = Some(h);
-                    }
-                }
                 let sent = match outcome {
                     Ok(reply) => query
                         .reply(query.key_expr().clone(), reply.to_string())
@@ -90,9 +81,32 @@ impl CommandHandler {
 
 /// Carries out one remote command; `Err` is the message the caller sees.
 fn execute(robot: &str, prefix: &str, verb: &str, body: &Value) -> Result<Value, String> {
-    let _ = (robot, prefix, body);
-    Err(format!(
-        "unknown command {verb:?}; the commands are {}",
-        keys::VERBS.join(", ")
-    ))
+    let _ = body;
+    let outcome = match verb {
+        "stop" => client::stop(robot, prefix, client::REPLY_WITHIN),
+        "resume" => client::resume(robot, prefix, client::REPLY_WITHIN),
+        _ => {
+            return Err(format!(
+                "unknown command {verb:?}; the commands are {}",
+                keys::VERBS.join(", ")
+            ))
+        }
+    };
+    let outcome = outcome.map_err(|e| e.to_string())?;
+    if !outcome.ok {
+        return Err(format!("{verb} refused: {}", outcome.message));
+    }
+    Ok(outcome_json(robot, &outcome))
+}
+
+/// A stop's or resume's outcome as the verbs print it with `--json`, local or remote.
+pub fn outcome_json(robot: &str, outcome: &OperatorOutcome) -> Value {
+    json!({
+        "robot": robot,
+        "ok": outcome.ok,
+        "changed": outcome.changed,
+        "message": outcome.message,
+        "safety_seq": outcome.safety_seq,
+        "safety_stamp_ns": outcome.safety_stamp_ns,
+    })
 }

@@ -9,7 +9,6 @@
 //! that keeps up gets every one.
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
@@ -129,8 +128,7 @@ pub fn run(prepared: Prepared) -> Result<()> {
         .map_err(z)?;
     let config_text = config.to_toml();
     let host = host_name();
-    let held = Arc::new(Mutex::new(None::<bool>));
-    let commands = CommandHandler::start(&session, &robot, &prefix, held.clone())?;
+    let commands = CommandHandler::start(&session, &robot, &prefix)?;
     tracing::info!(robot, "on zenoh");
 
     let mut checked = Instant::now();
@@ -152,14 +150,11 @@ pub fn run(prepared: Prepared) -> Result<()> {
             let doc = status_tap.poll().map(|status| {
                 let mut doc = status_json(&robot, status);
                 doc["host"] = host.clone().into();
-                doc["state"] = "running".into();
+                doc["state"] = if status.held != 0 { "held" } else { "running" }.into();
                 doc["episode"] = last_episode.into();
                 doc["last_sample_age_ms"] = last_sample_at
                     .map(|t| t.elapsed().as_secs_f64() * 1e3)
                     .into();
-                if let Some(held) = *held.lock().expect("held") {
-                    doc["held"] = held.into();
-                }
                 doc
             });
             let reply = match doc {

@@ -34,6 +34,7 @@ pub fn status_json(robot: &str, status: &SetStatus) -> Value {
         "launcher_pid": status.launcher_pid,
         "episodes_done": status.episodes_done,
         "episodes": status.episodes,
+        "held": status.held != 0,
         "processes": processes,
     })
 }
@@ -49,6 +50,9 @@ pub fn status_text(doc: &Value) -> String {
     );
     if let Some(host) = doc["host"].as_str() {
         text += &format!(", on {host}");
+    }
+    if doc["held"].as_bool() == Some(true) {
+        text += ", held by the operator's stop (phototaxis resume lifts it)";
     }
     text += &format!(
         "\n{:<10}{:>8}  {:<11}{:>9}  {:>10}  {:>12}",

@@ -188,12 +188,15 @@ impl BridgeInboxes {
             .drain(|c| match ControlKind::from_u32(c.kind) {
                 Some(ControlKind::Start) => wake.start = true,
                 Some(ControlKind::Stop) => wake.stop = true,
+                // The watchdog's: the bridge follows the safe stop it publishes.
+                Some(ControlKind::Hold | ControlKind::Release) => {}
                 None => tracing::warn!(kind = c.kind, "unknown control command ignored"),
             })?;
         let was_safe_stop = held.iter().any(|h| h.safe_stop);
         self.safety.drain(|s| {
             for h in held.iter_mut() {
                 h.safe_stop = s.stopped != 0;
+                h.operator_hold = s.held != 0;
                 h.stop_reason = SafetyReason::from_u32(s.reason);
             }
         })?;
@@ -226,6 +229,7 @@ pub struct Held {
     motor: Option<MotorCommand>,
     verdict: Option<EpisodeEvent>,
     safe_stop: bool,
+    operator_hold: bool,
     stop_reason: SafetyReason,
 }
 
@@ -235,6 +239,7 @@ impl Default for Held {
             motor: None,
             verdict: None,
             safe_stop: false,
+            operator_hold: false,
             stop_reason: SafetyReason::Clear,
         }
     }
@@ -243,6 +248,11 @@ impl Default for Held {
 impl Held {
     pub fn safe_stop(&self) -> bool {
         self.safe_stop
+    }
+
+    /// The operator's stop holds the robot (until the operator's resume).
+    pub fn operator_hold(&self) -> bool {
+        self.operator_hold
     }
 
     /// Both halves of the answer to the current frame are here (lockstep's condition).

@@ -8,7 +8,7 @@ use iceoryx2::prelude::*;
 pub struct ControlCommand {
     pub seq: u64,
     pub stamp_ns: u64,
-    /// Command argument (unused by `Start`/`Stop`).
+    /// Command argument (unused so far).
     pub argument: u64,
     /// A [`ControlKind`] code.
     pub kind: u32,
@@ -22,6 +22,11 @@ pub enum ControlKind {
     Start = 1,
     /// Stop the motors and produce no more frames.
     Stop = 2,
+    /// For the watchdog: the operator's stop; hold a safe stop until [`ControlKind::Release`].
+    /// Every other process ignores it (it obeys the watchdog's safe stop).
+    Hold = 3,
+    /// For the watchdog: the operator's resume; lift the operator's hold (and nothing else).
+    Release = 4,
 }
 
 impl ControlKind {
@@ -29,6 +34,8 @@ impl ControlKind {
         match value {
             1 => Some(ControlKind::Start),
             2 => Some(ControlKind::Stop),
+            3 => Some(ControlKind::Hold),
+            4 => Some(ControlKind::Release),
             _ => None,
         }
     }
@@ -91,7 +98,7 @@ pub const MAX_RUN_DIR: usize = 512;
 /// status`, `phototaxis kill` and `phototaxis record` (which reads the run's config from
 /// the run folder).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("phototaxis::SetStatus::v3")]
+#[type_name("phototaxis::SetStatus::v4")]
 #[repr(C)]
 pub struct SetStatus {
     pub stamp_ns: u64,
@@ -101,6 +108,9 @@ pub struct SetStatus {
     pub episodes: u32,
     /// Bytes of `run_dir` used; 0 when its absolute path does not fit.
     pub run_dir_len: u32,
+    /// 1 while an operator's stop holds the robot (`phototaxis stop` until `resume`).
+    pub held: u32,
+    pub reserved: u32,
     /// In the order of [`crate::Role::SERVICE_SET`].
     pub processes: [ProcessStatus; 5],
     /// The absolute path of the run folder (UTF-8), which holds the resolved `config.toml`.

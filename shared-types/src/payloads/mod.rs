@@ -96,10 +96,10 @@ mod layout_tests {
             ControlCommand => 32,
             Lifecycle => 32,
             ProcessStatus => 32,
-            SetStatus => 696,
+            SetStatus => 704,
             Handover => 288,
             AdminRequest => 800,
-            AdminReply => 304,
+            AdminReply => 320,
         }
     }
 
