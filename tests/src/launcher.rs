@@ -95,8 +95,16 @@ fn processes_of_run(out: &Path) -> Vec<(u32, String)> {
 impl LauncherGuard {
     /// Starts `phototaxis run --robot ROBOT --out TMP ARGS...` with output captured.
     pub fn run(robot: &str, args: &[&str]) -> Self {
+        Self::run_on(None, robot, args)
+    }
+
+    /// [`LauncherGuard::run`] on `host` (a network namespace the test made), or here.
+    pub fn run_on(host: Option<&crate::Host>, robot: &str, args: &[&str]) -> Self {
         let out = tempfile::tempdir().expect("temp dir");
-        let mut command = Command::new(bin("phototaxis"));
+        let mut command = match host {
+            Some(host) => host.command(&bin("phototaxis")),
+            None => Command::new(bin("phototaxis")),
+        };
         command
             .arg("run")
             .arg("--robot")
@@ -137,7 +145,8 @@ impl LauncherGuard {
     pub fn wait_up(&self, timeout: Duration) {
         let prefix = names::default_prefix(&self.robot);
         let up = wait_until(timeout, || {
-            ipc::alive_nodes(&self.robot, &prefix).is_ok_and(|n| n.len() == 6)
+            // Six, or seven with the robot's zenoh gateway.
+            ipc::alive_nodes(&self.robot, &prefix).is_ok_and(|n| n.len() >= 6)
         });
         assert!(
             up,

@@ -12,11 +12,13 @@
 //! - [`observer`]: watching a running robot's status and streams.
 //! - [`fake_robot`]: a fake EV3 robot for `hw-bridge`.
 //! - [`fixtures`]: sets with misbehaving processes.
+//! - [`network`]: two hosts (network namespaces) for the tests that cross a network.
 
 pub mod children;
 pub mod fake_robot;
 pub mod fixtures;
 pub mod launcher;
+pub mod network;
 pub mod observer;
 
 use std::path::{Path, PathBuf};
@@ -32,6 +34,7 @@ pub use children::{spawn_tied, TiedCommand, TEST_PID_ENV};
 pub use fake_robot::{Bridge, FakeRobot};
 pub use fixtures::{fixture_starts, FixtureConfig};
 pub use launcher::LauncherGuard;
+pub use network::{Host, TwoHosts};
 pub use observer::{Observer, StreamRecorder};
 pub use phototaxis_launcher::EpisodeRow;
 pub use phototaxis_runtime::liveness::{children_of, exe_name, is_alive};
