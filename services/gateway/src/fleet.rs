@@ -170,6 +170,10 @@ fn gateway_config(dir: &Path, ca: &Path, robot: &str) -> Value {
                 { "id": "command", "permission": "allow", "flows": ["ingress", "egress"],
                   "messages": ["query", "reply"],
                   "key_exprs": [format!("phototaxis/{robot}/cmd/**")] },
+                // What a router must learn from the gateway to route to it.
+                { "id": "serve", "permission": "allow", "flows": ["egress"],
+                  "messages": ["declare_queryable", "liveliness_token", "put", "reply"],
+                  "key_exprs": [format!("phototaxis/{robot}/**")] },
             ],
             "subjects": [
                 { "id": "operators", "cert_common_names": [OPERATOR] },
@@ -179,6 +183,7 @@ fn gateway_config(dir: &Path, ca: &Path, robot: &str) -> Value {
             "policies": [
                 { "rules": ["read"], "subjects": ["operators", "viewers", "routers"] },
                 { "rules": ["command"], "subjects": ["operators", "routers"] },
+                { "rules": ["serve"], "subjects": ["routers"] },
             ],
         },
     })

@@ -142,6 +142,13 @@ impl Remote {
         }
         let mut text = String::new();
         for r in &rows {
+            if r["state"] == "stale" {
+                text += &format!(
+                    "{}: stale (its liveliness token is there, its status query went unanswered)\n",
+                    r["robot"].as_str().unwrap_or_default()
+                );
+                continue;
+            }
             text += &format!(
                 "{}: {} on {}, episode {} ({}/{} done), last sample {}\n",
                 r["robot"].as_str().unwrap_or_default(),
