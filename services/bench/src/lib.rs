@@ -13,7 +13,8 @@
 //! with the ratio it is judged by and written as CSV.
 //!
 //! The bench is the `phototaxis-bench` binary and `phototaxis bench`; both expect the
-//! workspace's binaries side by side (`cargo build --workspace --bins`).
+//! workspace's binaries side by side (`cargo build --workspace --bins`). `--zenoh` measures
+//! only what a robot's Zenoh gateway costs ([`zenoh`]).
 
 mod inprocess;
 mod measured;
@@ -21,6 +22,7 @@ mod report;
 mod rings;
 mod sets;
 mod targets;
+mod zenoh;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -52,6 +54,10 @@ pub struct BenchArgs {
     /// Seconds the idle robot (450 ms period) runs; its CPU is measured over the second half.
     #[arg(long, default_value_t = 8.0)]
     pub idle_s: f64,
+    /// Measure only what a robot's zenoh gateway costs (steps/s and step p99 without and
+    /// with it, its CPU) and its telemetry's latency over loopback.
+    #[arg(long)]
+    pub zenoh: bool,
 }
 
 /// Processes in a baseline ring.
@@ -111,6 +117,10 @@ pub fn run(args: &BenchArgs, phototaxis: &Path) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("phototaxis-runs/bench"));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    if args.zenoh {
+        let window = Duration::from_secs_f64(args.realtime_s);
+        return zenoh::measure(phototaxis, &out, args.runs, window);
+    }
     let mut latency = report::LatencyCsv::new();
     let one_cpu = measured::last_cpu();
     let rings = rings::measure_all(&ring_node, &out, args.loops, one_cpu, &mut latency)?;

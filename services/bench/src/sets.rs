@@ -207,7 +207,12 @@ fn realtime_args(period_ms: f64) -> Vec<String> {
 
 /// A set run by `phototaxis run` with `args`; real-time runs are measured for `window` (CPU
 /// from each process's CPU-time clock over the window's second half) and then interrupted.
-fn set_run(
+/// The robot name [`set_run`] gives the set `name`.
+pub(crate) fn set_robot(name: &str) -> String {
+    format!("bench{}-{name}", std::process::id())
+}
+
+pub(crate) fn set_run(
     phototaxis: &Path,
     out: &Path,
     name: &str,
@@ -216,7 +221,7 @@ fn set_run(
 ) -> Result<Measured> {
     let dir = out.join("set").join(name);
     let _ = std::fs::remove_dir_all(&dir);
-    let robot = format!("bench{}-{name}", std::process::id());
+    let robot = set_robot(name);
     let log_path = out.join("set").join(format!("{name}.log"));
     std::fs::create_dir_all(out.join("set"))?;
     let log = std::fs::File::create(&log_path)

@@ -98,6 +98,7 @@ impl Command {
 
 fn main() {
     let cli = Cli::parse();
-    init_logging("warn");
+    // Zenoh says why a connection failed at warn, once per try; the verb says it once.
+    init_logging(phototaxis_gateway::session::LOG_FILTER);
     std::process::exit(error::exit_status(cli.command.execute()));
 }

@@ -21,6 +21,7 @@ use phototaxis_types::payloads::{
     Action, EpisodeEvent, EpisodeSummary, LearnerState, Message, MotorCommand, RawFrame,
     SafetyState, SensorSample, SetStatus, Verdict,
 };
+use phototaxis_types::Role;
 use zenoh::bytes::Encoding;
 use zenoh::config::WhatAmI;
 use zenoh::pubsub::Publisher;
@@ -92,24 +93,26 @@ pub fn run(prepared: Prepared) -> Result<()> {
     let rates = zenoh.rates;
     let every = |hz: f64| (hz > 0.0).then(|| Duration::from_secs_f64(1.0 / hz));
     let mut lanes: Vec<Box<dyn Forward>> = vec![
-        Lane::<RawFrame>::open(&ipc, &session, &robot, every(rates.frame), |_, _| false)?,
-        Lane::<SensorSample>::open(&ipc, &session, &robot, every(rates.sample), |_, _| false)?,
-        Lane::<Action>::open(&ipc, &session, &robot, every(rates.action), |_, _| false)?,
-        Lane::<MotorCommand>::open(&ipc, &session, &robot, every(rates.motor), |_, _| false)?,
-        Lane::<SafetyState>::open(&ipc, &session, &robot, every(rates.safety), |s, last| {
-            last.is_none_or(|l| (l.stopped, l.reason) != (s.stopped, s.reason))
-        })?,
-        Lane::<EpisodeEvent>::open(&ipc, &session, &robot, every(rates.episode), |e, _| {
-            Verdict::from_u32(e.verdict).is_some_and(|v| v != Verdict::Continue)
-        })?,
-        Lane::<EpisodeSummary>::open(&ipc, &session, &robot, None, |_, _| true)?,
-        Lane::<LearnerState>::open(
+        Lane::<RawFrame>::open(&ipc, &session, &robot, every(rates.frame), None)?,
+        Lane::<SensorSample>::open(&ipc, &session, &robot, every(rates.sample), None)?,
+        Lane::<Action>::open(&ipc, &session, &robot, every(rates.action), None)?,
+        Lane::<MotorCommand>::open(&ipc, &session, &robot, every(rates.motor), None)?,
+        Lane::<SafetyState>::open(
             &ipc,
             &session,
             &robot,
-            every(rates.learner_state),
-            |_, _| false,
+            every(rates.safety),
+            Some(|s, last| last.is_none_or(|l| (l.stopped, l.reason) != (s.stopped, s.reason))),
         )?,
+        Lane::<EpisodeEvent>::open(
+            &ipc,
+            &session,
+            &robot,
+            every(rates.episode),
+            Some(|e, _| Verdict::from_u32(e.verdict).is_some_and(|v| v != Verdict::Continue)),
+        )?,
+        Lane::<EpisodeSummary>::open(&ipc, &session, &robot, None, None)?,
+        Lane::<LearnerState>::open(&ipc, &session, &robot, every(rates.learner_state), None)?,
     ];
     let mut status_tap = ipc.tap::<SetStatus>()?;
     let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
@@ -132,16 +135,11 @@ pub fn run(prepared: Prepared) -> Result<()> {
     tracing::info!(robot, "on zenoh");
 
     let mut checked = Instant::now();
-    let mut last_sample_at: Option<Instant> = None;
     let mut last_episode = 0u32;
     while requested_end().is_none() {
         let now = Instant::now();
         for lane in &mut lanes {
-            if let Some(seen) = lane.forward(now) {
-                if lane.stream() == SensorSample::STREAM.as_str() {
-                    last_sample_at = Some(seen);
-                }
-            }
+            lane.forward(now);
             if let Some(episode) = lane.episode() {
                 last_episode = episode;
             }
@@ -152,8 +150,11 @@ pub fn run(prepared: Prepared) -> Result<()> {
                 doc["host"] = host.clone().into();
                 doc["state"] = if status.held != 0 { "held" } else { "running" }.into();
                 doc["episode"] = last_episode.into();
-                doc["last_sample_age_ms"] = last_sample_at
-                    .map(|t| t.elapsed().as_secs_f64() * 1e3)
+                // The launcher's age of the sensor's newest sample.
+                let sensor = Role::SERVICE_SET.iter().position(|r| *r == Role::Sensor);
+                doc["last_sample_age_ms"] = sensor
+                    .map(|i| status.processes[i].last_sample_age_ms)
+                    .filter(|ms| ms.is_finite())
                     .into();
                 doc
             });
@@ -206,9 +207,8 @@ fn host_name() -> String {
 
 /// One stream on its way to Zenoh.
 trait Forward {
-    /// Sends what is due; returns when the newest sample was seen, if one came.
-    fn forward(&mut self, now: Instant) -> Option<Instant>;
-    fn stream(&self) -> &'static str;
+    /// Sends what is due.
+    fn forward(&mut self, now: Instant);
     /// The episode of the newest sample, on the episode stream.
     fn episode(&self) -> Option<u32> {
         None
@@ -216,12 +216,15 @@ trait Forward {
 }
 
 /// A stream's tap, its publisher, and its rate: the newest sample is sent once `every` has
-/// passed since the last one sent, and a sample `always` picks is sent at once.
+/// passed since the last one sent, and a sample `always` picks is sent at once. A lane
+/// that sends every sample, or must see each one to pick, holds a recording-sized buffer
+/// and drains it on every poll; any other lane keeps a small buffer that the publisher
+/// overwrites and is read only when a sample is due, so it costs next to nothing between.
 struct Lane<T: Message> {
     tap: Tap<T>,
     publisher: Publisher<'static>,
     every: Option<Duration>,
-    always: fn(&T, Option<&T>) -> bool,
+    always: Option<fn(&T, Option<&T>) -> bool>,
     sent: Option<T>,
     sent_at: Option<Instant>,
     pending: Option<T>,
@@ -234,7 +237,7 @@ impl<T: Message + serde::Serialize + Episodic> Lane<T> {
         session: &zenoh::Session,
         robot: &str,
         every: Option<Duration>,
-        always: fn(&T, Option<&T>) -> bool,
+        always: Option<fn(&T, Option<&T>) -> bool>,
     ) -> Result<Box<dyn Forward>> {
         let congestion = if T::STREAM == EpisodeSummary::STREAM {
             CongestionControl::Block
@@ -247,8 +250,13 @@ impl<T: Message + serde::Serialize + Episodic> Lane<T> {
             .congestion_control(congestion)
             .wait()
             .map_err(|e| anyhow!("zenoh publisher for {}: {e}", T::STREAM.as_str()))?;
+        let tap = if every.is_none() || always.is_some() {
+            ipc.recording_tap::<T>()?
+        } else {
+            ipc.tap::<T>()?
+        };
         Ok(Box::new(Self {
-            tap: ipc.recording_tap::<T>()?,
+            tap,
             publisher,
             every,
             always,
@@ -275,32 +283,45 @@ impl<T: Message + serde::Serialize + Episodic> Lane<T> {
 }
 
 impl<T: Message + serde::Serialize + Episodic> Forward for Lane<T> {
-    fn forward(&mut self, now: Instant) -> Option<Instant> {
+    fn forward(&mut self, now: Instant) {
+        let due = |every: Option<Duration>, at: Option<Instant>| match (every, at) {
+            (Some(every), Some(at)) => now.duration_since(at) >= every,
+            _ => true,
+        };
+        let Some(always) = self.always else {
+            if self.every.is_none() {
+                let mut arrived = Vec::new();
+                self.tap.poll_each(|s| arrived.push(*s));
+                for sample in arrived {
+                    self.send(sample, now);
+                }
+                return;
+            }
+            if !due(self.every, self.sent_at) {
+                return;
+            }
+            let mut newest = None;
+            self.tap.poll_each(|s| newest = Some(*s));
+            if let Some(sample) = newest {
+                self.send(sample, now);
+            }
+            return;
+        };
         let mut arrived = Vec::new();
         self.tap.poll_each(|s| arrived.push(*s));
-        let seen = (!arrived.is_empty()).then_some(now);
         for sample in arrived {
             self.episode = sample.episode().or(self.episode);
-            let due = match (self.every, self.sent_at) {
-                (None, _) | (_, None) => true,
-                (Some(every), Some(at)) => now.duration_since(at) >= every,
-            };
-            if due || (self.always)(&sample, self.sent.as_ref()) {
+            if due(self.every, self.sent_at) || always(&sample, self.sent.as_ref()) {
                 self.send(sample, now);
             } else {
                 self.pending = Some(sample);
             }
         }
-        if let (Some(sample), Some(every), Some(at)) = (self.pending, self.every, self.sent_at) {
-            if now.duration_since(at) >= every {
+        if let Some(sample) = self.pending {
+            if due(self.every, self.sent_at) {
                 self.send(sample, now);
             }
         }
-        seen
-    }
-
-    fn stream(&self) -> &'static str {
-        T::STREAM.as_str()
     }
 
     fn episode(&self) -> Option<u32> {

@@ -10,6 +10,11 @@ use anyhow::{anyhow, bail, Context, Result};
 use zenoh::config::WhatAmI;
 use zenoh::Wait;
 
+/// The log filter of a process with a Zenoh session: warnings, but Zenoh's own only from
+/// errors up (it warns at every failed connection attempt and retry).
+pub const LOG_FILTER: &str =
+    "warn,zenoh=error,zenoh_link_tls=error,zenoh_link_tcp=error,zenoh_transport=error";
+
 /// Where a session connects and listens, and how it proves who it is.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Endpoints {

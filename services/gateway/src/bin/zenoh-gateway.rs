@@ -6,7 +6,7 @@ use phototaxis_types::exit;
 
 fn main() {
     let args = GatewayArgs::parse();
-    phototaxis_runtime::process::init_logging("warn");
+    phototaxis_runtime::process::init_logging(phototaxis_gateway::session::LOG_FILTER);
     let prepared = match gateway::prepare(&args) {
         Ok(prepared) => prepared,
         Err(e) => {

@@ -1,0 +1,215 @@
+//! `phototaxis bench --zenoh`: what a robot's `zenoh-gateway` costs and how late its
+//! telemetry arrives. Lockstep runs without and with a gateway, alternated pair by pair so
+//! both see the same machine (it is shared: the baseline is measured in the same run); the
+//! gateway's CPU in real time at the default rates; and every sample from its publication
+//! on the robot to its receipt by a Zenoh client over loopback.
+
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use phototaxis_gateway::session::{self, Endpoints};
+use phototaxis_types::clock::monotonic_ns;
+use zenoh::Wait;
+
+use crate::sets::{set_robot, set_run};
+
+/// Pairs of lockstep runs (without, with a gateway).
+const PAIRS: usize = 3;
+/// The real-time period of the latency run: 500 samples/s, every one sent.
+const LATENCY_PERIOD_MS: f64 = 2.0;
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values.get(values.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+pub(crate) fn measure(phototaxis: &Path, out: &Path, runs: u32, window: Duration) -> Result<()> {
+    let mut csv = String::from("metric,value\n");
+    println!(
+        "\nzenoh gateway: lockstep, {runs} runs x 10 episodes, without and with it, {PAIRS} pairs"
+    );
+    let (mut base, mut with) = (Vec::new(), Vec::new());
+    for pair in 0..PAIRS {
+        for gateway in [false, true] {
+            let name = format!(
+                "zenoh-lockstep-{}-{pair}",
+                if gateway { "with" } else { "without" }
+            );
+            let mut args = vec!["--runs".to_string(), runs.to_string()];
+            if gateway {
+                args.extend([
+                    "--zenoh-listen".into(),
+                    format!("tcp/127.0.0.1:{}", free_port()?),
+                ]);
+            }
+            let m = set_run(phototaxis, out, &name, &args, None)?;
+            let steps = m.steps_per_s.unwrap_or(f64::NAN);
+            let p99 = m.p("step").map_or(f64::NAN, |r| r.p99_us);
+            println!(
+                "{:<34} {steps:.0} steps/s, step p99 {p99:.1} us",
+                if gateway {
+                    "  with gateway"
+                } else {
+                    "  without gateway"
+                }
+            );
+            if gateway { &mut with } else { &mut base }.push((steps, p99));
+        }
+    }
+    let steps_ratio = median(with.iter().zip(&base).map(|(w, b)| w.0 / b.0).collect());
+    let p99_ratio = median(with.iter().zip(&base).map(|(w, b)| w.1 / b.1).collect());
+    println!(
+        "with/without gateway, median of pairs: steps/s x{steps_ratio:.3}, step p99 x{p99_ratio:.3}"
+    );
+    csv += &format!(
+        "lockstep_steps_per_s_ratio,{steps_ratio:.4}\nlockstep_step_p99_ratio,{p99_ratio:.4}\n"
+    );
+    for (label, values) in [("without", &base), ("with", &with)] {
+        csv += &format!(
+            "lockstep_steps_per_s_{label},{:.0}\nlockstep_step_p99_us_{label},{:.1}\n",
+            median(values.iter().map(|v| v.0).collect()),
+            median(values.iter().map(|v| v.1).collect())
+        );
+    }
+
+    // The gateway's CPU at the default rates, beside the set's own, over the window's
+    // second half.
+    let args = vec![
+        "--clock".to_string(),
+        "realtime".into(),
+        "--period-ms".into(),
+        "20".into(),
+        "--episodes".into(),
+        "100000".into(),
+        "--zenoh-listen".into(),
+        format!("tcp/127.0.0.1:{}", free_port()?),
+    ];
+    let m = set_run(phototaxis, out, "zenoh-cpu", &args, Some(window))?;
+    let gateway_cpu = m
+        .cpu
+        .iter()
+        .find(|(name, _)| name == "zenoh-gateway")
+        .map(|(_, cpu)| *cpu)
+        .context("the gateway's CPU was not measured (no zenoh-gateway process seen)")?;
+    let set_cpu: f64 = m
+        .cpu
+        .iter()
+        .filter(|(n, _)| n != "zenoh-gateway")
+        .map(|(_, c)| c)
+        .sum();
+    println!(
+        "real time 20 ms, default rates: gateway {gateway_cpu:.2} % of a core, the set's processes {set_cpu:.2} %"
+    );
+    csv +=
+        &format!("gateway_cpu_percent_20ms,{gateway_cpu:.3}\nset_cpu_percent_20ms,{set_cpu:.3}\n");
+
+    // Every sample, publication on the robot → receipt here (one clock: the same machine).
+    let port = free_port()?;
+    let config = out.join("zenoh-latency.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[zenoh]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n\
+             [zenoh.rates]\nframe = 0.0\nsample = 0.0\naction = 0.0\nmotor = 0.0\nepisode = 0.0\n"
+        ),
+    )?;
+    let name = "zenoh-latency";
+    let robot = set_robot(name);
+    let (done, delays) = (
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(Mutex::new(Vec::new())),
+    );
+    let subscriber = {
+        let (done, delays) = (done.clone(), delays.clone());
+        std::thread::spawn(move || subscribe(port, &robot, &done, &delays))
+    };
+    let period = LATENCY_PERIOD_MS.to_string();
+    let args = [
+        "--config",
+        &config.display().to_string(),
+        "--clock",
+        "realtime",
+        "--period-ms",
+        &period,
+        "--episodes",
+        "100000",
+    ]
+    .map(String::from);
+    let run = set_run(phototaxis, out, name, &args, Some(window));
+    done.store(true, Ordering::Relaxed);
+    let subscribed = subscriber
+        .join()
+        .map_err(|_| anyhow::anyhow!("the subscriber panicked"))?;
+    run?;
+    subscribed?;
+    let mut delays = std::mem::take(&mut *delays.lock().expect("delays"));
+    if delays.len() < 10 {
+        bail!("only {} samples arrived over zenoh", delays.len());
+    }
+    delays.sort_by(f64::total_cmp);
+    let (p50, p99, max) = (
+        quantile(&delays, 0.5),
+        quantile(&delays, 0.99),
+        quantile(&delays, 1.0),
+    );
+    println!(
+        "telemetry over loopback, sample published → received ({} samples, {LATENCY_PERIOD_MS} ms period, every sample sent): median {p50:.0} us, p99 {p99:.0} us, max {max:.0} us",
+        delays.len()
+    );
+    csv += &format!("telemetry_samples,{}\ntelemetry_p50_us,{p50:.1}\ntelemetry_p99_us,{p99:.1}\ntelemetry_max_us,{max:.1}\n", delays.len());
+    let path = out.join("zenoh.csv");
+    std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))?;
+    println!("figures in {}", path.display());
+    Ok(())
+}
+
+/// Receives `robot`'s samples until `done`, keeping each one's delay in microseconds.
+fn subscribe(port: u16, robot: &str, done: &AtomicBool, delays: &Mutex<Vec<f64>>) -> Result<()> {
+    let endpoints = Endpoints {
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..Endpoints::default()
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let session = loop {
+        match session::open(&endpoints, zenoh::config::WhatAmI::Client) {
+            Ok(session) => break session,
+            Err(_) if Instant::now() < deadline && !done.load(Ordering::Relaxed) => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => return Err(e.context("the gateway never listened")),
+        }
+    };
+    let subscriber = session
+        .declare_subscriber(format!("phototaxis/{robot}/sample"))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
+    while !done.load(Ordering::Relaxed) {
+        if let Ok(Some(sample)) = subscriber.recv_timeout(Duration::from_millis(100)) {
+            let received = monotonic_ns();
+            let v: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes())?;
+            if let Some(stamp) = v["stamp_ns"].as_u64() {
+                delays
+                    .lock()
+                    .expect("delays")
+                    .push(received.saturating_sub(stamp) as f64 / 1e3);
+            }
+        }
+    }
+    Ok(())
+}
