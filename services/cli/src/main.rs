@@ -43,7 +43,7 @@ enum Command {
     Echo(echo::EchoCli),
     /// Record every data stream of a running robot to an MCAP file until Ctrl-C or the end
     /// of its run.
-    Record(phototaxis_tools::record::RecordArgs),
+    Record(record::RecordCli),
     /// Serve every stream of a running robot live over the Foxglove WebSocket protocol (open
     /// it in the Foxglove app) until Ctrl-C or the end of its run.
     View(phototaxis_tools::view::ViewArgs),

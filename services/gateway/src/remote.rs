@@ -1,14 +1,22 @@
 //! The verbs of `phototaxis ... --zenoh ENDPOINT`: a robot on another host, reached through
-//! its gateway, looks as a robot on this machine does to the local verbs.
+//! its gateway, looks as a robot on this machine does to the local verbs. [`Remote::record`]
+//! writes the MCAP file `phototaxis record` writes, from what the gateway publishes.
 
 use std::collections::BTreeSet;
 use std::io::Write;
+use std::path::Path;
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
+use phototaxis_recording::session::{Recorded, Session};
+use phototaxis_recording::writer::wall_clock_ns;
 use phototaxis_runtime::wait::requested_end;
+use phototaxis_types::config::RobotConfig;
+use phototaxis_types::names::Stream;
 use serde_json::{json, Value};
 use zenoh::config::WhatAmI;
+use zenoh::sample::SampleKind;
 use zenoh::Wait;
 
 use crate::keys;
@@ -187,4 +195,120 @@ impl Remote {
         }
         Ok(())
     }
+
+    /// Records `robot` into `out` from what its gateway publishes, until Ctrl-C or the
+    /// robot's liveliness token going away; the file is finished either way. It holds
+    /// `config_toml` (the robot's resolved config; None: asked of the gateway) and, as a
+    /// recording that joined a running set, starts at the learner state of its first
+    /// recorded step. `on_subscribed` runs once every stream is subscribed.
+    ///
+    /// The gateway sends each stream at its `[zenoh.rates]`: at the default 10 Hz the file
+    /// misses most steps (the report counts them) and replay refuses it; with every rate
+    /// 0 it holds every sample the gateway could send.
+    pub fn record(
+        &self,
+        robot: &str,
+        out: &Path,
+        config_toml: Option<&str>,
+        on_subscribed: impl FnOnce(),
+    ) -> Result<Recorded> {
+        if !self.robots()?.contains(robot) {
+            bail!(
+                "robot {robot:?} is not on zenoh at {} (no gateway holds its liveliness token)",
+                self.endpoints.connect.join(", ")
+            );
+        }
+        let config = match config_toml {
+            Some(text) => text.to_string(),
+            None => self
+                .config(robot)
+                .with_context(|| format!("the config of robot {robot:?} to keep in the file"))?,
+        };
+        let named = RobotConfig::parse(&config, out)?.robot;
+        if named != robot {
+            bail!("the config given is the one of robot {named:?}, not of {robot:?}");
+        }
+        let mut session = Session::create(out, &config, None)?;
+        let alive = self
+            .session
+            .liveliness()
+            .declare_subscriber(keys::alive(robot))
+            .wait()
+            .map_err(self.z())?;
+        // One channel for every stream, fed in the order the link delivers: the gateway
+        // sends a step's sample before the learner state that answers it, and the session
+        // picks its start from that order.
+        let (arrived, messages) = mpsc::channel::<(&'static str, u64, Vec<u8>)>();
+        let mut subscribers = Vec::new();
+        // The learner's states first, the samples last, as the local recorder subscribes.
+        let mut order = keys::PUBLISHED;
+        order.sort_by_key(|s| match s {
+            Stream::LearnerState => 0,
+            Stream::Sample => 2,
+            _ => 1,
+        });
+        for stream in order {
+            let arrived = arrived.clone();
+            let name = stream.as_str();
+            let subscriber = self
+                .session
+                .declare_subscriber(keys::stream(robot, stream))
+                .callback(move |sample| {
+                    let bytes = sample.payload().to_bytes().into_owned();
+                    let _ = arrived.send((name, wall_clock_ns(), bytes));
+                })
+                .wait()
+                .map_err(self.z())?;
+            subscribers.push(subscriber);
+        }
+        drop(arrived);
+        // iceoryx2 installs its signal handlers the first time it is asked: asked now, a
+        // Ctrl-C ends the loop below with the file finished.
+        if requested_end().is_some() {
+            bail!("recording {robot}: ended by a signal before it began");
+        }
+        on_subscribed();
+        // A message that cannot be written is counted in the report; the first is logged.
+        let mut warned = false;
+        let mut write = |session: &mut Session<_>,
+                         (stream, log_time, json): (&str, u64, Vec<u8>)| {
+            let publish_time = stamp_of(&json).unwrap_or(log_time);
+            if let Err(e) = session.write_json(stream, log_time, publish_time, &json) {
+                if !std::mem::replace(&mut warned, true) {
+                    tracing::warn!("{e:#}");
+                }
+            }
+        };
+        let mut gone = false;
+        while requested_end().is_none() && !gone {
+            match messages.recv_timeout(Duration::from_millis(100)) {
+                Ok(message) => write(&mut session, message),
+                Err(mpsc::RecvTimeoutError::Timeout) => {}
+                Err(mpsc::RecvTimeoutError::Disconnected) => break,
+            }
+            while let Ok(Some(token)) = alive.try_recv() {
+                gone |= token.kind() == SampleKind::Delete;
+            }
+        }
+        // What arrived before the subscribers went still goes in.
+        drop(subscribers);
+        while let Ok(message) = messages.try_recv() {
+            write(&mut session, message);
+        }
+        let start = session.start().copied();
+        let streams = session.finish()?;
+        if gone {
+            tracing::info!(robot, "the robot's gateway went away: the recording ends");
+        }
+        Ok(Recorded { streams, start })
+    }
+}
+
+/// The publish time a payload carries (`stamp_ns`), if it does.
+fn stamp_of(json: &[u8]) -> Option<u64> {
+    #[derive(serde::Deserialize)]
+    struct Stamped {
+        stamp_ns: Option<u64>,
+    }
+    serde_json::from_slice::<Stamped>(json).ok()?.stamp_ns
 }

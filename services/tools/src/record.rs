@@ -27,7 +27,7 @@ use phototaxis_types::payloads::{
 
 use crate::inspect::{status_through, ToolSession};
 
-pub use phototaxis_recording::session::{RecordReport, StreamCount};
+pub use phototaxis_recording::session::{describe, RecordReport, Recorded, StreamCount};
 
 #[derive(Debug, clap::Args)]
 pub struct RecordArgs {
@@ -222,33 +222,4 @@ pub fn record(args: &RecordArgs) -> Result<Recorded> {
         bail!("recording {robot}: {e}");
     }
     Ok(Recorded { streams, start })
-}
-
-/// What a recording holds: per stream, and where a replay of it starts (None: no learner
-/// state arrived, so it cannot be replayed).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Recorded {
-    pub streams: RecordReport,
-    pub start: Option<Start>,
-}
-
-/// The report as the command prints it.
-pub fn describe(recorded: &Recorded, path: &Path) -> String {
-    let mut text = format!("{}:\n", path.display());
-    for (topic, c) in &recorded.streams {
-        let gaps = c.gaps.map_or("not checked".to_string(), |g| g.to_string());
-        text += &format!(
-            "  {topic:<28} {:>8} messages, {} not written, steps not seen: {gaps}\n",
-            c.written, c.failed
-        );
-    }
-    text += &match &recorded.start {
-        Some(Start::RunStart) => "  replay starts at the run's first step".to_string(),
-        Some(Start::Learner(state)) => format!(
-            "  replay starts after run {} step {}, from the learner state recorded for it",
-            state.run, state.last_answered_seq
-        ),
-        None => "  no learner state recorded: the file cannot be replayed".to_string(),
-    };
-    text
 }

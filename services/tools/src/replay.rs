@@ -15,7 +15,7 @@ use phototaxis_recording::json::{sample_of, state_of, u64_of};
 use phototaxis_recording::reader::Recording;
 use phototaxis_recording::session::Start;
 use phototaxis_types::config::{RobotConfig, SeedStream};
-use phototaxis_types::payloads::LearnerState;
+use phototaxis_types::payloads::{LearnerState, SensorSample};
 
 use phototaxis_learner::Learner;
 
@@ -144,6 +144,7 @@ pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
             learner
         }
     };
+    refuse_missing_steps(path, &samples, report.start)?;
     for sample in &samples {
         if let Some((run, step)) = report.start {
             if sample.run < run || (sample.run == run && sample.seq <= step) {
@@ -191,4 +192,44 @@ pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
         );
     }
     Ok(report)
+}
+
+/// Refuses a recording that lacks sensor samples after where it starts: the learner
+/// updates on every sample, so a replay without one cannot reproduce what followed, and the
+/// honest answer is which steps are missing and why, not a mismatch further on.
+fn refuse_missing_steps(
+    path: &Path,
+    samples: &[SensorSample],
+    start: Option<(u32, u64)>,
+) -> Result<()> {
+    let mut missing = 0u64;
+    let mut first: Option<(u32, u64, u64)> = None;
+    // The newest step seen, from the one the starting state answered on.
+    let mut last = start;
+    for s in samples {
+        if let Some((run, seq)) = last {
+            if s.run < run || (s.run == run && s.seq <= seq) {
+                // Before the start, or a resent step.
+                continue;
+            }
+            // Step numbers count on within a run; a new run starts its own.
+            if s.run == run && s.seq > seq + 1 {
+                missing += s.seq - seq - 1;
+                first.get_or_insert((s.run, seq + 1, s.seq - 1));
+            }
+        }
+        last = Some((s.run, s.seq));
+    }
+    let Some((run, from, to)) = first else {
+        return Ok(());
+    };
+    bail!(
+        "{}: {missing} steps after where the replay starts have no sensor sample (the first \
+         missing: run {run} steps {from}..={to}); replay feeds the learner every step and \
+         cannot go on without them. A recording made over zenoh holds what the robot's gateway \
+         sent at its per-stream rates ([zenoh.rates], 10 Hz for samples by default): set \
+         frame, sample, action, motor, episode, safety and learner-state to 0 (every sample) \
+         in the robot's [zenoh.rates] and record again, or record on the robot's host",
+        path.display()
+    )
 }

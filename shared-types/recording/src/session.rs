@@ -175,6 +175,48 @@ pub struct StreamCount {
 /// What a recording holds, per stream (the channel's topic).
 pub type RecordReport = BTreeMap<String, StreamCount>;
 
+/// What a recording holds: per stream, and where a replay of it starts (None: no learner
+/// state arrived, so it cannot be replayed).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recorded {
+    pub streams: RecordReport,
+    pub start: Option<Start>,
+}
+
+/// The report as `phototaxis record` prints it, local or over zenoh.
+pub fn describe(recorded: &Recorded, path: &Path) -> String {
+    let mut text = format!("{}:\n", path.display());
+    for (topic, c) in &recorded.streams {
+        let gaps = c.gaps.map_or("not checked".to_string(), |g| g.to_string());
+        text += &format!(
+            "  {topic:<28} {:>8} messages, {} not written, steps not seen: {gaps}\n",
+            c.written, c.failed
+        );
+    }
+    text += &match &recorded.start {
+        Some(Start::RunStart) => "  replay starts at the run's first step".to_string(),
+        Some(Start::Learner(state)) => format!(
+            "  replay starts after run {} step {}, from the learner state recorded for it",
+            state.run, state.last_answered_seq
+        ),
+        None => "  no learner state recorded: the file cannot be replayed".to_string(),
+    };
+    let sample_gaps = recorded
+        .streams
+        .iter()
+        .find(|(topic, _)| topic.ends_with("/sample"))
+        .and_then(|(_, c)| c.gaps)
+        .filter(|&gaps| gaps > 0);
+    if let Some(gaps) = sample_gaps {
+        text += &format!(
+            "\n  {gaps} steps have no sensor sample: replay needs every sample after its start \
+             and refuses a file without them (a recording over zenoh holds what the gateway \
+             sent: set the robot's [zenoh.rates] to 0 to send every sample)"
+        );
+    }
+    text
+}
+
 #[derive(Debug)]
 struct StreamLog {
     writer: ChannelWriter,

@@ -1,12 +1,57 @@
-//! `phototaxis record`: every data stream of a running robot into an MCAP file. Its options
-//! are [`RecordArgs`](phototaxis_tools::record::RecordArgs), beside the tool they drive.
+//! `phototaxis record`: every data stream of a running robot into an MCAP file, from its
+//! shared memory on this machine or, with `--zenoh`, from what its gateway publishes. Its
+//! local options are [`RecordArgs`](phototaxis_tools::record::RecordArgs), beside the tool
+//! they drive.
 
+use clap::Args;
+use phototaxis_gateway::remote::Remote;
+use phototaxis_gateway::session::ZenohArgs;
 use phototaxis_tools::record::{self, RecordArgs};
 
 use crate::error::Failure;
 
-pub fn execute(args: RecordArgs) -> Result<(), Failure> {
-    let recorded = record::record(&args).map_err(|e| Failure::runtime(format!("record: {e:#}")))?;
+#[derive(Debug, Args)]
+pub struct RecordCli {
+    #[command(flatten)]
+    pub record: RecordArgs,
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+}
+
+pub fn execute(args: RecordCli) -> Result<(), Failure> {
+    let RecordCli {
+        record: args,
+        zenoh,
+    } = args;
+    let recorded = match zenoh.remote() {
+        None => record::record(&args).map_err(|e| Failure::runtime(format!("record: {e:#}")))?,
+        Some(endpoints) => {
+            if args.from_run_start {
+                return Err(Failure::bad_input(
+                    "record --zenoh joins a running set: it cannot hold the run from its start",
+                ));
+            }
+            let config = match &args.config {
+                Some(path) => Some(std::fs::read_to_string(path).map_err(|e| {
+                    Failure::bad_input(format!("--config {}: {e}", path.display()))
+                })?),
+                None => None,
+            };
+            let subscribed = || {
+                println!(
+                    "recording {} over zenoh to {}",
+                    args.robot,
+                    args.out.display()
+                );
+                let _ = std::io::Write::flush(&mut std::io::stdout());
+            };
+            Remote::open(&endpoints)
+                .and_then(|remote| {
+                    remote.record(&args.robot, &args.out, config.as_deref(), subscribed)
+                })
+                .map_err(|e| Failure::runtime(format!("record over zenoh: {e:#}")))?
+        }
+    };
     println!("{}", record::describe(&recorded, &args.out));
     Ok(())
 }
