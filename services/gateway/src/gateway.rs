@@ -198,7 +198,8 @@ fn launcher_alive(robot: &str, prefix: &str) -> bool {
         .is_ok_and(|nodes| nodes.iter().any(|(name, _)| name.ends_with("/launcher")))
 }
 
-fn host_name() -> String {
+/// This host's name, as the status and the remote commands report it.
+pub(crate) fn host_name() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname")
         .map(|h| h.trim().to_string())
         .unwrap_or_else(|_| "unknown".into())

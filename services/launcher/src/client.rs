@@ -1,22 +1,26 @@
-//! The operator's stop and resume as a tool asks for them: one function per verb, which
-//! finds the robot's launcher over iceoryx2, sends the request on
-//! `phototaxis/<robot>/admin-request` and waits for its answer on `admin-reply`. The
-//! `phototaxis stop` and `phototaxis resume` verbs call them, and so can any other process
-//! on the robot's machine (a gateway answering remote queries): the same path, the same
-//! answers.
+//! The operator's requests to a running launcher as a tool asks for them (stop, resume, a
+//! learner swap): one function per verb, which finds the robot's launcher over iceoryx2,
+//! sends the request on `phototaxis/<robot>/admin-request` and waits for its answer on
+//! `admin-reply`. The `phototaxis stop`, `resume` and `swap-learner` verbs call them, and so
+//! can any other process on the robot's machine (a gateway answering remote queries): the
+//! same path, the same answers.
 
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use phototaxis_runtime::ipc::{alive_nodes, RobotIpc};
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::payloads::tool_to_launcher::{get_str, MAX_OPTIONS, MAX_PATH};
-use phototaxis_types::payloads::{AdminKind, AdminReply, AdminRequest};
+use phototaxis_types::payloads::tool_to_launcher::{get_str, put_str, MAX_OPTIONS, MAX_PATH};
+use phototaxis_types::payloads::{AdminKind, AdminReply, AdminRequest, StartMode};
 
 /// How long [`stop`] and [`resume`] wait for the launcher by default: longer than the
 /// launcher waits for the watchdog ([`crate::operator::CONFIRM_WITHIN`]), so a watchdog that
 /// does not answer is reported by the launcher, which knows more.
 pub const REPLY_WITHIN: Duration = Duration::from_secs(5);
+
+/// How long [`swap_learner`] waits for the launcher by default: it starts the new learner
+/// and waits for the hand-over (or the checkpoint) before it answers.
+pub const SWAP_REPLY_WITHIN: Duration = Duration::from_secs(30);
 
 /// The launcher's answer to a stop or a resume.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -36,7 +40,23 @@ pub struct OperatorOutcome {
     pub safety_stamp_ns: u64,
 }
 
-/// Why a stop or resume got no answer.
+/// The launcher's answer to a learner swap.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SwapOutcome {
+    /// The new learner is active; false: the launcher refused or the swap failed, and the
+    /// old learner goes on.
+    pub ok: bool,
+    /// The learner generation now active.
+    pub generation: u64,
+    /// How the new learner started (handed over, from the last checkpoint, ...).
+    pub mode: StartMode,
+    /// From the request's arrival to the new learner being active.
+    pub handover_ns: u64,
+    /// What the launcher said.
+    pub message: String,
+}
+
+/// Why a request got no answer.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum OperatorError {
     /// No launcher of the robot is alive.
@@ -45,6 +65,8 @@ pub enum OperatorError {
     Timeout { robot: String, after: Duration },
     /// iceoryx2 could not open the robot's services.
     Ipc(String),
+    /// The request does not fit the admin request (a path or options too long).
+    TooLong(String),
 }
 
 impl std::fmt::Display for OperatorError {
@@ -59,7 +81,7 @@ impl std::fmt::Display for OperatorError {
                 "the launcher of {robot:?} did not answer within {} ms",
                 after.as_millis()
             ),
-            OperatorError::Ipc(detail) => f.write_str(detail),
+            OperatorError::Ipc(detail) | OperatorError::TooLong(detail) => f.write_str(detail),
         }
     }
 }
@@ -74,7 +96,7 @@ pub fn stop(
     prefix: &str,
     timeout: Duration,
 ) -> Result<OperatorOutcome, OperatorError> {
-    request(robot, prefix, AdminKind::Stop, timeout)
+    operator_request(robot, prefix, AdminKind::Stop, timeout)
 }
 
 /// Lifts the operator's stop of `robot`, and nothing else: a safe stop of the set's own (a
@@ -85,15 +107,72 @@ pub fn resume(
     prefix: &str,
     timeout: Duration,
 ) -> Result<OperatorOutcome, OperatorError> {
-    request(robot, prefix, AdminKind::Resume, timeout)
+    operator_request(robot, prefix, AdminKind::Resume, timeout)
 }
 
-fn request(
+/// Replaces the learner of `robot` by a new process that takes over its state: `exe` is
+/// the new learner's executable on this machine (empty: the installed `learner-service`),
+/// `learner_toml` the `[learner]` fields it changes (TOML, empty for none). Returns once the
+/// launcher says the new generation is active, or with its refusal (`ok` false).
+pub fn swap_learner(
+    robot: &str,
+    prefix: &str,
+    exe: &str,
+    learner_toml: &str,
+    timeout: Duration,
+) -> Result<SwapOutcome, OperatorError> {
+    if exe.len() > MAX_PATH {
+        return Err(OperatorError::TooLong(format!(
+            "the learner executable's path is {} bytes, more than the {MAX_PATH} a swap request holds: {exe}",
+            exe.len()
+        )));
+    }
+    if learner_toml.len() > MAX_OPTIONS {
+        return Err(OperatorError::TooLong(format!(
+            "the learner options are {} bytes of TOML, more than the {MAX_OPTIONS} a swap request holds",
+            learner_toml.len()
+        )));
+    }
+    let reply = request(
+        robot,
+        prefix,
+        AdminKind::SwapLearner,
+        (exe, learner_toml),
+        timeout,
+    )?;
+    Ok(SwapOutcome {
+        ok: reply.ok != 0,
+        generation: reply.generation,
+        mode: StartMode::from_u32(reply.mode),
+        handover_ns: reply.handover_ns,
+        message: get_str(&reply.message, reply.message_len),
+    })
+}
+
+fn operator_request(
     robot: &str,
     prefix: &str,
     kind: AdminKind,
     timeout: Duration,
 ) -> Result<OperatorOutcome, OperatorError> {
+    let reply = request(robot, prefix, kind, ("", ""), timeout)?;
+    Ok(OperatorOutcome {
+        ok: reply.ok != 0,
+        changed: reply.changed != 0,
+        message: get_str(&reply.message, reply.message_len),
+        safety_seq: reply.safety_seq,
+        safety_stamp_ns: reply.safety_stamp_ns,
+    })
+}
+
+/// Sends one admin request (with its executable and options) and waits for its reply.
+fn request(
+    robot: &str,
+    prefix: &str,
+    kind: AdminKind,
+    (exe, options): (&str, &str),
+    timeout: Duration,
+) -> Result<AdminReply, OperatorError> {
     let ipc_error = |e: &dyn std::fmt::Display| OperatorError::Ipc(format!("robot {robot:?}: {e}"));
     let nodes = alive_nodes(robot, prefix).map_err(|e| ipc_error(&e))?;
     if !nodes.iter().any(|(name, _)| name.ends_with("/launcher")) {
@@ -103,6 +182,7 @@ fn request(
     }
     let tool = match kind {
         AdminKind::Stop => "stop",
+        AdminKind::SwapLearner => "swap",
         _ => "resume",
     };
     let ipc = RobotIpc::open_tool(robot, prefix, tool).map_err(|e| ipc_error(&e))?;
@@ -111,7 +191,7 @@ fn request(
     let requests = ipc.outbox::<AdminRequest>().map_err(|e| ipc_error(&e))?;
     static COUNTER: AtomicU32 = AtomicU32::new(0);
     let id = (std::process::id() as u64) << 32 | COUNTER.fetch_add(1, Ordering::Relaxed) as u64;
-    let request = AdminRequest {
+    let mut request = AdminRequest {
         id,
         stamp_ns: monotonic_ns(),
         kind: kind as u32,
@@ -121,6 +201,8 @@ fn request(
         exe: [0; MAX_PATH],
         options: [0; MAX_OPTIONS],
     };
+    request.exe_len = put_str(&mut request.exe, exe);
+    request.options_len = put_str(&mut request.options, options);
     requests.send(request).map_err(|e| ipc_error(&e))?;
     let deadline = Instant::now() + timeout;
     loop {
@@ -131,13 +213,7 @@ fn request(
             }
         });
         if let Some(reply) = found {
-            return Ok(OperatorOutcome {
-                ok: reply.ok != 0,
-                changed: reply.changed != 0,
-                message: get_str(&reply.message, reply.message_len),
-                safety_seq: reply.safety_seq,
-                safety_stamp_ns: reply.safety_stamp_ns,
-            });
+            return Ok(reply);
         }
         if Instant::now() > deadline {
             return Err(OperatorError::Timeout {

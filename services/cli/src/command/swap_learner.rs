@@ -1,25 +1,25 @@
 //! `phototaxis swap-learner`: ask a running set's launcher to replace its learner by a new
-//! process that takes over the old one's complete state.
+//! process that takes over the old one's complete state. The request goes through
+//! [`phototaxis_launcher::client::swap_learner`]; with `--zenoh`, the robot's gateway on its
+//! host sends it there (and `--exe` names a file of that host).
 
 use std::path::PathBuf;
-use std::time::{Duration, Instant};
 
 use clap::Args;
-use phototaxis_runtime::ipc::RobotIpc;
-use phototaxis_types::payloads::tool_to_launcher::{get_str, put_str, MAX_OPTIONS, MAX_PATH};
-use phototaxis_types::payloads::{AdminKind, AdminReply, AdminRequest, StartMode};
+use phototaxis_gateway::commands::{swap_json, SwapRequest};
+use phototaxis_gateway::remote::Remote;
+use phototaxis_launcher::client::{self, SWAP_REPLY_WITHIN};
+use serde_json::Value;
 
 use crate::args::{LearnerArgs, RobotArgs};
 use crate::error::Failure;
-
-/// How long the launcher has to answer one swap request.
-const REPLY_WITHIN: Duration = Duration::from_secs(30);
 
 #[derive(Debug, Args)]
 pub struct SwapArgs {
     #[command(flatten)]
     pub robot: RobotArgs,
-    /// Executable of the new learner (default: the installed learner-service).
+    /// Executable of the new learner (default: the installed learner-service); with
+    /// `--zenoh`, a path on the robot's host.
     #[arg(long, value_name = "PATH")]
     pub exe: Option<PathBuf>,
     #[command(flatten)]
@@ -34,80 +34,74 @@ pub struct SwapArgs {
 }
 
 pub fn execute(args: SwapArgs) -> Result<(), Failure> {
-    let mut changes = args.learner.to_table();
-    if let Some(ms) = args.handover_timeout_ms {
-        changes.insert("handover_timeout_ms".into(), (ms as i64).into());
-    }
-    let learner_toml = changes.to_string();
-    let robot = &args.robot;
-    let prefix = robot.prefix().map_err(Failure::runtime)?;
-    robot.status().map_err(Failure::runtime)?;
-    let exe = match &args.exe {
-        Some(path) => std::fs::canonicalize(path)
-            .map_err(|e| Failure::runtime(format!("learner executable {}: {e}", path.display())))?
-            .to_string_lossy()
-            .into_owned(),
-        None => String::new(),
+    let request = SwapRequest {
+        exe: args.exe.as_ref().map(|p| p.to_string_lossy().into_owned()),
+        learner: args.learner.to_table(),
+        handover_timeout_ms: args.handover_timeout_ms,
     };
-    if exe.len() > MAX_PATH || learner_toml.len() > MAX_OPTIONS {
-        return Err(Failure::runtime(
-            "executable path or learner options too long",
-        ));
-    }
-    let ipc = RobotIpc::open_tool(&robot.robot, &prefix, "swap").map_err(Failure::runtime)?;
-    let (requests, mut replies) = match (ipc.outbox::<AdminRequest>(), ipc.tap::<AdminReply>()) {
-        (Ok(r), Ok(t)) => (r, t),
-        (Err(e), _) | (_, Err(e)) => return Err(Failure::runtime(e)),
+    let robot = &args.robot;
+    let mut swap: Box<dyn FnMut() -> Result<Value, Failure>> = match robot.zenoh.remote() {
+        Some(endpoints) => {
+            let remote =
+                Remote::open(&endpoints).map_err(|e| Failure::runtime(format!("{e:#}")))?;
+            let body = request.to_json();
+            Box::new(move || {
+                remote
+                    .command(&robot.robot, "swap-learner", &body)
+                    .map_err(|e| {
+                        Failure::runtime(format!("swap-learner of robot {:?}: {e:#}", robot.robot))
+                    })
+            })
+        }
+        None => {
+            let prefix = robot.prefix().map_err(Failure::runtime)?;
+            robot.status().map_err(Failure::runtime)?;
+            let exe = match &args.exe {
+                Some(path) => std::fs::canonicalize(path)
+                    .map_err(|e| {
+                        Failure::runtime(format!("learner executable {}: {e}", path.display()))
+                    })?
+                    .to_string_lossy()
+                    .into_owned(),
+                None => String::new(),
+            };
+            let learner_toml = request.learner_toml();
+            Box::new(move || {
+                let outcome = client::swap_learner(
+                    &robot.robot,
+                    &prefix,
+                    &exe,
+                    &learner_toml,
+                    SWAP_REPLY_WITHIN,
+                )
+                .map_err(Failure::runtime)?;
+                if !outcome.ok {
+                    return Err(Failure::runtime(format!(
+                        "swap refused: {}",
+                        outcome.message
+                    )));
+                }
+                Ok(swap_json(&robot.robot, &outcome))
+            })
+        }
     };
     let mut handover_ms = Vec::new();
-    for i in 0..args.repeat {
-        let id = (std::process::id() as u64) << 32 | i as u64;
-        let mut request = AdminRequest {
-            id,
-            stamp_ns: phototaxis_types::clock::monotonic_ns(),
-            kind: AdminKind::SwapLearner as u32,
-            exe_len: 0,
-            options_len: 0,
-            reserved: 0,
-            exe: [0; MAX_PATH],
-            options: [0; MAX_OPTIONS],
-        };
-        request.exe_len = put_str(&mut request.exe, &exe);
-        request.options_len = put_str(&mut request.options, &learner_toml);
-        requests.send(request).map_err(Failure::runtime)?;
-        let deadline = Instant::now() + REPLY_WITHIN;
-        let reply = loop {
-            let mut found = None;
-            replies.poll_each(|r| {
-                if r.id == id {
-                    found = Some(*r);
-                }
-            });
-            if let Some(r) = found {
-                break r;
-            }
-            if Instant::now() > deadline {
-                return Err(Failure::runtime(format!(
-                    "the launcher did not answer within {} s",
-                    REPLY_WITHIN.as_secs()
-                )));
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        };
-        let message = get_str(&reply.message, reply.message_len);
-        if reply.ok == 0 {
-            return Err(Failure::runtime(format!("swap refused: {message}")));
-        }
-        let ms = reply.handover_ns as f64 / 1e6;
+    for _ in 0..args.repeat {
+        let doc = swap()?;
+        let ms = doc["handover_ns"].as_u64().unwrap_or_default() as f64 / 1e6;
         handover_ms.push(ms);
-        let how = StartMode::from_u32(reply.mode);
-        println!(
-            "learner generation {} active ({}): hand-over {ms:.3} ms; {message}",
-            reply.generation,
-            how.as_str()
-        );
+        if robot.json {
+            println!("{doc}");
+        } else {
+            println!(
+                "learner generation {} active ({}): hand-over {ms:.3} ms; {}",
+                doc["generation"],
+                doc["mode"].as_str().unwrap_or_default(),
+                doc["message"].as_str().unwrap_or_default()
+            );
+        }
     }
-    if args.repeat > 1 {
+    if args.repeat > 1 && !robot.json {
         handover_ms.sort_by(f64::total_cmp);
         let median = handover_ms[handover_ms.len() / 2];
         let max = handover_ms[handover_ms.len() - 1];
