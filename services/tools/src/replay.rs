@@ -233,3 +233,55 @@ fn refuse_missing_steps(
         path.display()
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(run: u32, seq: u64) -> SensorSample {
+        SensorSample {
+            seq,
+            stamp_ns: 0,
+            frame_stamp_ns: 0,
+            readings: [60.0; 3],
+            inputs: [60.0; 3],
+            episode: 1,
+            flags: 0,
+            run,
+            reserved: 0,
+        }
+    }
+
+    fn steps(run: u32, seqs: impl IntoIterator<Item = u64>) -> Vec<SensorSample> {
+        seqs.into_iter().map(|seq| sample(run, seq)).collect()
+    }
+
+    #[test]
+    fn samples_missing_after_the_start_are_named_with_the_rates_fix() {
+        let path = Path::new("remote.mcap");
+        // Every 5th step, as a 10 Hz gateway sends a 20 ms set's samples.
+        let sparse = steps(0, (0..40).step_by(5));
+        let refused = refuse_missing_steps(path, &sparse, Some((0, 4)))
+            .unwrap_err()
+            .to_string();
+        assert!(refused.contains("24 steps"), "{refused}");
+        assert!(refused.contains("run 0 steps 6..=9"), "{refused}");
+        assert!(refused.contains("[zenoh.rates]"), "{refused}");
+        // The first checked sample must be the step after the start's.
+        let late = steps(0, 7..20);
+        let refused = refuse_missing_steps(path, &late, Some((0, 4)))
+            .unwrap_err()
+            .to_string();
+        assert!(refused.contains("run 0 steps 5..=6"), "{refused}");
+    }
+
+    #[test]
+    fn steps_before_the_start_resent_steps_and_new_runs_are_not_gaps() {
+        let path = Path::new("local.mcap");
+        let mut samples = steps(0, [0, 3, 4, 5, 5, 6, 7]);
+        samples.extend(steps(1, [8, 9]));
+        refuse_missing_steps(path, &samples, Some((0, 3))).unwrap();
+        refuse_missing_steps(path, &steps(0, 0..10), None).unwrap();
+        assert!(refuse_missing_steps(path, &steps(0, [0, 1, 3]), None).is_err());
+    }
+}
