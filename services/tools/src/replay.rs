@@ -15,7 +15,7 @@ use phototaxis_recording::json::{sample_of, state_of, u64_of};
 use phototaxis_recording::reader::Recording;
 use phototaxis_recording::session::Start;
 use phototaxis_types::config::{RobotConfig, SeedStream};
-use phototaxis_types::payloads::LearnerState;
+use phototaxis_types::payloads::{LearnerState, SensorSample};
 
 use phototaxis_learner::Learner;
 
@@ -144,6 +144,7 @@ pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
             learner
         }
     };
+    refuse_missing_steps(path, &samples, report.start)?;
     for sample in &samples {
         if let Some((run, step)) = report.start {
             if sample.run < run || (sample.run == run && sample.seq <= step) {
@@ -191,4 +192,96 @@ pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
         );
     }
     Ok(report)
+}
+
+/// Refuses a recording that lacks sensor samples after where it starts: the learner
+/// updates on every sample, so a replay without one cannot reproduce what followed, and the
+/// honest answer is which steps are missing and why, not a mismatch further on.
+fn refuse_missing_steps(
+    path: &Path,
+    samples: &[SensorSample],
+    start: Option<(u32, u64)>,
+) -> Result<()> {
+    let mut missing = 0u64;
+    let mut first: Option<(u32, u64, u64)> = None;
+    // The newest step seen, from the one the starting state answered on.
+    let mut last = start;
+    for s in samples {
+        if let Some((run, seq)) = last {
+            if s.run < run || (s.run == run && s.seq <= seq) {
+                // Before the start, or a resent step.
+                continue;
+            }
+            // Step numbers count on within a run; a new run starts its own.
+            if s.run == run && s.seq > seq + 1 {
+                missing += s.seq - seq - 1;
+                first.get_or_insert((s.run, seq + 1, s.seq - 1));
+            }
+        }
+        last = Some((s.run, s.seq));
+    }
+    let Some((run, from, to)) = first else {
+        return Ok(());
+    };
+    bail!(
+        "{}: {missing} steps after where the replay starts have no sensor sample (the first \
+         missing: run {run} steps {from}..={to}); replay feeds the learner every step and \
+         cannot go on without them. A recording made over zenoh holds what the robot's gateway \
+         sent at its per-stream rates ([zenoh.rates], 10 Hz for samples by default): set \
+         frame, sample, action, motor, episode, safety and learner-state to 0 (every sample) \
+         in the robot's [zenoh.rates] and record again, or record on the robot's host",
+        path.display()
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(run: u32, seq: u64) -> SensorSample {
+        SensorSample {
+            seq,
+            stamp_ns: 0,
+            frame_stamp_ns: 0,
+            readings: [60.0; 3],
+            inputs: [60.0; 3],
+            episode: 1,
+            flags: 0,
+            run,
+            reserved: 0,
+        }
+    }
+
+    fn steps(run: u32, seqs: impl IntoIterator<Item = u64>) -> Vec<SensorSample> {
+        seqs.into_iter().map(|seq| sample(run, seq)).collect()
+    }
+
+    #[test]
+    fn samples_missing_after_the_start_are_named_with_the_rates_fix() {
+        let path = Path::new("remote.mcap");
+        // Every 5th step, as a 10 Hz gateway sends a 20 ms set's samples.
+        let sparse = steps(0, (0..40).step_by(5));
+        let refused = refuse_missing_steps(path, &sparse, Some((0, 4)))
+            .unwrap_err()
+            .to_string();
+        assert!(refused.contains("24 steps"), "{refused}");
+        assert!(refused.contains("run 0 steps 6..=9"), "{refused}");
+        assert!(refused.contains("[zenoh.rates]"), "{refused}");
+        // The first checked sample must be the step after the start's.
+        let late = steps(0, 7..20);
+        let refused = refuse_missing_steps(path, &late, Some((0, 4)))
+            .unwrap_err()
+            .to_string();
+        assert!(refused.contains("run 0 steps 5..=6"), "{refused}");
+    }
+
+    #[test]
+    fn steps_before_the_start_resent_steps_and_new_runs_are_not_gaps() {
+        let path = Path::new("local.mcap");
+        let mut samples = steps(0, [0, 3, 4, 5, 5, 6, 7]);
+        samples.extend(steps(1, [8, 9]));
+        refuse_missing_steps(path, &samples, Some((0, 3))).unwrap();
+        refuse_missing_steps(path, &steps(0, 0..10), None).unwrap();
+        assert!(refuse_missing_steps(path, &steps(0, [0, 1, 3]), None).is_err());
+    }
 }
