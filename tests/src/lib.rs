@@ -13,6 +13,7 @@
 //! - [`fake_robot`]: a fake EV3 robot for `hw-bridge`.
 //! - [`fixtures`]: sets with misbehaving processes.
 //! - [`network`]: two hosts (network namespaces) for the tests that cross a network.
+//! - [`recorder`]: a `phototaxis record` started by a test.
 
 pub mod children;
 pub mod fake_robot;
@@ -20,6 +21,7 @@ pub mod fixtures;
 pub mod launcher;
 pub mod network;
 pub mod observer;
+pub mod recorder;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -39,6 +41,7 @@ pub use observer::{Observer, StreamRecorder};
 pub use phototaxis_launcher::EpisodeRow;
 pub use phototaxis_runtime::liveness::{children_of, exe_name, is_alive};
 pub use phototaxis_types::clock::monotonic_ns;
+pub use recorder::{count_before, Recorder};
 
 /// Folder holding the workspace's binaries.
 pub fn bin_dir() -> PathBuf {
@@ -71,6 +74,14 @@ pub fn unique_robot(tag: &str) -> String {
     let name = format!("t{}-{n}-{tag}", std::process::id());
     names::validate_robot_name(&name).expect("test robot names are valid");
     name
+}
+
+/// A loopback port nobody listens on now (the kernel's pick for port 0).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
 }
 
 /// Polls `condition` every 10 ms until it holds or `timeout` passes.

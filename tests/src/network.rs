@@ -35,10 +35,7 @@ impl Host {
         if self.netns.is_some() {
             return 7447;
         }
-        std::net::TcpListener::bind("127.0.0.1:0")
-            .and_then(|l| l.local_addr())
-            .expect("a free port")
-            .port()
+        crate::free_port()
     }
 }
 

@@ -4,12 +4,9 @@
 //! that replays from where it starts.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Read};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
-use nix::sys::signal::{kill, Signal};
-use nix::unistd::Pid;
 use phototaxis_recording::json::sample_of;
 use phototaxis_recording::reader::Recording;
 use phototaxis_recording::session::Start;
@@ -153,70 +150,6 @@ fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
     }
 }
 
-/// A `phototaxis record` attached by the test: killed if the test ends before it is stopped.
-struct Recorder(Option<Child>);
-
-impl Recorder {
-    /// Attaches to `robot` and waits until it is subscribed (its first line).
-    fn attach(robot: &str, file: &std::path::Path) -> (Self, BufReader<std::process::ChildStdout>) {
-        let mut command = Command::new(bin("phototaxis"));
-        command
-            .args(["record", "--robot", robot, "--out"])
-            .arg(file)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped());
-        let mut child = spawn_tied(command, Signal::SIGINT).expect("start phototaxis record");
-        let mut stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
-        let recorder = Self(Some(child));
-        let mut first = String::new();
-        stdout
-            .read_line(&mut first)
-            .expect("the recorder's first line");
-        assert!(first.starts_with("recording "), "{first:?}");
-        (recorder, stdout)
-    }
-
-    /// Ctrl-C, as a user ends it: the file is finished. Returns its report.
-    fn stop(mut self, mut stdout: BufReader<std::process::ChildStdout>) -> String {
-        let mut child = self.0.take().expect("running");
-        let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGINT);
-        let ended = wait_until(BOUND, || matches!(child.try_wait(), Ok(Some(_))));
-        if !ended {
-            let _ = child.kill();
-        }
-        let status = child.wait().expect("wait for the recorder");
-        let mut report = String::new();
-        stdout.read_to_string(&mut report).expect("its report");
-        let mut stderr = String::new();
-        if let Some(mut pipe) = child.stderr.take() {
-            let _ = pipe.read_to_string(&mut stderr);
-        }
-        assert!(ended && status.success(), "{status}: {report}\n{stderr}");
-        report
-    }
-}
-
-impl Drop for Recorder {
-    fn drop(&mut self) {
-        if let Some(mut child) = self.0.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
-}
-
-/// The number in `text` right before `what` (e.g. "812 samples").
-fn count_before(text: &str, what: &str) -> u64 {
-    let at = text
-        .find(what)
-        .unwrap_or_else(|| panic!("no {what:?} in {text}"));
-    text[..at]
-        .split_whitespace()
-        .last()
-        .and_then(|n| n.parse().ok())
-        .unwrap_or_else(|| panic!("no count before {what:?} in {text}"))
-}
-
 #[test]
 fn a_recording_attached_to_a_running_set_replays_from_where_it_starts() {
     let robot = unique_robot("midrec");
@@ -234,7 +167,7 @@ fn a_recording_attached_to_a_running_set_replays_from_where_it_starts() {
         "{robot}: {} episodes before the recorder joined",
         done(&obs)
     );
-    let (recorder, stdout) = Recorder::attach(&robot, &file);
+    let (recorder, stdout) = Recorder::start(&robot, &file, &[]);
     // Subscribed now: from the newest frame seen, 300 more steps and two more episodes.
     obs.poll();
     let (joined, from) = (done(&obs), obs.frame_log.last().map_or(0, |f| f.seq));

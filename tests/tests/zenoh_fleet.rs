@@ -367,11 +367,7 @@ fn python_subscriber_decodes_samples(host: &Host, endpoint: &str, config: &str, 
 #[test]
 fn a_killed_gateway_is_started_again_and_the_loop_never_stops() {
     let robot = unique_robot("zgwkill");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let period = PERIOD_MS.to_string();
     let set = LauncherGuard::run(
         &robot,

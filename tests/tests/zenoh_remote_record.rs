@@ -4,12 +4,9 @@
 //! Everything goes over loopback, to a port the test picked.
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Read};
-use std::process::{Child, ChildStdout, Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
-use nix::sys::signal::{kill, Signal};
-use nix::unistd::Pid;
 use phototaxis_actuator::ActionCounters;
 use phototaxis_recording::json::sample_of;
 use phototaxis_recording::reader::Recording;
@@ -22,80 +19,6 @@ const BOUND: Duration = Duration::from_secs(120);
 const EVERY_SAMPLE: &str = "[zenoh.rates]\n\
     frame = 0.0\nsample = 0.0\naction = 0.0\nmotor = 0.0\n\
     episode = 0.0\nsafety = 0.0\nlearner-state = 0.0\n";
-
-/// A loopback port nobody listens on now (the kernel's pick for port 0).
-fn free_port() -> u16 {
-    let socket = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a free port");
-    socket.local_addr().expect("its address").port()
-}
-
-/// `phototaxis record --zenoh` in the background.
-struct RemoteRecorder(Option<Child>);
-
-impl RemoteRecorder {
-    /// Starts it and waits until it has subscribed (its first line).
-    fn start(
-        robot: &str,
-        endpoint: &str,
-        file: &std::path::Path,
-    ) -> (Self, BufReader<ChildStdout>) {
-        let mut command = Command::new(bin("phototaxis"));
-        command
-            .args(["record", "--robot", robot, "--zenoh", endpoint, "--out"])
-            .arg(file)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped());
-        let mut child = spawn_tied(command, Signal::SIGINT).expect("start phototaxis record");
-        let mut stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
-        let recorder = Self(Some(child));
-        let mut first = String::new();
-        stdout
-            .read_line(&mut first)
-            .expect("the recorder's first line");
-        assert!(first.starts_with("recording "), "{first:?}");
-        (recorder, stdout)
-    }
-
-    /// Ctrl-C: the file is finished and the report printed.
-    fn stop(mut self, mut stdout: BufReader<ChildStdout>) -> String {
-        let mut child = self.0.take().expect("running");
-        let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGINT);
-        let ended = wait_until(BOUND, || matches!(child.try_wait(), Ok(Some(_))));
-        if !ended {
-            let _ = child.kill();
-        }
-        let status = child.wait().expect("wait for the recorder");
-        let mut report = String::new();
-        stdout.read_to_string(&mut report).expect("its report");
-        let mut stderr = String::new();
-        if let Some(mut pipe) = child.stderr.take() {
-            let _ = pipe.read_to_string(&mut stderr);
-        }
-        assert!(ended && status.success(), "{status}: {report}\n{stderr}");
-        report
-    }
-}
-
-impl Drop for RemoteRecorder {
-    fn drop(&mut self) {
-        if let Some(mut child) = self.0.take() {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
-}
-
-/// The number in `text` right before `what` (e.g. "812 samples").
-fn count_before(text: &str, what: &str) -> u64 {
-    let at = text
-        .find(what)
-        .unwrap_or_else(|| panic!("no {what:?} in {text}"));
-    text[..at]
-        .split_whitespace()
-        .last()
-        .and_then(|n| n.parse().ok())
-        .unwrap_or_else(|| panic!("no count before {what:?} in {text}"))
-}
 
 #[test]
 fn a_recording_over_zenoh_replays_and_a_remote_swap_loses_no_step() {
@@ -152,7 +75,7 @@ fn a_recording_over_zenoh_replays_and_a_remote_swap_loses_no_step() {
     // Recorded over zenoh for 300 steps and a finished episode.
     let file = dir.path().join("remote.mcap");
     let file_arg = file.display().to_string();
-    let (recorder, stdout) = RemoteRecorder::start(&robot, &endpoint, &file);
+    let (recorder, stdout) = Recorder::start(&robot, &file, &["--zenoh", &endpoint]);
     obs.poll();
     let done = |o: &Observer| o.status.latest().map_or(0, |s| s.episodes_done);
     let (from, joined) = (last(&obs), done(&obs));

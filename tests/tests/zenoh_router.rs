@@ -16,13 +16,6 @@ use phototaxis_types::payloads::actuator_to_bridge::{MOTOR_NO_ACTION, MOTOR_SAFE
 const BOUND: Duration = Duration::from_secs(30);
 const CUT: Duration = Duration::from_secs(5);
 
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
-}
-
 /// A TCP proxy to `to` that the test can cut as a pulled cable does (nothing goes through
 /// and nothing is closed: the ends notice only when their leases run out) and restore.
 struct Proxy {

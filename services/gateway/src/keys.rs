@@ -3,17 +3,9 @@
 
 use phototaxis_types::names::Stream;
 
-/// The streams a gateway publishes, in the order `list` and the docs give them.
-pub const PUBLISHED: [Stream; 8] = [
-    Stream::Frame,
-    Stream::Sample,
-    Stream::Action,
-    Stream::Motor,
-    Stream::Safety,
-    Stream::Episode,
-    Stream::Summary,
-    Stream::LearnerState,
-];
+/// The streams a gateway publishes: what a recording holds, so a recording made from
+/// them (`record --zenoh`) has every channel a local one has.
+pub use phototaxis_recording::session::RECORDED as PUBLISHED;
 
 /// The remote commands, each a queryable `phototaxis/<robot>/cmd/<verb>`.
 pub const VERBS: [&str; 3] = ["stop", "resume", "swap-learner"];
