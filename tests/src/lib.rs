@@ -41,7 +41,7 @@ pub use observer::{Observer, StreamRecorder};
 pub use phototaxis_launcher::EpisodeRow;
 pub use phototaxis_runtime::liveness::{children_of, exe_name, is_alive};
 pub use phototaxis_types::clock::monotonic_ns;
-pub use recorder::{count_before, Recorder};
+pub use recorder::{count_before, mcap_counts_by_python, reported_counts, Recorder};
 
 /// Folder holding the workspace's binaries.
 pub fn bin_dir() -> PathBuf {

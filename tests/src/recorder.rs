@@ -20,7 +20,20 @@ impl Recorder {
     /// `phototaxis record --robot ROBOT --out FILE ARGS...`; waits until it has subscribed
     /// (its first line).
     pub fn start(robot: &str, file: &Path, args: &[&str]) -> (Self, BufReader<ChildStdout>) {
-        let mut command = Command::new(bin("phototaxis"));
+        Self::start_on(None, robot, file, args)
+    }
+
+    /// [`Recorder::start`] on `host` (a network namespace the test made), or here.
+    pub fn start_on(
+        host: Option<&crate::Host>,
+        robot: &str,
+        file: &Path,
+        args: &[&str],
+    ) -> (Self, BufReader<ChildStdout>) {
+        let mut command = match host {
+            Some(host) => host.command(&bin("phototaxis")),
+            None => Command::new(bin("phototaxis")),
+        };
         command
             .args(["record", "--robot", robot, "--out"])
             .arg(file)
@@ -77,4 +90,45 @@ pub fn count_before(text: &str, what: &str) -> u64 {
         .last()
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no count before {what:?} in {text}"))
+}
+
+/// Messages per topic of an MCAP file, as the Python `mcap` reader counts them (it checks
+/// every message is JSON with a JSON Schema).
+pub fn mcap_counts_by_python(path: &Path) -> std::collections::BTreeMap<String, u64> {
+    use crate::TiedCommand;
+    let script = "import sys, json\n\
+        from mcap.reader import make_reader\n\
+        counts = {}\n\
+        with open(sys.argv[1], 'rb') as f:\n\
+        \x20   reader = make_reader(f)\n\
+        \x20   for schema, channel, message in reader.iter_messages():\n\
+        \x20       assert schema.encoding == 'jsonschema' and channel.message_encoding == 'json'\n\
+        \x20       json.loads(message.data)\n\
+        \x20       counts[channel.topic] = counts.get(channel.topic, 0) + 1\n\
+        print(json.dumps(counts))\n";
+    let output = Command::new("python3")
+        .args(["-c", script])
+        .arg(path)
+        .output_tied()
+        .expect("run python3");
+    assert!(
+        output.status.success(),
+        "the Python mcap reader failed (install it: python3 -m pip install mcap): {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).expect("counts as JSON")
+}
+
+/// The messages per topic a recorder's report says it wrote (`/<robot>/<stream> N ...`).
+pub fn reported_counts(report: &str, robot: &str) -> std::collections::BTreeMap<String, u64> {
+    report
+        .lines()
+        .filter(|l| l.trim_start().starts_with(&format!("/{robot}/")))
+        .map(|l| {
+            let mut words = l.split_whitespace();
+            let topic = words.next().expect("topic").to_string();
+            let count = words.next().and_then(|n| n.parse().ok()).expect("count");
+            (topic, count)
+        })
+        .collect()
 }

@@ -14,31 +14,6 @@ use phototaxis_system_tests::*;
 
 const BOUND: Duration = Duration::from_secs(120);
 
-/// Messages per topic, as the Python `mcap` reader counts them.
-fn count_with_python(path: &std::path::Path) -> BTreeMap<String, u64> {
-    let script = "import sys, json\n\
-        from mcap.reader import make_reader\n\
-        counts = {}\n\
-        with open(sys.argv[1], 'rb') as f:\n\
-        \x20   reader = make_reader(f)\n\
-        \x20   for schema, channel, message in reader.iter_messages():\n\
-        \x20       assert schema.encoding == 'jsonschema' and channel.message_encoding == 'json'\n\
-        \x20       json.loads(message.data)\n\
-        \x20       counts[channel.topic] = counts.get(channel.topic, 0) + 1\n\
-        print(json.dumps(counts))\n";
-    let output = Command::new("python3")
-        .args(["-c", script])
-        .arg(path)
-        .output_tied()
-        .expect("run python3");
-    assert!(
-        output.status.success(),
-        "the Python mcap reader failed (install it: python3 -m pip install mcap): {}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    serde_json::from_slice(&output.stdout).expect("counts as JSON")
-}
-
 #[test]
 fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
     let robot = unique_robot("record");
@@ -75,7 +50,7 @@ fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
         .collect();
     assert_eq!(reported.len(), 8, "{stdout}");
 
-    let counted = count_with_python(&file);
+    let counted = mcap_counts_by_python(&file);
     assert_eq!(
         counted, reported,
         "the Python reader and the recorder disagree"

@@ -238,6 +238,42 @@ fn a_robot_on_one_host_is_seen_echoed_and_stopped_only_by_an_operator_from_anoth
         }
     }
 
+    // Recorded from the other host: the same MCAP layout, which the Python reader opens.
+    let file = fleet.dir.path().join("remote.mcap");
+    let (recorder, stdout) = Recorder::start_on(
+        Some(&hosts.remote),
+        &robot,
+        &file,
+        &["--zenoh", &endpoint, "--zenoh-config", &viewer],
+    );
+    let from_ns = monotonic_ns();
+    assert!(
+        wait_until(BOUND, || drives_after(&motor_log_of(&set), from_ns) >= 60),
+        "the robot did not drive while being recorded"
+    );
+    let report = recorder.stop(stdout);
+    let reported = reported_counts(&report, &robot);
+    let counted = mcap_counts_by_python(&file);
+    assert_eq!(
+        counted,
+        reported.into_iter().filter(|(_, n)| *n > 0).collect(),
+        "{report}"
+    );
+    for stream in [
+        "frame",
+        "sample",
+        "action",
+        "motor",
+        "episode",
+        "learner-state",
+    ] {
+        let topic = format!("/{robot}/{stream}");
+        assert!(
+            counted.get(&topic).is_some_and(|n| *n > 0),
+            "no {topic}: {counted:?}"
+        );
+    }
+
     // An independent client decodes the samples with the documented schema.
     python_subscriber_decodes_samples(&hosts.remote, &endpoint, &viewer, &robot);
 
