@@ -471,3 +471,21 @@ fn a_killed_gateway_is_started_again_and_the_loop_never_stops() {
     drop(set);
     assert_no_leftovers(&robot);
 }
+
+#[test]
+fn a_gateway_off_loopback_in_the_clear_is_refused_before_anything_starts() {
+    let robot = unique_robot("zinsecure");
+    let stderr = phototaxis_refused(&[
+        "run",
+        "--robot",
+        &robot,
+        "--zenoh-listen",
+        "tcp/0.0.0.0:7447",
+    ]);
+    assert!(
+        stderr.contains("\"tcp/0.0.0.0:7447\" is off loopback without TLS or user/password")
+            && stderr.contains("--insecure"),
+        "{stderr}"
+    );
+    assert_no_leftovers(&robot);
+}
