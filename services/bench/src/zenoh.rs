@@ -1,8 +1,10 @@
 //! `phototaxis bench --zenoh`: what a robot's `zenoh-gateway` costs and how late its
 //! telemetry arrives. Lockstep runs without and with a gateway, alternated pair by pair so
 //! both see the same machine (it is shared: the baseline is measured in the same run); the
-//! gateway's CPU in real time at the default rates; and every sample from its publication
-//! on the robot to its receipt by a Zenoh client over loopback.
+//! gateway's CPU in real time at the default rates; every sample from its publication on
+//! the robot to its receipt by a Zenoh client over loopback; and a bare Zenoh ping-pong of a
+//! sample's JSON over loopback (what a round trip to a learner on another host costs at
+//! least).
 
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -173,10 +175,96 @@ pub(crate) fn measure(phototaxis: &Path, out: &Path, runs: u32, window: Duration
         delays.len()
     );
     csv += &format!("telemetry_samples,{}\ntelemetry_p50_us,{p50:.1}\ntelemetry_p99_us,{p99:.1}\ntelemetry_max_us,{max:.1}\n", delays.len());
+    let rtts = ping_pong(PING_PONGS)?;
+    let (p50, p99, max) = (
+        quantile(&rtts, 0.5),
+        quantile(&rtts, 0.99),
+        quantile(&rtts, 1.0),
+    );
+    println!(
+        "bare zenoh ping-pong over loopback, a sample's JSON each way ({} round trips): median {p50:.0} us, p99 {p99:.0} us, max {max:.0} us",
+        rtts.len()
+    );
+    csv += &format!("ping_pong_round_trips,{}\nping_pong_p50_us,{p50:.1}\nping_pong_p99_us,{p99:.1}\nping_pong_max_us,{max:.1}\n", rtts.len());
     let path = out.join("zenoh.csv");
     std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))?;
     println!("figures in {}", path.display());
     Ok(())
+}
+
+/// Round trips of the ping-pong (after as many to warm up).
+const PING_PONGS: usize = 2000;
+
+/// `rounds` round trips between a client and a peer over loopback TCP, each way a sample's
+/// JSON, reliable and with congestion control "block" (as a learner's samples and actions
+/// would go); the round-trip times in microseconds, sorted.
+fn ping_pong(rounds: usize) -> Result<Vec<f64>> {
+    let z = |e: zenoh::Error| anyhow::anyhow!("zenoh ping-pong: {e}");
+    let port = free_port()?;
+    let endpoint = vec![format!("tcp/127.0.0.1:{port}")];
+    let peer = session::open(
+        &Endpoints {
+            listen: endpoint.clone(),
+            ..Endpoints::default()
+        },
+        zenoh::config::WhatAmI::Peer,
+    )?;
+    let client = session::open(
+        &Endpoints {
+            connect: endpoint,
+            ..Endpoints::default()
+        },
+        zenoh::config::WhatAmI::Client,
+    )?;
+    let block = zenoh::qos::CongestionControl::Block;
+    let pong = peer
+        .declare_publisher("phototaxis-bench/pong")
+        .congestion_control(block)
+        .wait()
+        .map_err(z)?;
+    let _echo = peer
+        .declare_subscriber("phototaxis-bench/ping")
+        .callback(move |sample| {
+            let _ = pong.put(sample.payload().clone()).wait();
+        })
+        .wait()
+        .map_err(z)?;
+    let ping = client
+        .declare_publisher("phototaxis-bench/ping")
+        .congestion_control(block)
+        .wait()
+        .map_err(z)?;
+    let pongs = client
+        .declare_subscriber("phototaxis-bench/pong")
+        .wait()
+        .map_err(z)?;
+    let payload = br#"{"seq":61,"stamp_ns":11609869184258,"frame_stamp_ns":11609869005253,"readings":[52.0,57.0,60.0],"inputs":[52.0,57.0,60.0],"episode":2,"flags":0,"run":0,"reserved":0}"#;
+    // The subscriptions take a moment to reach the other side: ping until a pong comes.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        ping.put(payload.as_slice()).wait().map_err(z)?;
+        if let Ok(Some(_)) = pongs.recv_timeout(Duration::from_millis(100)) {
+            break;
+        }
+        if Instant::now() > deadline {
+            bail!("no pong within 10 s");
+        }
+    }
+    while let Ok(Some(_)) = pongs.try_recv() {}
+    let mut rtts = Vec::with_capacity(rounds);
+    for i in 0..2 * rounds {
+        let sent = Instant::now();
+        ping.put(payload.as_slice()).wait().map_err(z)?;
+        match pongs.recv_timeout(Duration::from_secs(5)) {
+            Ok(Some(_)) => {}
+            _ => bail!("round trip {i}: no pong within 5 s"),
+        }
+        if i >= rounds {
+            rtts.push(sent.elapsed().as_secs_f64() * 1e6);
+        }
+    }
+    rtts.sort_by(f64::total_cmp);
+    Ok(rtts)
 }
 
 /// Receives `robot`'s samples until `done`, keeping each one's delay in microseconds.
