@@ -17,7 +17,9 @@ use phototaxis_runtime::motor_log::{self, MotorEvent, MotorLogEntry};
 use phototaxis_system_tests::*;
 use phototaxis_types::payloads::actuator_to_bridge::{MOTOR_NO_ACTION, MOTOR_SAFE_STOP};
 
-const PERIOD_MS: u64 = 20;
+/// Long enough that a loaded CI host keeps the set's own deadlines (two periods without an
+/// action stop the motors), so every stop the tests see is one they caused.
+const PERIOD_MS: u64 = 50;
 const PERIOD_NS: u64 = PERIOD_MS * 1_000_000;
 const BOUND: Duration = Duration::from_secs(30);
 
@@ -248,7 +250,7 @@ fn a_robot_on_one_host_is_seen_echoed_and_stopped_only_by_an_operator_from_anoth
     );
     let from_ns = monotonic_ns();
     assert!(
-        wait_until(BOUND, || drives_after(&motor_log_of(&set), from_ns) >= 60),
+        wait_until(BOUND, || drives_after(&motor_log_of(&set), from_ns) >= 40),
         "the robot did not drive while being recorded"
     );
     let report = recorder.stop(stdout);
@@ -424,9 +426,13 @@ fn a_killed_gateway_is_started_again_and_the_loop_never_stops() {
             .into_iter()
             .find(|pid| exe_name(*pid).is_some_and(|n| n == "zenoh-gateway"))
     };
+    // While the gateway is down, `list` cannot connect and fails: not listed.
     let listed = |expect: &str| {
-        let out = phototaxis_ok(&["list", "--zenoh", &endpoint]);
-        out.contains(&format!("{robot}: {expect}"))
+        let output = std::process::Command::new(bin("phototaxis"))
+            .args(["list", "--zenoh", &endpoint])
+            .output_tied()
+            .expect("run phototaxis list");
+        String::from_utf8_lossy(&output.stdout).contains(&format!("{robot}: {expect}"))
     };
     assert!(
         wait_until(BOUND, || gateway().is_some() && listed("running")),

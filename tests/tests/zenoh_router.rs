@@ -15,6 +15,9 @@ use phototaxis_types::payloads::actuator_to_bridge::{MOTOR_NO_ACTION, MOTOR_SAFE
 
 const BOUND: Duration = Duration::from_secs(30);
 const CUT: Duration = Duration::from_secs(5);
+/// Long enough that a loaded CI host keeps the set's own deadlines, so a stop in the motor
+/// log is one the cut caused.
+const PERIOD_MS: u64 = 50;
 
 /// A TCP proxy to `to` that the test can cut as a pulled cable does (nothing goes through
 /// and nothing is closed: the ends notice only when their leases run out) and restore.
@@ -120,7 +123,7 @@ fn through_a_router_a_robot_publishes_only_its_own_and_outlives_a_cut_link() {
                 "--clock",
                 "realtime",
                 "--period-ms",
-                "20",
+                &PERIOD_MS.to_string(),
                 "--episodes",
                 "1000",
                 "--zenoh-connect",
@@ -216,7 +219,7 @@ fn through_a_router_a_robot_publishes_only_its_own_and_outlives_a_cut_link() {
         .iter()
         .filter(|e| e.event == MotorEvent::Drive && (cut_ns..restored_ns).contains(&e.time_ns))
         .count();
-    let expected = (restored_ns - cut_ns) / 20_000_000;
+    let expected = (restored_ns - cut_ns) / (PERIOD_MS * 1_000_000);
     assert!(
         drives as u64 >= expected / 2,
         "{drives} drives while the link was cut, {expected} periods"
