@@ -3,7 +3,6 @@
 //! robot's paths and learning curve; a recorder attached to a running set writes a file
 //! that replays from where it starts.
 
-use std::collections::BTreeMap;
 use std::process::Command;
 use std::time::Duration;
 
@@ -31,23 +30,17 @@ fn a_recorded_run_is_complete_readable_by_python_mcap_and_drawn() {
     assert_no_leftovers(&robot);
 
     // The recorder's own report: every stream, nothing unwritten, no step unseen.
-    let reported: BTreeMap<String, u64> = stdout
+    for l in stdout
         .lines()
         .filter(|l| l.trim_start().starts_with(&format!("/{robot}/")))
-        .map(|l| {
-            let mut words = l.split_whitespace();
-            let topic = words.next().expect("topic").to_string();
-            let count = words.next().and_then(|n| n.parse().ok()).expect("count");
-            assert!(l.contains(" 0 not written"), "{l}");
-            assert!(
-                !l.contains("not seen: ")
-                    || l.ends_with("not seen: 0")
-                    || l.ends_with("not checked"),
-                "{l}"
-            );
-            (topic, count)
-        })
-        .collect();
+    {
+        assert!(l.contains(" 0 not written"), "{l}");
+        assert!(
+            !l.contains("not seen: ") || l.ends_with("not seen: 0") || l.ends_with("not checked"),
+            "{l}"
+        );
+    }
+    let reported = reported_counts(&stdout, &robot);
     assert_eq!(reported.len(), 8, "{stdout}");
 
     let counted = mcap_counts_by_python(&file);

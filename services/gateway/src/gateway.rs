@@ -8,7 +8,7 @@
 //! samples, it does not hold the gateway); summaries are sent with "block", so a subscriber
 //! that keeps up gets every one.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
@@ -350,12 +350,3 @@ impl Episodic for MotorCommand {}
 impl Episodic for SafetyState {}
 impl Episodic for EpisodeSummary {}
 impl Episodic for LearnerState {}
-
-/// Where a relative `zenoh.config_file` is looked for: beside the robot's config file.
-pub fn resolve_config_file(robot_config: &Path, config: &mut RobotConfig) {
-    if let Some(z) = config.zenoh.as_mut() {
-        if let Some(file) = z.config_file.as_mut() {
-            *file = session::resolve_beside(robot_config, file);
-        }
-    }
-}

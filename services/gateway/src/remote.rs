@@ -27,6 +27,27 @@ pub const QUERY_TIMEOUT: Duration = Duration::from_secs(3);
 /// How long a command waits for its outcome (a swap hands the learner over first).
 pub const COMMAND_TIMEOUT: Duration = Duration::from_secs(35);
 
+/// A query that got no reply in time: nobody answers the key, or the access-control policy
+/// dropped the query.
+#[derive(Debug)]
+struct NoAnswer {
+    key: String,
+    timeout: Duration,
+}
+
+impl std::fmt::Display for NoAnswer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "no answer on {} within {:.0} s",
+            self.key,
+            self.timeout.as_secs_f64()
+        )
+    }
+}
+
+impl std::error::Error for NoAnswer {}
+
 /// A client session on the fleet.
 #[derive(Debug)]
 pub struct Remote {
@@ -90,7 +111,11 @@ impl Remote {
                     bail!("{key}: {message}")
                 }
             },
-            Err(_) => bail!("no answer on {key} within {:.0} s", timeout.as_secs_f64()),
+            Err(_) => Err(NoAnswer {
+                key: key.to_string(),
+                timeout,
+            }
+            .into()),
         }
     }
 
@@ -115,7 +140,7 @@ impl Remote {
         let key = keys::command(robot, verb);
         match self.ask(&key, Some(body), COMMAND_TIMEOUT) {
             Ok(v) => Ok(v),
-            Err(e) if e.to_string().starts_with("no answer") => {
+            Err(e) if e.is::<NoAnswer>() => {
                 if self.status(robot).is_ok() {
                     bail!(
                         "robot {robot:?} answers its status but not {key}: this identity is not \
