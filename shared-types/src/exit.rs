@@ -10,6 +10,8 @@ pub const CHECK_FAILED: i32 = 1;
 pub const BAD_CONFIG: i32 = 2;
 /// iceoryx2 could not create or open a node, service or port.
 pub const IPC_FAILURE: i32 = 3;
+/// A learner proxy found no remote learner serving its robot (`phototaxis learner serve`).
+pub const NO_REMOTE: i32 = 5;
 /// Ended by SIGINT (Ctrl-C) after a clean shutdown.
 pub const INTERRUPTED: i32 = 130;
 /// Any other runtime error.
@@ -23,6 +25,7 @@ pub fn describe(code: i32) -> &'static str {
         BAD_CONFIG => "invalid configuration",
         IPC_FAILURE => "iceoryx2 failure",
         RUNTIME_FAILURE => "runtime error",
+        NO_REMOTE => "no remote learner answered",
         INTERRUPTED => "interrupted",
         _ => "unknown status",
     }

@@ -9,7 +9,7 @@ mod tests;
 
 use clap::{Parser, Subcommand};
 use command::{
-    bench, chaos, echo, experiment, fleet, kill, list, plot, record, replay, run, status, stop,
+    bench, chaos, echo, experiment, fleet, kill, learner, list, plot, record, replay, run, status, stop,
     swap_learner, view,
 };
 use error::Failure;
@@ -71,6 +71,9 @@ enum Command {
     /// Set up a fleet on Zenoh: its certificates and access-control configs (`init`), or a
     /// Zenoh router (`router`).
     Fleet(fleet::FleetArgs),
+    /// Serve the learner of robots on other hosts (`serve`): the robot's safety loop stays
+    /// on the robot, its learner runs here.
+    Learner(learner::LearnerArgs),
 }
 
 impl Command {
@@ -92,6 +95,7 @@ impl Command {
             Command::Experiment(args) => experiment::execute(args),
             Command::Chaos(args) => chaos::execute(args),
             Command::Fleet(args) => fleet::execute(args),
+            Command::Learner(args) => learner::execute(args),
         }
     }
 }

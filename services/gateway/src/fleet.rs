@@ -1,9 +1,10 @@
 //! `phototaxis fleet init DIR`: the fleet's keys and Zenoh configs. One certificate
 //! authority; a certificate per robot (its common name is the robot's name), one for the
-//! operators and one for the viewers; each gateway's Zenoh config (mutual TLS, and the
-//! access-control policy: viewers may only subscribe and ask status and config, operators
-//! may also send commands), each client's, and a router's (a robot may publish only under
-//! its own prefix). Private keys are written owner-only.
+//! operators, one for the viewers and one for remote learners; each gateway's Zenoh config
+//! (mutual TLS, and the access-control policy: viewers may only subscribe and ask status and
+//! config, operators may also send commands, a remote learner and the robot's own learner
+//! proxy may use the robot's `learner/**` keys), each client's, and a router's (a robot may
+//! publish only under its own prefix). Private keys are written owner-only.
 
 use std::io::Write;
 use std::os::unix::fs::OpenOptionsExt;
@@ -18,6 +19,8 @@ use crate::keys::PUBLISHED;
 /// The two client identities every fleet has.
 pub const OPERATOR: &str = "operator";
 pub const VIEWER: &str = "viewer";
+/// The identity of `phototaxis learner serve`.
+pub const LEARNER: &str = "learner";
 /// The router's identity (`zenohd -c router.json5`, or any Zenoh router).
 pub const ROUTER: &str = "router";
 
@@ -45,7 +48,7 @@ pub fn init(args: &FleetInitArgs) -> Result<Fleet> {
     for robot in &args.robots {
         phototaxis_types::names::validate_robot_name(robot)
             .map_err(|e| anyhow::anyhow!("--robot {robot:?}: {e}"))?;
-        if [OPERATOR, VIEWER, ROUTER].contains(&robot.as_str()) {
+        if [OPERATOR, VIEWER, LEARNER, ROUTER].contains(&robot.as_str()) {
             bail!("--robot {robot:?}: the name is taken by the fleet's {robot} identity");
         }
     }
@@ -78,7 +81,7 @@ pub fn init(args: &FleetInitArgs) -> Result<Fleet> {
         .robots
         .iter()
         .map(String::as_str)
-        .chain([OPERATOR, VIEWER, ROUTER]);
+        .chain([OPERATOR, VIEWER, LEARNER, ROUTER]);
     for name in identities {
         let key = KeyPair::generate()?;
         let mut sans = vec![name.to_string()];
@@ -103,7 +106,7 @@ pub fn init(args: &FleetInitArgs) -> Result<Fleet> {
             false,
         )?);
     }
-    for client in [OPERATOR, VIEWER] {
+    for client in [OPERATOR, VIEWER, LEARNER] {
         let config = json!({ "transport": { "link": { "tls": tls(&dir, &ca, client) } } });
         files.push(write(
             &dir.join(format!("{client}.json5")),
@@ -145,6 +148,9 @@ fn readable(robot: &str) -> Vec<String> {
     keys
 }
 
+/// What a remote learner and its proxy exchange: samples and answers, the probe.
+const LEARN_MESSAGES: [&str; 5] = ["put", "declare_subscriber", "query", "reply", "declare_queryable"];
+
 const READ_MESSAGES: [&str; 7] = [
     "declare_subscriber",
     "put",
@@ -170,6 +176,9 @@ fn gateway_config(dir: &Path, ca: &Path, robot: &str) -> Value {
                 { "id": "command", "permission": "allow", "flows": ["ingress", "egress"],
                   "messages": ["query", "reply"],
                   "key_exprs": [format!("phototaxis/{robot}/cmd/**")] },
+                { "id": "learn", "permission": "allow", "flows": ["ingress", "egress"],
+                  "messages": LEARN_MESSAGES,
+                  "key_exprs": [format!("phototaxis/{robot}/learner/**")] },
                 // What a router must learn from the gateway to route to it.
                 { "id": "serve", "permission": "allow", "flows": ["egress"],
                   "messages": ["declare_queryable", "liveliness_token", "put", "reply"],
@@ -179,10 +188,14 @@ fn gateway_config(dir: &Path, ca: &Path, robot: &str) -> Value {
                 { "id": "operators", "cert_common_names": [OPERATOR] },
                 { "id": "viewers", "cert_common_names": [VIEWER] },
                 { "id": "routers", "cert_common_names": [ROUTER] },
+                { "id": "learners", "cert_common_names": [LEARNER] },
+                // The robot's own learner proxy, on its host.
+                { "id": "proxy", "cert_common_names": [robot] },
             ],
             "policies": [
                 { "rules": ["read"], "subjects": ["operators", "viewers", "routers"] },
                 { "rules": ["command"], "subjects": ["operators", "routers"] },
+                { "rules": ["learn"], "subjects": ["learners", "proxy", "routers"] },
                 { "rules": ["serve"], "subjects": ["routers"] },
             ],
         },
@@ -198,13 +211,17 @@ fn router_config(dir: &Path, ca: &Path, robots: &[String]) -> Value {
         json!({ "id": "command", "permission": "allow", "flows": ["ingress", "egress"],
                 "messages": ["query", "reply"], "key_exprs": ["phototaxis/*/cmd/**"] }),
     ];
+    rules.push(json!({ "id": "learn", "permission": "allow", "flows": ["ingress", "egress"],
+                       "messages": LEARN_MESSAGES, "key_exprs": ["phototaxis/*/learner/**"] }));
     let mut subjects = vec![
         json!({ "id": "operators", "cert_common_names": [OPERATOR] }),
         json!({ "id": "viewers", "cert_common_names": [VIEWER] }),
+        json!({ "id": "learners", "cert_common_names": [LEARNER] }),
     ];
     let mut policies = vec![
         json!({ "rules": ["read"], "subjects": ["operators", "viewers"] }),
         json!({ "rules": ["command"], "subjects": ["operators"] }),
+        json!({ "rules": ["learn"], "subjects": ["learners"] }),
     ];
     for robot in robots {
         rules.push(json!({

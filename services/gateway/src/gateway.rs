@@ -200,7 +200,7 @@ fn launcher_alive(robot: &str, prefix: &str) -> bool {
 }
 
 /// This host's name, as the status and the remote commands report it.
-pub(crate) fn host_name() -> String {
+pub fn host_name() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname")
         .map(|h| h.trim().to_string())
         .unwrap_or_else(|_| "unknown".into())

@@ -13,7 +13,7 @@ use anyhow::{bail, Context, Result};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::config::{BridgeKind, RobotConfig};
+use phototaxis_types::config::{BridgeKind, Placement, RobotConfig};
 use phototaxis_types::payloads::{ProcessState, ProcessStatus};
 use phototaxis_types::{exit, Role};
 
@@ -33,10 +33,14 @@ pub fn executable_name(role: Role, bridge: BridgeKind) -> &'static str {
     }
 }
 
+/// What holds the learner's slot when `learner.placement` is `remote`.
+pub const PROXY_EXECUTABLE: &str = "learner-proxy";
+
 /// What `role` runs: the executable `supervisor.executables` names for it, else its own
-/// beside the launcher's.
+/// beside the launcher's (for a remote learner, its proxy).
 pub(crate) fn executable(role: Role, config: &RobotConfig) -> Result<PathBuf> {
-    if let Some(path) = config.supervisor.executables.get(role.as_str()) {
+    let remote = role == Role::Learner && config.learner.placement == Placement::Remote;
+    if let Some(path) = config.supervisor.executables.get(role.as_str()).filter(|_| !remote) {
         if !path.is_file() {
             bail!(
                 "cannot find {}, which supervisor.executables.{role} names",
@@ -46,7 +50,12 @@ pub(crate) fn executable(role: Role, config: &RobotConfig) -> Result<PathBuf> {
         return Ok(path.clone());
     }
     let me = std::env::current_exe().context("cannot find the launcher's own executable")?;
-    let path = me.with_file_name(executable_name(role, config.bridge.kind));
+    let name = if remote {
+        PROXY_EXECUTABLE
+    } else {
+        executable_name(role, config.bridge.kind)
+    };
+    let path = me.with_file_name(name);
     if !path.exists() {
         bail!(
             "cannot find {} beside {} (build the whole workspace: cargo build --release --workspace)",

@@ -131,7 +131,7 @@ impl ServiceSet {
         lifecycle.drain(|report| {
             if report.state == LifecycleState::Ready as u32 {
                 if let Some(role) = Role::from_u32(report.role) {
-                    ready.push((role, report.pid, report.stamp_ns));
+                    ready.push((role, report.pid, report.stamp_ns, report.generation));
                     if let Some(swap) = self.swap.as_mut().filter(|s| s.new_pid == report.pid) {
                         swap.mode = StartMode::from_u32(report.mode);
                     }
@@ -140,12 +140,23 @@ impl ServiceSet {
         })?;
         let mut became_ready = Vec::new();
         let mut respawned = false;
-        for (role, pid, stamp) in ready {
-            let found = self
-                .processes
-                .iter_mut()
-                .find(|p| p.role == role && p.pid == pid);
-            if let Some(p) = found {
+        for (role, pid, stamp, generation) in ready {
+            let found = self.processes.iter().any(|p| p.role == role && p.pid == pid);
+            if found {
+                // A learner proxy that lost its remote goes on locally as the next
+                // generation and says so with a new ready report.
+                if role == Role::Learner && generation > self.learner_generation {
+                    tracing::warn!(generation, "the learner went on locally as a new generation");
+                    self.learner_generation = generation;
+                    if let Some(ports) = self.ports.as_mut() {
+                        ports.flow.set_generation(generation);
+                    }
+                }
+                let p = self
+                    .processes
+                    .iter_mut()
+                    .find(|p| p.role == role && p.pid == pid)
+                    .expect("found above");
                 p.state = ProcessState::Running;
                 p.ready_ns = stamp;
                 respawned |= std::mem::take(&mut p.respawned);
@@ -210,12 +221,16 @@ impl ServiceSet {
             };
             if let Some(status) = exited {
                 let role = self.processes[i].role;
+                let pid = self.processes[i].pid;
+                if status.code() == Some(exit::NO_REMOTE) && self.call_off_swap(pid) {
+                    continue;
+                }
                 // The newest outputs of the dead process must be read before its resources
                 // are cleaned up.
                 self.ports().poll_taps();
                 let policy = supervisor.policy_for(role);
                 // The exit contract: a bad config stays bad however often it is retried.
-                let hopeless = status.code() == Some(exit::BAD_CONFIG);
+                let hopeless = matches!(status.code(), Some(exit::BAD_CONFIG | exit::NO_REMOTE));
                 // A lane's state is not in one resume sample: with several runs in flight,
                 // only the processes that keep none come back.
                 let resumable =

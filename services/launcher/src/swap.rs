@@ -24,6 +24,17 @@ pub(crate) struct PendingSwap {
     pub(crate) generation: u64,
     /// What the new learner started from, from its ready report.
     pub(crate) mode: StartMode,
+    /// The learner it replaces, as it ran.
+    pub(crate) previous: Previous,
+}
+
+/// What the learner's slot ran before a swap, to go on with when the swap is called off.
+pub(crate) struct Previous {
+    pid: u32,
+    exe: PathBuf,
+    config_file: PathBuf,
+    extra_args: Vec<String>,
+    generation: u64,
 }
 
 impl ServiceSet {
@@ -160,6 +171,13 @@ impl ServiceSet {
             .iter_mut()
             .find(|p| p.role == Role::Learner)
             .expect("learner");
+        let previous = Previous {
+            pid: learner.pid,
+            exe: learner.exe.clone(),
+            config_file: learner.config_file.clone(),
+            extra_args: learner.extra_args.clone(),
+            generation: self.learner_generation,
+        };
         if let Some(old) = learner.child.replace(child) {
             self.retiring.push((old, Instant::now() + timeout));
         }
@@ -177,9 +195,48 @@ impl ServiceSet {
             new_pid,
             generation,
             mode: StartMode::Fresh,
+            previous,
         });
         tracing::info!(generation, pid = new_pid, "learner hand-over started");
         Ok(())
+    }
+
+    /// Calls the swap off when its new learner, a remote learner's proxy, found no remote
+    /// and ended before it asked the running learner for anything: that one goes on, as
+    /// before. False when there is nothing to call off.
+    pub(crate) fn call_off_swap(&mut self, pid: u32) -> bool {
+        let Some(swap) = self.swap.as_ref().filter(|s| s.new_pid == pid) else {
+            return false;
+        };
+        let previous_pid = swap.previous.pid;
+        let Some(at) = self.retiring.iter().position(|(c, _)| c.id() == previous_pid) else {
+            return false;
+        };
+        let (child, _) = self.retiring.remove(at);
+        let swap = self.swap.take().expect("matched above");
+        let previous = swap.previous;
+        let learner = self
+            .processes
+            .iter_mut()
+            .find(|p| p.role == Role::Learner)
+            .expect("learner");
+        learner.child = Some(child);
+        learner.pid = previous.pid;
+        learner.state = ProcessState::Running;
+        learner.exe = previous.exe;
+        learner.config_file = previous.config_file;
+        learner.extra_args = previous.extra_args;
+        self.learner_generation = previous.generation;
+        self.ports().flow.set_generation(previous.generation);
+        let message = format!(
+            "no remote learner serves robot {robot:?}: start `phototaxis learner serve --robot \
+             {robot} --zenoh ENDPOINT` on the learner's host; generation {} goes on",
+            previous.generation,
+            robot = self.config.robot
+        );
+        tracing::warn!("learner swap called off: {message}");
+        self.reply(&swap.request, false, previous.generation, 0, 0, &message);
+        true
     }
 
     /// Replies to the swap once its new learner reported ready.

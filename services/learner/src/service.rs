@@ -34,6 +34,22 @@ use crate::Learner;
 /// How long a learner that handed over keeps its ports after its successor is active.
 const RETIRE_GRACE: Duration = Duration::from_millis(50);
 
+/// Called by a learner that handed over, before it ends: stays until the successor says it
+/// is active (it has read the final state) and a little longer, so that whoever watches the
+/// hand-over can read it too: samples of a publisher that is gone cannot be received any
+/// more.
+pub fn stay_for_successor(ports: &LearnerPorts, generation: u64) {
+    let deadline = std::time::Instant::now() + Duration::from_secs(2);
+    let mut confirmed = false;
+    while !confirmed && std::time::Instant::now() < deadline {
+        let _ = ports.handovers.drain(|h| {
+            confirmed |= h.kind == HandoverKind::Active as u32 && h.from_generation > generation;
+        });
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    std::thread::sleep(RETIRE_GRACE);
+}
+
 /// The learner's own options.
 #[derive(Debug, Clone, clap::Args)]
 pub struct LearnerArgs {
@@ -114,8 +130,18 @@ impl LearnerService {
         self
     }
 
-    fn one_lane(&self) -> bool {
+    /// One run in flight: its state is one [`LearnerState`] (it can resume and hand over).
+    pub fn one_lane(&self) -> bool {
         self.learners.len() == 1
+    }
+
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// Answers as `generation` from now on (a learner that goes on in another's place).
+    pub fn set_generation(&mut self, generation: u64) {
+        self.generation = generation;
     }
 
     /// A fresh learner for `run`. Generation 1 draws exactly what the in-process path
@@ -208,13 +234,14 @@ impl LearnerService {
         state
     }
 
-    fn save_checkpoint(&self, state: &LearnerState) {
+    pub fn save_checkpoint(&self, state: &LearnerState) {
         if let Err(e) = checkpoint::save(&self.checkpoint_path, &self.config.robot, state) {
             tracing::warn!("cannot write the checkpoint: {e}");
         }
     }
 
-    fn handover(&self, kind: HandoverKind, state: LearnerState, to: u64) -> Handover {
+    /// A hand-over message of this generation to generation `to`.
+    pub fn handover(&self, kind: HandoverKind, state: LearnerState, to: u64) -> Handover {
         Handover {
             stamp_ns: monotonic_ns(),
             from_generation: self.generation,
@@ -225,7 +252,8 @@ impl LearnerService {
         }
     }
 
-    fn send(&mut self, ports: &LearnerPorts, sample: &SensorSample) -> Result<(), String> {
+    /// Answers `sample` on `ports`: its state when due, the action, the checkpoint when due.
+    pub fn send(&mut self, ports: &LearnerPorts, sample: &SensorSample) -> Result<(), String> {
         let Some(answer) = self.answer(sample, monotonic_ns()) else {
             return Ok(());
         };
@@ -422,19 +450,7 @@ impl Service for LearnerService {
 
     fn finish(&mut self, _: &ServiceProcess, ports: &LearnerPorts, _: &LoopEnd) {
         if matches!(self.phase, Phase::Retired) {
-            // Stay until the successor says it is active (it has read the final state) and
-            // a little longer, so that whoever watches the hand-over can read it too:
-            // samples of a publisher that is gone cannot be received any more.
-            let deadline = std::time::Instant::now() + Duration::from_secs(2);
-            let mut confirmed = false;
-            while !confirmed && std::time::Instant::now() < deadline {
-                let _ = ports.handovers.drain(|h| {
-                    confirmed |= h.kind == HandoverKind::Active as u32
-                        && h.from_generation > self.generation;
-                });
-                std::thread::sleep(Duration::from_millis(1));
-            }
-            std::thread::sleep(RETIRE_GRACE);
+            stay_for_successor(ports, self.generation);
             return;
         }
         for learner in &self.learners {

@@ -53,6 +53,8 @@ pub struct LastSample {
     pub seq: u64,
     /// When it arrived (monotonic ns).
     pub arrived_ns: u64,
+    /// When the oldest sample no action has answered yet arrived (none: all answered).
+    pub unanswered_since_ns: Option<u64>,
 }
 
 /// What an operator's stop or resume did, and the state that says so (always sent, so the
@@ -127,10 +129,12 @@ impl Safety {
         now_ns: u64,
         stale_ns: u64,
     ) -> Option<(SafetyReason, u32)> {
+        let waited = |since: u64| now_ns.saturating_sub(since) > stale_ns;
         match dead {
             Some(role) => Some((SafetyReason::ServiceDead, role as u32)),
-            None if now_ns.saturating_sub(last.arrived_ns) > stale_ns => {
-                Some((SafetyReason::SampleStale, 0))
+            None if waited(last.arrived_ns) => Some((SafetyReason::SampleStale, 0)),
+            None if last.unanswered_since_ns.is_some_and(waited) => {
+                Some((SafetyReason::LearnerStale, Role::Learner as u32))
             }
             None => None,
         }
@@ -241,7 +245,37 @@ mod tests {
     const MS: u64 = 1_000_000;
 
     fn sample(seq: u64, arrived_ns: u64) -> LastSample {
-        LastSample { seq, arrived_ns }
+        LastSample {
+            seq,
+            arrived_ns,
+            unanswered_since_ns: None,
+        }
+    }
+
+    #[test]
+    fn samples_the_learner_leaves_unanswered_stop_the_robot_until_it_answers_again() {
+        let mut safety = Safety::default();
+        let waiting = |seq, arrived_ns, since| LastSample {
+            unanswered_since_ns: Some(since),
+            ..sample(seq, arrived_ns)
+        };
+        assert_eq!(
+            safety.decide(None, waiting(3, 140 * MS, 100 * MS), 150 * MS, 60 * MS),
+            None,
+            "unanswered for 50 ms of 60"
+        );
+        let stop = safety
+            .decide(None, waiting(4, 160 * MS, 100 * MS), 161 * MS, 60 * MS)
+            .expect("unanswered for 61 ms");
+        assert_eq!(
+            (stop.stopped, SafetyReason::from_u32(stop.reason), stop.detail),
+            (1, SafetyReason::LearnerStale, Role::Learner as u32)
+        );
+        let lifted = safety
+            .decide(None, sample(5, 180 * MS), 181 * MS, 60 * MS)
+            .expect("answered again, and a sample after the stop");
+        assert_eq!(lifted.stopped, 0);
+        assert_eq!(safety.safe_stops(), 1);
     }
 
     #[test]

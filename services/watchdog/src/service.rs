@@ -1,12 +1,15 @@
 //! watchdog-service as a [`Service`]: episode control (goal, reset, cap) on every sample,
 //! and the safe stop when a process of the set is dead or missing (iceoryx2 node states,
-//! [`Liveness`]) or the sample stream goes stale ([`Safety`]). Waits as `ipc.wait` says,
+//! [`Liveness`]), the sample stream goes stale, or the learner leaves samples unanswered
+//! ([`Safety`]; its actions are read whenever a sample wakes the watchdog, they never wake
+//! it themselves). Waits as `ipc.wait` says,
 //! with a check timer; allocates nothing per sample. The first sample of the set's next run
 //! starts its episodes afresh; with several runs in flight (`run.in_flight`) each lane (run
 //! `i` in lane `i % in_flight`) has its own episodes, and the watchdog cannot be resumed.
 //! The operator's stop and resume come from the launcher on the control stream; a watchdog
 //! respawned while the robot is held starts held (`--held`).
 
+use std::collections::VecDeque;
 use std::time::Duration;
 
 use phototaxis_runtime::ipc::{Inbox, IpcError, Outbox, RobotIpc, Wakeable};
@@ -16,7 +19,7 @@ use phototaxis_runtime::wait::{LoopEnd, Next, Ticks};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::RobotConfig;
 use phototaxis_types::payloads::{
-    ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState,
+    Action, ControlCommand, ControlKind, EpisodeEvent, EpisodeSummary, SafetyReason, SafetyState,
     SensorSample,
 };
 use phototaxis_types::Role;
@@ -25,11 +28,16 @@ use crate::liveness::Liveness;
 use crate::safety::{HoldOutcome, LastSample, Safety};
 use crate::EpisodeJudge;
 
+/// Unanswered samples the watchdog keeps track of (more in flight than lockstep ever has).
+const MAX_UNANSWERED: usize = 64;
+
 /// What the watchdog receives and sends.
 #[derive(Debug)]
 pub struct WatchdogPorts {
     pub samples: Inbox<SensorSample>,
     pub control: Inbox<ControlCommand>,
+    /// Read, never waited on: whether the learner answers.
+    pub actions: Inbox<Action>,
     pub episodes: Outbox<EpisodeEvent>,
     pub summaries: Outbox<EpisodeSummary>,
     pub safety: Outbox<SafetyState>,
@@ -54,6 +62,10 @@ pub struct WatchdogService {
     stale_ns: u64,
     check_every: Duration,
     last_sample: Option<LastSample>,
+    /// The newest sample an action answered.
+    answered_seq: u64,
+    /// Samples no action has answered yet (sequence number, arrival), oldest first.
+    unanswered: VecDeque<(u64, u64)>,
     dead: Option<Role>,
 }
 
@@ -87,6 +99,8 @@ impl WatchdogService {
             stale_ns: stale_ms * 1_000_000,
             check_every: Duration::from_millis(check_ms),
             last_sample: None,
+            answered_seq: 0,
+            unanswered: VecDeque::with_capacity(MAX_UNANSWERED),
             dead: None,
         }
     }
@@ -129,11 +143,27 @@ impl WatchdogService {
     ) -> Option<(EpisodeEvent, Option<EpisodeSummary>)> {
         let judge = &mut self.judges[self.config.run.lane_of(sample.run)];
         let verdict = judge.judge(sample, now_ns)?;
+        // A full list keeps its oldest samples: the age of the oldest is what counts.
+        if sample.seq > self.answered_seq && self.unanswered.len() < MAX_UNANSWERED {
+            self.unanswered.push_back((sample.seq, now_ns));
+        }
         self.last_sample = Some(LastSample {
             seq: sample.seq,
             arrived_ns: now_ns,
+            unanswered_since_ns: self.unanswered.front().map(|u| u.1),
         });
         Some(verdict)
+    }
+
+    /// The learner answered sample `seq` (and, as it answers in order, every one before).
+    pub fn on_action(&mut self, seq: u64) {
+        self.answered_seq = self.answered_seq.max(seq);
+        while self.unanswered.front().is_some_and(|u| u.0 <= self.answered_seq) {
+            self.unanswered.pop_front();
+        }
+        if let Some(last) = self.last_sample.as_mut() {
+            last.unanswered_since_ns = self.unanswered.front().map(|u| u.1);
+        }
     }
 
     /// Looks at the set's liveness (on a tick) and the sample stream: the safety state to
@@ -174,6 +204,7 @@ impl Service for WatchdogService {
         Ok(WatchdogPorts {
             samples: ipc.inbox()?,
             control: ipc.inbox()?,
+            actions: ipc.inbox()?,
             episodes: ipc.outbox()?,
             summaries: ipc.outbox()?,
             safety: ipc.outbox()?,
@@ -237,12 +268,13 @@ impl Service for WatchdogService {
                 sent = ports.summaries.send(summary);
             }
         });
+        let answered = ports.actions.drain(|action| self.on_action(action.seq));
         if sent.is_ok() {
             if let Some(state) = self.check(ticked, monotonic_ns()) {
                 sent = ports.safety.send(state);
             }
         }
-        next_after(drained.err().or(sent.err()), stop)
+        next_after(drained.err().or(answered.err()).or(sent.err()), stop)
     }
 
     fn finish(&mut self, _: &ServiceProcess, ports: &WatchdogPorts, _: &LoopEnd) {

@@ -106,6 +106,13 @@ impl RobotIpc {
         Self::with_node_name(robot, prefix, &names::node_name(robot, role), false)
     }
 
+    /// A second node of `role`'s process, for a thread of its own that sends (iceoryx2 ports
+    /// stay in the thread that made them). It is not taken for a process of the set.
+    pub fn open_helper(robot: &str, prefix: &str, role: Role, what: &str) -> Result<Self, IpcError> {
+        let node_name = format!("{}-{what}", names::node_name(robot, role));
+        Self::with_node_name(robot, prefix, &node_name, false)
+    }
+
     /// A node for a command-line tool looking at `robot` (not counted as part of the set).
     ///
     /// A set that ends while a tool looks at it leaves its files to the tool (its launcher

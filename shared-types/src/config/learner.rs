@@ -1,5 +1,6 @@
-//! `[learner]`: the NLMS learner's step size, action policy, initial weights, and how
-//! often it publishes, checkpoints and hands over.
+//! `[learner]`: the NLMS learner's step size, action policy, initial weights, how often it
+//! publishes, checkpoints and hands over, and where it runs (on the robot, or on another
+//! host behind the robot's learner proxy).
 
 use serde::{Deserialize, Serialize};
 
@@ -27,6 +28,28 @@ pub enum Policy {
     Softmax,
 }
 
+/// Where the learner runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Placement {
+    /// `learner-service` on the robot.
+    #[default]
+    Local,
+    /// On another host (`phototaxis learner serve`), reached over Zenoh through the robot's
+    /// gateway; `learner-proxy` holds the learner's slot on the robot.
+    Remote,
+}
+
+impl Placement {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Placement::Local => "local",
+            Placement::Remote => "remote",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearnerConfig {
@@ -47,6 +70,13 @@ pub struct LearnerConfig {
     /// A successor waits this long for the running learner's hand-over, then starts from
     /// the last checkpoint.
     pub handover_timeout_ms: u64,
+    /// Where the learner runs; `remote` needs the robot's `[zenoh]` section.
+    pub placement: Placement,
+    /// A remote learner that leaves a sample unanswered this long is given up: the proxy
+    /// goes on as a local learner from the newest state the remote sent (0: never; the
+    /// robot stays stopped while the remote is silent, and the launcher restarts the proxy
+    /// as hung after its hang timeout).
+    pub remote_fallback_ms: u64,
 }
 
 impl Default for LearnerConfig {
@@ -61,6 +91,8 @@ impl Default for LearnerConfig {
             state_every_steps: 1,
             checkpoint_every_steps: 500,
             handover_timeout_ms: 1000,
+            placement: Placement::Local,
+            remote_fallback_ms: 500,
         }
     }
 }

@@ -23,7 +23,7 @@ mod zenoh;
 pub use actuator::ActuatorConfig;
 pub use bridge::{BridgeConfig, BridgeKind};
 pub use ipc::{IpcConfig, WaitMode, WaitSettings, Wake};
-pub use learner::{LearnerConfig, Policy, WeightInit};
+pub use learner::{LearnerConfig, Placement, Policy, WeightInit};
 pub use run::{Clock, RunConfig, SeedStream, MAX_IN_FLIGHT, MAX_PERIOD_MS, MIN_PERIOD_MS};
 pub use sensor::{Channel, FaultConfig, SensorConfig};
 pub use supervisor::{RestartPolicy, SupervisorConfig, WatchdogConfig};

@@ -107,7 +107,32 @@ impl RobotConfig {
         if let Some(zenoh) = &self.zenoh {
             validate_zenoh(zenoh)?;
         }
-        Ok(())
+        self.validate_placement()
+    }
+
+    /// A remote learner is reached through the robot's gateway, and must be given up (or
+    /// not) before the launcher takes its silent proxy for hung.
+    fn validate_placement(&self) -> Result<(), FieldError> {
+        let l = &self.learner;
+        if l.placement != super::Placement::Remote {
+            return Ok(());
+        }
+        check(
+            self.zenoh.is_some(),
+            "learner.placement",
+            "\"remote\"",
+            "a remote learner is reached over Zenoh: the config needs a [zenoh] section",
+        )?;
+        let hang_ms = self.hang_timeout_ms(crate::Role::Learner);
+        check(
+            l.remote_fallback_ms < hang_ms,
+            "learner.remote_fallback_ms",
+            l.remote_fallback_ms,
+            &format!(
+                "must be below the learner's hang timeout ({hang_ms} ms), or the launcher \
+                 kills the proxy before it falls back"
+            ),
+        )
     }
 }
 

@@ -3,7 +3,7 @@
 use iceoryx2::prelude::*;
 
 /// The learner's answer to sample `seq`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("phototaxis::Action::v1")]
 #[repr(C)]
 pub struct Action {

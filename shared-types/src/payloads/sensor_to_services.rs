@@ -4,7 +4,7 @@ use iceoryx2::prelude::*;
 
 /// A validated sample. `readings` are calibrated and healthy (NaN where a channel is invalid);
 /// `inputs` are what the learner sees, after the configured fault injection.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("phototaxis::SensorSample::v2")]
 #[repr(C)]
 pub struct SensorSample {

@@ -27,6 +27,9 @@ pub enum StartMode {
     HandedOver = 2,
     /// From the last checkpoint (no hand-over in time, or no published state).
     Checkpoint = 3,
+    /// A learner proxy that lost its remote learner goes on locally, from the newest state
+    /// the remote sent, as the next generation.
+    Fallback = 4,
 }
 
 impl StartMode {
@@ -35,6 +38,7 @@ impl StartMode {
             1 => StartMode::Resumed,
             2 => StartMode::HandedOver,
             3 => StartMode::Checkpoint,
+            4 => StartMode::Fallback,
             _ => StartMode::Fresh,
         }
     }
@@ -45,6 +49,7 @@ impl StartMode {
             StartMode::Resumed => "resumed from its predecessor's last state",
             StartMode::HandedOver => "handed over",
             StartMode::Checkpoint => "from the last checkpoint",
+            StartMode::Fallback => "local, from the remote learner's newest state",
         }
     }
 }

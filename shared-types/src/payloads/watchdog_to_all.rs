@@ -38,6 +38,9 @@ pub enum SafetyReason {
     /// The operator stopped the robot (`phototaxis stop`); held until the operator's
     /// resume. With `held` 0 the resume came and the stop lifts with the next fresh sample.
     OperatorStop = 4,
+    /// Samples come, but the learner has answered none for the deadline (a remote learner
+    /// whose link is lost, a learner that hangs).
+    LearnerStale = 5,
 }
 
 impl SafetyReason {
@@ -47,6 +50,7 @@ impl SafetyReason {
             2 => SafetyReason::NotRunning,
             3 => SafetyReason::ServiceDead,
             4 => SafetyReason::OperatorStop,
+            5 => SafetyReason::LearnerStale,
             _ => SafetyReason::Clear,
         }
     }

@@ -6,6 +6,7 @@ pub mod echo;
 pub mod experiment;
 pub mod fleet;
 pub mod kill;
+pub mod learner;
 pub mod list;
 pub mod plot;
 pub mod record;

@@ -9,6 +9,7 @@ use clap::Args;
 use phototaxis_gateway::commands::{swap_json, SwapRequest};
 use phototaxis_gateway::remote::Remote;
 use phototaxis_launcher::client::{self, SWAP_REPLY_WITHIN};
+use phototaxis_types::config::Placement;
 use serde_json::Value;
 
 use crate::args::{LearnerArgs, RobotArgs};
@@ -22,6 +23,10 @@ pub struct SwapArgs {
     /// `--zenoh`, a path on the robot's host.
     #[arg(long, value_name = "PATH")]
     pub exe: Option<PathBuf>,
+    /// Where the new learner runs: `remote` hands the learner to the remote learner serving
+    /// the robot (`phototaxis learner serve`), `local` brings it back to the robot.
+    #[arg(long, value_enum, value_name = "WHERE", conflicts_with = "exe")]
+    pub to: Option<Placement>,
     #[command(flatten)]
     pub learner: LearnerArgs,
     /// How long the new learner waits for the hand-over before it starts from the last
@@ -34,9 +39,13 @@ pub struct SwapArgs {
 }
 
 pub fn execute(args: SwapArgs) -> Result<(), Failure> {
+    let mut learner = args.learner.to_table();
+    if let Some(to) = args.to {
+        learner.insert("placement".into(), to.as_str().into());
+    }
     let request = SwapRequest {
         exe: args.exe.as_ref().map(|p| p.to_string_lossy().into_owned()),
-        learner: args.learner.to_table(),
+        learner,
         handover_timeout_ms: args.handover_timeout_ms,
     };
     let robot = &args.robot;
