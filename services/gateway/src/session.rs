@@ -133,6 +133,23 @@ pub fn open(e: &Endpoints, mode: WhatAmI) -> Result<zenoh::Session> {
     })
 }
 
+/// Opens a client session, trying again every 200 ms while its endpoints do not answer
+/// (a remote learner started before its robot, a proxy beside a gateway that is not
+/// listening yet) until `give_up` says so. Once connected, Zenoh connects a client again by
+/// itself after a loss.
+pub fn open_patient(e: &Endpoints, mut give_up: impl FnMut() -> bool) -> Result<zenoh::Session> {
+    let config = zenoh_config(e, WhatAmI::Client)?;
+    loop {
+        match zenoh::open(config.clone()).wait() {
+            Ok(session) => return Ok(session),
+            Err(err) if give_up() => {
+                bail!("cannot open a Zenoh session (connect {:?}): {err}", e.connect)
+            }
+            Err(_) => std::thread::sleep(std::time::Duration::from_millis(200)),
+        }
+    }
+}
+
 fn json_list(items: &[String]) -> String {
     serde_json::to_string(items).expect("strings serialise")
 }

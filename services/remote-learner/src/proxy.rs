@@ -38,7 +38,6 @@ use phototaxis_types::payloads::{
     Action, Handover, HandoverKind, LearnerState, SensorSample, StartMode,
 };
 use phototaxis_types::{exit, Role};
-use zenoh::config::WhatAmI;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
@@ -130,7 +129,9 @@ impl Link {
             .as_ref()
             .ok_or("learner.placement = \"remote\" needs the robot's [zenoh] section")?;
         let endpoints = endpoints(zenoh);
-        let session = session::open(&endpoints, WhatAmI::Client).map_err(|e| format!("{e:#}"))?;
+        let deadline = Instant::now() + START_WAIT;
+        let session = session::open_patient(&endpoints, || Instant::now() > deadline)
+            .map_err(|e| format!("{e:#}"))?;
         let robot = config.robot.clone();
         let z = |e: zenoh::Error| format!("zenoh: {e}");
         // Samples may be dropped when the link is congested, never queued behind it: a late

@@ -18,7 +18,6 @@ use phototaxis_learner::service::LearnerService;
 use phototaxis_runtime::wait::requested_end;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::RobotConfig;
-use zenoh::config::WhatAmI;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
@@ -52,7 +51,14 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
         .zenoh
         .remote()
         .ok_or_else(|| anyhow!("--zenoh ENDPOINT is needed: where the robots' gateways or router are"))?;
-    let session = session::open(&endpoints, WhatAmI::Client)?;
+    let mut said = false;
+    let session = session::open_patient(&endpoints, || {
+        if !said {
+            eprintln!("waiting for {:?} to answer", endpoints.connect);
+            said = true;
+        }
+        requested_end().is_some()
+    })?;
     let id = loop {
         let id = rand::random::<u64>();
         if id != 0 {
