@@ -14,6 +14,7 @@
 //! - [`fixtures`]: sets with misbehaving processes.
 //! - [`network`]: two hosts (network namespaces) for the tests that cross a network.
 //! - [`recorder`]: a `phototaxis record` started by a test.
+//! - [`remote`]: a fleet's keys, a remote learner, a link the test can cut.
 
 pub mod children;
 pub mod fake_robot;
@@ -22,6 +23,7 @@ pub mod launcher;
 pub mod network;
 pub mod observer;
 pub mod recorder;
+pub mod remote;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -42,6 +44,7 @@ pub use phototaxis_launcher::EpisodeRow;
 pub use phototaxis_runtime::liveness::{children_of, exe_name, is_alive};
 pub use phototaxis_types::clock::monotonic_ns;
 pub use recorder::{count_before, mcap_counts_by_python, reported_counts, Recorder};
+pub use remote::{CutProxy, Fleet, LearnerServer};
 
 /// Folder holding the workspace's binaries.
 pub fn bin_dir() -> PathBuf {

@@ -56,37 +56,6 @@ fn drives_after(log: &[MotorLogEntry], after_ns: u64) -> usize {
         .count()
 }
 
-/// A robot's fleet: its keys and configs in a temporary folder.
-struct Fleet {
-    dir: tempfile::TempDir,
-}
-
-impl Fleet {
-    fn init(robot: &str, address: &str) -> Self {
-        let dir = tempfile::tempdir().expect("temp dir");
-        let path = dir.path().join("fleet");
-        phototaxis_ok(&[
-            "fleet",
-            "init",
-            &path.display().to_string(),
-            "--robot",
-            robot,
-            "--address",
-            address,
-        ]);
-        Self { dir }
-    }
-
-    fn file(&self, name: &str) -> String {
-        self.dir
-            .path()
-            .join("fleet")
-            .join(name)
-            .display()
-            .to_string()
-    }
-}
-
 /// Lines a process prints, gathered as they come.
 fn gather_lines(stdout: impl std::io::Read + Send + 'static) -> Arc<Mutex<Vec<String>>> {
     let lines: Arc<Mutex<Vec<String>>> = Arc::default();
@@ -121,7 +90,7 @@ fn a_robot_on_one_host_is_seen_echoed_and_stopped_only_by_an_operator_from_anoth
         }
     );
     let robot = unique_robot("zfleet");
-    let fleet = Fleet::init(&robot, &hosts.robot.address);
+    let fleet = Fleet::init(&[&robot], &hosts.robot.address);
     let endpoint = format!("tls/{}:{}", hosts.robot.address, hosts.robot.free_port());
     let robot_config = fleet.file(&format!("{robot}.json5"));
     let (viewer, operator) = (fleet.file("viewer.json5"), fleet.file("operator.json5"));

@@ -3,10 +3,7 @@
 //! between a robot and the router cut for 5 s (a TCP proxy the test owns) shows the robot
 //! stale, then live again, while nothing on the robot stopped.
 
-use std::io::{ErrorKind, Read, Write};
-use std::net::{Shutdown, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
 use phototaxis_runtime::motor_log::{self, MotorEvent};
@@ -18,66 +15,6 @@ const CUT: Duration = Duration::from_secs(5);
 /// Long enough that a loaded CI host keeps the set's own deadlines, so a stop in the motor
 /// log is one the cut caused.
 const PERIOD_MS: u64 = 50;
-
-/// A TCP proxy to `to` that the test can cut as a pulled cable does (nothing goes through
-/// and nothing is closed: the ends notice only when their leases run out) and restore.
-struct Proxy {
-    port: u16,
-    up: Arc<AtomicBool>,
-}
-
-impl Proxy {
-    fn to(to: u16) -> Self {
-        let listener = TcpListener::bind("127.0.0.1:0").expect("bind the proxy");
-        let port = listener.local_addr().expect("proxy address").port();
-        let up = Arc::new(AtomicBool::new(true));
-        let flag = up.clone();
-        std::thread::spawn(move || {
-            for client in listener.incoming().flatten() {
-                let Ok(server) = TcpStream::connect(("127.0.0.1", to)) else {
-                    continue;
-                };
-                for (from, into) in [(&client, &server), (&server, &client)] {
-                    let (Ok(mut from), Ok(mut into)) = (from.try_clone(), into.try_clone()) else {
-                        continue;
-                    };
-                    let up = flag.clone();
-                    std::thread::spawn(move || {
-                        let _ = from.set_read_timeout(Some(Duration::from_millis(10)));
-                        let mut buffer = [0u8; 16384];
-                        loop {
-                            if !up.load(Ordering::SeqCst) {
-                                std::thread::sleep(Duration::from_millis(10));
-                                continue;
-                            }
-                            match from.read(&mut buffer) {
-                                Ok(0) => break,
-                                Ok(n) if into.write_all(&buffer[..n]).is_ok() => {}
-                                Ok(_) => break,
-                                Err(e)
-                                    if matches!(
-                                        e.kind(),
-                                        ErrorKind::WouldBlock | ErrorKind::TimedOut
-                                    ) => {}
-                                Err(_) => break,
-                            }
-                        }
-                        let _ = into.shutdown(Shutdown::Both);
-                    });
-                }
-            }
-        });
-        Self { port, up }
-    }
-
-    fn cut(&self) {
-        self.up.store(false, Ordering::SeqCst);
-    }
-
-    fn restore(&self) {
-        self.up.store(true, Ordering::SeqCst);
-    }
-}
 
 #[test]
 fn through_a_router_a_robot_publishes_only_its_own_and_outlives_a_cut_link() {
@@ -114,7 +51,7 @@ fn through_a_router_a_robot_publishes_only_its_own_and_outlives_a_cut_link() {
             .is_ok()),
         "the router did not listen"
     );
-    let proxy = Proxy::to(router_port);
+    let proxy = CutProxy::to(None, ("127.0.0.1".into(), router_port));
     let through_proxy = format!("tls/127.0.0.1:{}", proxy.port);
     let start = |robot: &str, endpoint: &str, identity: &str| {
         LauncherGuard::run(

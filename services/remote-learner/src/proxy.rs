@@ -568,20 +568,22 @@ impl ProxyService {
         let started = self
             .link
             .start(&self.config, self.generation(), Some(handed), within);
-        let mode = match started {
-            Ok(_) => {
+        // The Active message carries the state the remote says it started from, so whoever
+        // watches the hand-over sees the remote's first state, not the proxy's copy.
+        let (mode, first) = match started {
+            Ok(first) => {
                 tracing::info!(generation = self.generation(), mode = mode.as_str(), "the remote learner took over");
-                mode
+                (mode, LearnerState { stamp_ns: monotonic_ns(), ..first })
             }
             Err(e) => {
                 tracing::error!("{e}: the learner goes on locally");
                 self.phase = Phase::Local;
-                StartMode::Fallback
+                (StartMode::Fallback, handed)
             }
         };
         let active = self
             .mirror
-            .handover(HandoverKind::Active, handed, self.generation());
+            .handover(HandoverKind::Active, first, self.generation());
         ports.handover_out.send(active).map_err(|e| e.to_string())?;
         process.set_start_mode(mode);
         process.report_ready();
