@@ -25,7 +25,11 @@ impl Fleet {
     pub fn init(robots: &[&str], address: &str) -> Self {
         let dir = tempfile::tempdir().expect("temp dir");
         let path = dir.path().join("fleet");
-        let mut args = vec!["fleet".to_string(), "init".into(), path.display().to_string()];
+        let mut args = vec![
+            "fleet".to_string(),
+            "init".into(),
+            path.display().to_string(),
+        ];
         for robot in robots {
             args.extend(["--robot".into(), robot.to_string()]);
         }

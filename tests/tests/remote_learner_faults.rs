@@ -46,10 +46,24 @@ fn check_fallback(states: &[LearnerState], safety: &[SafetyState], remote: u64, 
     let last = last_of(states, remote);
     let local = first_of(states, remote + 1);
     let bits = |s: &LearnerState| s.weights.map(f64::to_bits);
-    assert_eq!(bits(&local), bits(&last), "{what}: weights handed to the local learner");
     assert_eq!(
-        (local.last_answered_seq, local.updates, local.decisions, local.rng_word_pos),
-        (last.last_answered_seq, last.updates, last.decisions, last.rng_word_pos),
+        bits(&local),
+        bits(&last),
+        "{what}: weights handed to the local learner"
+    );
+    assert_eq!(
+        (
+            local.last_answered_seq,
+            local.updates,
+            local.decisions,
+            local.rng_word_pos
+        ),
+        (
+            last.last_answered_seq,
+            last.updates,
+            last.decisions,
+            last.rng_word_pos
+        ),
         "{what}: counters handed to the local learner"
     );
     let fallback_ns = local.stamp_ns - last.stamp_ns;
@@ -149,7 +163,10 @@ fn a_lost_remote_learner_stops_the_robot_and_the_proxy_goes_on_from_its_last_sta
     // The remote learner's host dies.
     let mut server = LearnerServer::start(&hosts.remote, &robot, &endpoint, &learner_config, &log);
     swap_to_remote(2, &server);
-    assert!(answers(&mut obs, 2, 20), "the remote learner did not answer");
+    assert!(
+        answers(&mut obs, 2, 20),
+        "the remote learner did not answer"
+    );
     server.kill();
     assert!(
         answers(&mut obs, 3, 20),
@@ -158,17 +175,17 @@ fn a_lost_remote_learner_stops_the_robot_and_the_proxy_goes_on_from_its_last_sta
 
     // A remote reached through a link the test cuts: the proxy runs in the remote's
     // namespace, so the cut is between the hosts.
-    let proxy = CutProxy::to(hosts.remote.netns.as_deref(), (hosts.robot.address.clone(), port));
-    let through_proxy = format!("tls/127.0.0.1:{}", proxy.port);
-    let server = LearnerServer::start(
-        &hosts.remote,
-        &robot,
-        &through_proxy,
-        &learner_config,
-        &log,
+    let proxy = CutProxy::to(
+        hosts.remote.netns.as_deref(),
+        (hosts.robot.address.clone(), port),
     );
+    let through_proxy = format!("tls/127.0.0.1:{}", proxy.port);
+    let server = LearnerServer::start(&hosts.remote, &robot, &through_proxy, &learner_config, &log);
     swap_to_remote(4, &server);
-    assert!(answers(&mut obs, 4, 20), "the remote learner did not answer");
+    assert!(
+        answers(&mut obs, 4, 20),
+        "the remote learner did not answer"
+    );
     proxy.cut();
     let cut_at = std::time::Instant::now();
     assert!(
@@ -179,15 +196,23 @@ fn a_lost_remote_learner_stops_the_robot_and_the_proxy_goes_on_from_its_last_sta
     proxy.restore();
     // The remote, back, is told to end; it moves nothing meanwhile.
     let told = wait_until(BOUND, || {
-        server
-            .output()
-            .contains("generation 4 ended by the robot")
+        server.output().contains("generation 4 ended by the robot")
     });
-    assert!(told, "the returning remote was not told to end:\n{}", server.output());
-    assert!(answers(&mut obs, 5, 20), "the local learner stopped answering");
+    assert!(
+        told,
+        "the returning remote was not told to end:\n{}",
+        server.output()
+    );
+    assert!(
+        answers(&mut obs, 5, 20),
+        "the local learner stopped answering"
+    );
     let back_ns = monotonic_ns();
     swap_to_remote(6, &server);
-    assert!(answers(&mut obs, 6, 20), "the remote learner, swapped in again, did not answer");
+    assert!(
+        answers(&mut obs, 6, 20),
+        "the remote learner, swapped in again, did not answer"
+    );
     drop(obs);
     let (states, safety, actions) = (states.finish(), safety.finish(), actions.finish());
     let set = set.interrupt(BOUND);
@@ -199,9 +224,14 @@ fn a_lost_remote_learner_stops_the_robot_and_the_proxy_goes_on_from_its_last_sta
         .iter()
         .filter(|a| a.generation == 4 && a.stamp_ns > first_local)
         .collect();
-    assert!(late.is_empty(), "the left-behind remote's actions reached the set: {late:?}");
     assert!(
-        actions.iter().any(|a| a.generation == 6 && a.stamp_ns > back_ns),
+        late.is_empty(),
+        "the left-behind remote's actions reached the set: {late:?}"
+    );
+    assert!(
+        actions
+            .iter()
+            .any(|a| a.generation == 6 && a.stamp_ns > back_ns),
         "generation 6 sent no action"
     );
     let motor = motor_log::read(set.out.path()).expect("motor log");

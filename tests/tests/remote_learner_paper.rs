@@ -30,7 +30,15 @@ fn the_paper_experiment_with_a_remote_learner_writes_the_same_paper_csv() {
     let server = hosts
         .remote
         .command(&bin("phototaxis"))
-        .args(["learner", "serve", "--robot", "paper*", "--zenoh", &endpoint, "--insecure"])
+        .args([
+            "learner",
+            "serve",
+            "--robot",
+            "paper*",
+            "--zenoh",
+            &endpoint,
+            "--insecure",
+        ])
         .stdout(std::process::Stdio::null())
         .stderr(std::fs::File::create(&log).expect("log"))
         .spawn_tied()

@@ -101,7 +101,11 @@ fn twenty_swaps_between_the_robot_and_another_host_lose_no_step_and_keep_the_sta
         let last: LearnerState = find(HandoverKind::Final, |h| h.to_generation);
         let first: LearnerState = find(HandoverKind::Active, |h| h.from_generation);
         let bits = |s: &LearnerState| s.weights.map(f64::to_bits);
-        assert_eq!(bits(&first), bits(&last), "weights of generation {generation}");
+        assert_eq!(
+            bits(&first),
+            bits(&last),
+            "weights of generation {generation}"
+        );
         assert_eq!(
             (
                 first.last_answered_seq,

@@ -9,8 +9,8 @@ mod tests;
 
 use clap::{Parser, Subcommand};
 use command::{
-    bench, chaos, echo, experiment, fleet, kill, learner, list, plot, record, replay, run, status, stop,
-    swap_learner, view,
+    bench, chaos, echo, experiment, fleet, kill, learner, list, plot, record, replay, run, status,
+    stop, swap_learner, view,
 };
 use error::Failure;
 use phototaxis_runtime::process::init_logging;

@@ -149,7 +149,13 @@ fn readable(robot: &str) -> Vec<String> {
 }
 
 /// What a remote learner and its proxy exchange: samples and answers, the probe.
-const LEARN_MESSAGES: [&str; 5] = ["put", "declare_subscriber", "query", "reply", "declare_queryable"];
+const LEARN_MESSAGES: [&str; 5] = [
+    "put",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+];
 
 const READ_MESSAGES: [&str; 7] = [
     "declare_subscriber",
@@ -211,8 +217,10 @@ fn router_config(dir: &Path, ca: &Path, robots: &[String]) -> Value {
         json!({ "id": "command", "permission": "allow", "flows": ["ingress", "egress"],
                 "messages": ["query", "reply"], "key_exprs": ["phototaxis/*/cmd/**"] }),
     ];
-    rules.push(json!({ "id": "learn", "permission": "allow", "flows": ["ingress", "egress"],
-                       "messages": LEARN_MESSAGES, "key_exprs": ["phototaxis/*/learner/**"] }));
+    rules.push(
+        json!({ "id": "learn", "permission": "allow", "flows": ["ingress", "egress"],
+                       "messages": LEARN_MESSAGES, "key_exprs": ["phototaxis/*/learner/**"] }),
+    );
     let mut subjects = vec![
         json!({ "id": "operators", "cert_common_names": [OPERATOR] }),
         json!({ "id": "viewers", "cert_common_names": [VIEWER] }),

@@ -143,7 +143,10 @@ pub fn open_patient(e: &Endpoints, mut give_up: impl FnMut() -> bool) -> Result<
         match zenoh::open(config.clone()).wait() {
             Ok(session) => return Ok(session),
             Err(err) if give_up() => {
-                bail!("cannot open a Zenoh session (connect {:?}): {err}", e.connect)
+                bail!(
+                    "cannot open a Zenoh session (connect {:?}): {err}",
+                    e.connect
+                )
             }
             Err(_) => std::thread::sleep(std::time::Duration::from_millis(200)),
         }

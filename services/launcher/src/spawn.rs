@@ -40,7 +40,12 @@ pub const PROXY_EXECUTABLE: &str = "learner-proxy";
 /// beside the launcher's (for a remote learner, its proxy).
 pub(crate) fn executable(role: Role, config: &RobotConfig) -> Result<PathBuf> {
     let remote = role == Role::Learner && config.learner.placement == Placement::Remote;
-    if let Some(path) = config.supervisor.executables.get(role.as_str()).filter(|_| !remote) {
+    if let Some(path) = config
+        .supervisor
+        .executables
+        .get(role.as_str())
+        .filter(|_| !remote)
+    {
         if !path.is_file() {
             bail!(
                 "cannot find {}, which supervisor.executables.{role} names",

@@ -141,12 +141,18 @@ impl ServiceSet {
         let mut became_ready = Vec::new();
         let mut respawned = false;
         for (role, pid, stamp, generation) in ready {
-            let found = self.processes.iter().any(|p| p.role == role && p.pid == pid);
+            let found = self
+                .processes
+                .iter()
+                .any(|p| p.role == role && p.pid == pid);
             if found {
                 // A learner proxy that lost its remote goes on locally as the next
                 // generation and says so with a new ready report.
                 if role == Role::Learner && generation > self.learner_generation {
-                    tracing::warn!(generation, "the learner went on locally as a new generation");
+                    tracing::warn!(
+                        generation,
+                        "the learner went on locally as a new generation"
+                    );
                     self.learner_generation = generation;
                     if let Some(ports) = self.ports.as_mut() {
                         ports.flow.set_generation(generation);

@@ -209,7 +209,11 @@ impl ServiceSet {
             return false;
         };
         let previous_pid = swap.previous.pid;
-        let Some(at) = self.retiring.iter().position(|(c, _)| c.id() == previous_pid) else {
+        let Some(at) = self
+            .retiring
+            .iter()
+            .position(|(c, _)| c.id() == previous_pid)
+        else {
             return false;
         };
         let (child, _) = self.retiring.remove(at);

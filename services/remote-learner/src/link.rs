@@ -133,7 +133,8 @@ pub fn encode<T: Serialize>(message: &T) -> Vec<u8> {
 
 /// A message from its wire form; the error says what did not fit.
 pub fn decode<T: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<T, String> {
-    postcard::from_bytes(bytes).map_err(|e| format!("{} bytes that are no link message: {e}", bytes.len()))
+    postcard::from_bytes(bytes)
+        .map_err(|e| format!("{} bytes that are no link message: {e}", bytes.len()))
 }
 
 #[cfg(test)]

@@ -119,7 +119,9 @@ impl std::fmt::Debug for Link {
 }
 
 fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
-    shared.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    shared
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 impl Link {
@@ -154,7 +156,9 @@ impl Link {
             let (robot, prefix, shared) = (robot.clone(), config.prefix(), shared.clone());
             std::thread::Builder::new()
                 .name("answers".into())
-                .spawn(move || take_answers(&robot, &prefix, subscriber, &shared, &checkpoint, opened))
+                .spawn(move || {
+                    take_answers(&robot, &prefix, subscriber, &shared, &checkpoint, opened)
+                })
                 .map_err(|e| format!("cannot start the answer thread: {e}"))?
         };
         ready
@@ -207,7 +211,9 @@ impl Link {
                 .ok()?;
             if let Ok(reply) = replies.recv() {
                 if let Ok(sample) = reply.result() {
-                    return Some(String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned());
+                    return Some(
+                        String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned(),
+                    );
                 }
             }
             std::thread::sleep(Duration::from_millis(50));
@@ -289,7 +295,9 @@ impl Link {
 fn take_answers(
     robot: &str,
     prefix: &str,
-    subscriber: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    subscriber: zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
     shared: &Mutex<Shared>,
     checkpoint_path: &std::path::Path,
     opened: std::sync::mpsc::Sender<Result<(), String>>,
@@ -327,13 +335,11 @@ fn take_answers(
         let mut s = lock(shared);
         let ours = s.taking && remote == s.remote && generation == s.generation;
         match message {
-            FromRemote::Started { state, .. } if generation == s.generation => {
-                match s.started {
-                    None => s.started = Some((remote, state)),
-                    Some((first, _)) if first != remote => s.stray = Some((remote, generation)),
-                    Some(_) => {}
-                }
-            }
+            FromRemote::Started { state, .. } if generation == s.generation => match s.started {
+                None => s.started = Some((remote, state)),
+                Some((first, _)) if first != remote => s.stray = Some((remote, generation)),
+                Some(_) => {}
+            },
             FromRemote::Refused { reason, .. } if generation == s.generation && !s.taking => {
                 s.refused = Some(reason);
             }
@@ -356,15 +362,12 @@ fn take_answers(
                 s.newest = Some(state);
                 // Sent while the lock is held: once the loop has gone local, no answer of
                 // the remote's is sent any more.
-                let sent = publish
-                    .then(|| states.send(state))
-                    .unwrap_or(Ok(()))
-                    .and_then(|()| {
-                        actions.send(Action {
-                            stamp_ns: now,
-                            ..action
-                        })
-                    });
+                let sent = if publish { states.send(state) } else { Ok(()) }.and_then(|()| {
+                    actions.send(Action {
+                        stamp_ns: now,
+                        ..action
+                    })
+                });
                 drop(s);
                 if let Err(e) = sent {
                     tracing::error!("cannot send the remote learner's answer: {e}");
@@ -507,15 +510,27 @@ impl ProxyService {
 
     /// In the remote phase: gives the remote up when a sample waited too long for its answer,
     /// and tells a remote left behind to end.
-    fn watch_remote(&mut self, process: &mut ServiceProcess, ports: &LearnerPorts) -> Result<(), String> {
+    fn watch_remote(
+        &mut self,
+        process: &mut ServiceProcess,
+        ports: &LearnerPorts,
+    ) -> Result<(), String> {
         let (oldest, stray) = {
             let mut s = self.link.shared();
             (s.outstanding.front().map(|o| o.1), s.stray.take())
         };
         if let Some((remote, generation)) = stray {
-            if self.stray_told.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
-                tracing::warn!(remote, generation, "a remote learner not in use answers: told to end");
-                self.link.send_control(&ToRemote::End { remote, generation });
+            if self
+                .stray_told
+                .is_none_or(|t| t.elapsed() > Duration::from_secs(1))
+            {
+                tracing::warn!(
+                    remote,
+                    generation,
+                    "a remote learner not in use answers: told to end"
+                );
+                self.link
+                    .send_control(&ToRemote::End { remote, generation });
                 self.stray_told = Some(Instant::now());
             }
         }
@@ -572,8 +587,18 @@ impl ProxyService {
         // watches the hand-over sees the remote's first state, not the proxy's copy.
         let (mode, first) = match started {
             Ok(first) => {
-                tracing::info!(generation = self.generation(), mode = mode.as_str(), "the remote learner took over");
-                (mode, LearnerState { stamp_ns: monotonic_ns(), ..first })
+                tracing::info!(
+                    generation = self.generation(),
+                    mode = mode.as_str(),
+                    "the remote learner took over"
+                );
+                (
+                    mode,
+                    LearnerState {
+                        stamp_ns: monotonic_ns(),
+                        ..first
+                    },
+                )
             }
             Err(e) => {
                 tracing::error!("{e}: the learner goes on locally");
@@ -602,7 +627,8 @@ impl ProxyService {
             Phase::Local => self.mirror.hand_over(monotonic_ns()),
             Phase::Remote => {
                 let (remote, generation) = (self.link.shared().remote, self.generation());
-                self.link.send_control(&ToRemote::HandOver { remote, generation });
+                self.link
+                    .send_control(&ToRemote::HandOver { remote, generation });
                 self.phase = Phase::HandingOver {
                     since: Instant::now(),
                 };
@@ -664,7 +690,8 @@ impl Service for ProxyService {
         let config = process.config.clone();
         let generation = extra.generation.unwrap_or(config.learner.generation);
         process.set_generation(generation);
-        let mirror = LearnerService::from_config(&config, generation).with_checkpoints_in(&args.run_dir());
+        let mirror =
+            LearnerService::from_config(&config, generation).with_checkpoints_in(&args.run_dir());
         if !mirror.one_lane() && extra.takeover {
             fail(
                 Role::Learner,
@@ -703,16 +730,18 @@ impl Service for ProxyService {
             )
         };
         if extra.takeover {
-            let within = Duration::from_millis(config.learner.handover_timeout_ms).max(Duration::from_secs(2));
+            let within = Duration::from_millis(config.learner.handover_timeout_ms)
+                .max(Duration::from_secs(2));
             match proxy.link.probe(within) {
                 Some(remote) => tracing::info!(%remote, "a remote learner serves the robot"),
                 None => no_remote(within, &proxy.link),
             }
             let timeout_ms = config.learner.handover_timeout_ms;
             let successor = Successor::new(generation, monotonic_ns(), timeout_ms);
-            let request = proxy
-                .mirror
-                .handover(HandoverKind::Request, proxy.mirror.state(0), generation);
+            let request =
+                proxy
+                    .mirror
+                    .handover(HandoverKind::Request, proxy.mirror.state(0), generation);
             proxy.phase = Phase::Waiting(successor);
             process.ipc(ports.handover_out.send(request));
             return proxy;
@@ -760,7 +789,8 @@ impl Service for ProxyService {
             Phase::Retired => stay_for_successor(ports, self.generation()),
             Phase::Remote | Phase::HandingOver { .. } => {
                 let (remote, generation, newest) = self.link.stop_taking();
-                self.link.send_control(&ToRemote::End { remote, generation });
+                self.link
+                    .send_control(&ToRemote::End { remote, generation });
                 if let Some(state) = newest {
                     let _ = ports.states.send(state);
                     self.mirror.save_checkpoint(&state);
@@ -775,7 +805,10 @@ impl Service for ProxyService {
         }
         let dropped = self.link.shared().dropped;
         if dropped > 0 {
-            tracing::warn!(dropped, "answers of a remote learner not in use were dropped");
+            tracing::warn!(
+                dropped,
+                "answers of a remote learner not in use were dropped"
+            );
         }
         self.link.close();
     }

@@ -47,10 +47,9 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
         phototaxis_types::names::validate_robot_name(&plain)
             .map_err(|e| anyhow!("--robot {name:?}: {e}"))?;
     }
-    let endpoints = args
-        .zenoh
-        .remote()
-        .ok_or_else(|| anyhow!("--zenoh ENDPOINT is needed: where the robots' gateways or router are"))?;
+    let endpoints = args.zenoh.remote().ok_or_else(|| {
+        anyhow!("--zenoh ENDPOINT is needed: where the robots' gateways or router are")
+    })?;
     let mut said = false;
     let session = session::open_patient(&endpoints, || {
         if !said {
@@ -77,12 +76,16 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
             session
                 .declare_subscriber(link::to_remote(&pattern))
                 .callback(move |sample| {
-                    let _ = tx.send((sample.key_expr().to_string(), sample.payload().to_bytes().into_owned()));
+                    let _ = tx.send((
+                        sample.key_expr().to_string(),
+                        sample.payload().to_bytes().into_owned(),
+                    ));
                 })
                 .wait()
                 .map_err(z)?,
         );
-        let about = serde_json::json!({ "remote": id, "host": host, "serves": args.robots }).to_string();
+        let about =
+            serde_json::json!({ "remote": id, "host": host, "serves": args.robots }).to_string();
         probes.push(
             session
                 .declare_queryable(link::remote_probe(&pattern))
@@ -139,7 +142,12 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
 }
 
 /// What remote `id` answers `message` about `robot`; `None` for what is not for it.
-fn handle(id: u64, robot: &str, message: ToRemote, served: &mut HashMap<String, Served>) -> Option<FromRemote> {
+fn handle(
+    id: u64,
+    robot: &str,
+    message: ToRemote,
+    served: &mut HashMap<String, Served>,
+) -> Option<FromRemote> {
     match message {
         ToRemote::Start {
             remote,
@@ -156,12 +164,17 @@ fn handle(id: u64, robot: &str, message: ToRemote, served: &mut HashMap<String, 
                 })
             };
             if let Some(s) = served.get(robot).filter(|s| s.generation > generation) {
-                return refuse(format!("this remote serves generation {}, a newer one", s.generation));
+                return refuse(format!(
+                    "this remote serves generation {}, a newer one",
+                    s.generation
+                ));
             }
-            let config = match RobotConfig::parse(&config, Path::new(&format!("<config of robot {robot}>"))) {
-                Ok(c) => c,
-                Err(e) => return refuse(e.to_string()),
-            };
+            let config =
+                match RobotConfig::parse(&config, Path::new(&format!("<config of robot {robot}>")))
+                {
+                    Ok(c) => c,
+                    Err(e) => return refuse(e.to_string()),
+                };
             if config.robot != robot {
                 return refuse(format!("the config is robot {:?}'s", config.robot));
             }
@@ -182,7 +195,13 @@ fn handle(id: u64, robot: &str, message: ToRemote, served: &mut HashMap<String, 
                 },
                 config.run.lanes()
             );
-            served.insert(robot.to_string(), Served { generation, learner });
+            served.insert(
+                robot.to_string(),
+                Served {
+                    generation,
+                    learner,
+                },
+            );
             Some(FromRemote::Started {
                 remote: id,
                 generation,
@@ -194,7 +213,9 @@ fn handle(id: u64, robot: &str, message: ToRemote, served: &mut HashMap<String, 
             generation,
             sample,
         } if remote == id => {
-            let s = served.get_mut(robot).filter(|s| s.generation == generation)?;
+            let s = served
+                .get_mut(robot)
+                .filter(|s| s.generation == generation)?;
             let now = monotonic_ns();
             let answer = s.learner.answer(&sample, now)?;
             Some(FromRemote::Answer {
@@ -207,7 +228,9 @@ fn handle(id: u64, robot: &str, message: ToRemote, served: &mut HashMap<String, 
             })
         }
         ToRemote::HandOver { remote, generation } if remote == id => {
-            let mut s = served.remove(robot).filter(|s| s.generation == generation)?;
+            let mut s = served
+                .remove(robot)
+                .filter(|s| s.generation == generation)?;
             let state = s.learner.hand_over(monotonic_ns());
             eprintln!(
                 "robot {robot}: generation {generation} handed back after sample {}",
@@ -220,7 +243,10 @@ fn handle(id: u64, robot: &str, message: ToRemote, served: &mut HashMap<String, 
             })
         }
         ToRemote::End { remote, generation } if remote == id => {
-            if served.get(robot).is_some_and(|s| s.generation <= generation) {
+            if served
+                .get(robot)
+                .is_some_and(|s| s.generation <= generation)
+            {
                 served.remove(robot);
                 eprintln!("robot {robot}: generation {generation} ended by the robot");
             }
@@ -278,11 +304,16 @@ mod tests {
                 generation: 2,
                 sample: sample(seq),
             };
-            let Some(FromRemote::Answer { action, state, .. }) = handle(7, "r1", message, &mut served) else {
+            let Some(FromRemote::Answer { action, state, .. }) =
+                handle(7, "r1", message, &mut served)
+            else {
                 panic!("answered");
             };
             let mine = local.answer(&sample(seq), 0).expect("answered");
-            assert_eq!((action.seq, action.action), (mine.action.seq, mine.action.action));
+            assert_eq!(
+                (action.seq, action.action),
+                (mine.action.seq, mine.action.action)
+            );
             assert_eq!(state.weights, local.state(0).weights);
         }
         let other_generation = ToRemote::Sample {
@@ -303,10 +334,19 @@ mod tests {
             config: config(),
             state: None,
         };
-        assert!(matches!(handle(7, "r1", older, &mut served), Some(FromRemote::Refused { .. })));
-        let Some(FromRemote::Final { state, .. }) =
-            handle(7, "r1", ToRemote::HandOver { remote: 7, generation: 2 }, &mut served)
-        else {
+        assert!(matches!(
+            handle(7, "r1", older, &mut served),
+            Some(FromRemote::Refused { .. })
+        ));
+        let Some(FromRemote::Final { state, .. }) = handle(
+            7,
+            "r1",
+            ToRemote::HandOver {
+                remote: 7,
+                generation: 2,
+            },
+            &mut served,
+        ) else {
             panic!("final state");
         };
         assert_eq!(state.weights, local.state(0).weights);

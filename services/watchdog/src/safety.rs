@@ -268,7 +268,11 @@ mod tests {
             .decide(None, waiting(4, 160 * MS, 100 * MS), 161 * MS, 60 * MS)
             .expect("unanswered for 61 ms");
         assert_eq!(
-            (stop.stopped, SafetyReason::from_u32(stop.reason), stop.detail),
+            (
+                stop.stopped,
+                SafetyReason::from_u32(stop.reason),
+                stop.detail
+            ),
             (1, SafetyReason::LearnerStale, Role::Learner as u32)
         );
         let lifted = safety

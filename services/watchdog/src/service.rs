@@ -158,7 +158,11 @@ impl WatchdogService {
     /// The learner answered sample `seq` (and, as it answers in order, every one before).
     pub fn on_action(&mut self, seq: u64) {
         self.answered_seq = self.answered_seq.max(seq);
-        while self.unanswered.front().is_some_and(|u| u.0 <= self.answered_seq) {
+        while self
+            .unanswered
+            .front()
+            .is_some_and(|u| u.0 <= self.answered_seq)
+        {
             self.unanswered.pop_front();
         }
         if let Some(last) = self.last_sample.as_mut() {

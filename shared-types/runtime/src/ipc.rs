@@ -108,7 +108,12 @@ impl RobotIpc {
 
     /// A second node of `role`'s process, for a thread of its own that sends (iceoryx2 ports
     /// stay in the thread that made them). It is not taken for a process of the set.
-    pub fn open_helper(robot: &str, prefix: &str, role: Role, what: &str) -> Result<Self, IpcError> {
+    pub fn open_helper(
+        robot: &str,
+        prefix: &str,
+        role: Role,
+        what: &str,
+    ) -> Result<Self, IpcError> {
         let node_name = format!("{}-{what}", names::node_name(robot, role));
         Self::with_node_name(robot, prefix, &node_name, false)
     }
