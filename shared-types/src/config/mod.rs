@@ -188,6 +188,31 @@ mod tests {
     }
 
     #[test]
+    fn a_remote_learner_needs_zenoh_and_a_fallback_before_the_hang_timeout() {
+        let refused = |text: &str| match RobotConfig::parse(text, Path::new("r.toml")) {
+            Err(ConfigError::Invalid { error, .. }) => error,
+            other => panic!("{text:?} was not refused: {other:?}"),
+        };
+        let no_zenoh = refused("[learner]\nplacement = \"remote\"\n");
+        assert_eq!(no_zenoh.field, "learner.placement");
+        assert!(no_zenoh.reason.contains("[zenoh]"), "{no_zenoh}");
+        let zenoh = "[zenoh]\nlisten = [\"tcp/127.0.0.1:7447\"]\n";
+        let late = refused(&format!(
+            "[run]\nclock = \"realtime\"\nperiod_ms = 20\n\
+             [learner]\nplacement = \"remote\"\nremote_fallback_ms = 1000\n{zenoh}"
+        ));
+        assert_eq!(
+            (late.field.as_str(), late.value.as_str()),
+            ("learner.remote_fallback_ms", "1000")
+        );
+        assert!(late.reason.contains("1000 ms"), "{late}");
+        let fine = format!("[learner]\nplacement = \"remote\"\n{zenoh}");
+        let config = RobotConfig::parse(&fine, Path::new("r.toml")).expect("valid");
+        assert_eq!(config.learner.placement, Placement::Remote);
+        assert_eq!(config.learner.remote_fallback_ms, 500);
+    }
+
+    #[test]
     fn wait_modes_come_from_the_run_and_each_process_override() {
         let config = RobotConfig::parse(
             "[ipc]\nwait = \"block\"\nspin_us = 50\n[ipc.wait_overrides]\nlearner = \"yield\"\n",
