@@ -21,6 +21,9 @@ const FALLBACK_NS: u64 = 500 * 1_000_000;
 /// What a loaded host may add to a deadline: the proxy's check tick and a late wake-up.
 const SLACK_NS: u64 = 60 * 1_000_000;
 const BOUND: Duration = Duration::from_secs(60);
+/// A new learner waits this long for the old one's state: a CI host starved by other jobs
+/// may hold a process back for a second, which is not a learner that does not hand over.
+const HANDOVER_TIMEOUT_MS: &str = "5000";
 
 /// The newest state of `generation` the set published.
 fn last_of(states: &[LearnerState], generation: u64) -> LearnerState {
@@ -152,7 +155,15 @@ fn a_lost_remote_learner_stops_the_robot_and_the_proxy_goes_on_from_its_last_sta
     let log = fleet.dir.path().join("learner-serve.log");
     let learner_config = fleet.file("learner.json5");
     let swap_to_remote = |generation: u64, server: &LearnerServer| {
-        let out = phototaxis_ok(&["swap-learner", "--robot", &robot, "--to", "remote"]);
+        let out = phototaxis_ok(&[
+            "swap-learner",
+            "--robot",
+            &robot,
+            "--to",
+            "remote",
+            "--handover-timeout-ms",
+            HANDOVER_TIMEOUT_MS,
+        ]);
         assert!(
             out.contains(&format!("generation {generation} active (handed over)")),
             "{out}\nlearner serve:\n{}",

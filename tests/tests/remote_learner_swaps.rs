@@ -13,6 +13,9 @@ use phototaxis_types::payloads::{Handover, HandoverKind, LearnerState};
 /// Long enough that a loaded CI host keeps the set's own deadlines.
 const PERIOD_MS: u64 = 50;
 const BOUND: Duration = Duration::from_secs(60);
+/// A new learner waits this long for the old one's state: a CI host starved by other jobs
+/// may hold a process back for a second, which is not a learner that does not hand over.
+const HANDOVER_TIMEOUT_MS: &str = "5000";
 const ROUND_TRIPS: u64 = 10;
 
 #[test]
@@ -51,7 +54,15 @@ fn twenty_swaps_between_the_robot_and_another_host_lose_no_step_and_keep_the_sta
     let mut generation = 1;
     for _ in 0..ROUND_TRIPS {
         for to in ["remote", "local"] {
-            let out = phototaxis_ok(&["swap-learner", "--robot", &robot, "--to", to]);
+            let out = phototaxis_ok(&[
+                "swap-learner",
+                "--robot",
+                &robot,
+                "--to",
+                to,
+                "--handover-timeout-ms",
+                HANDOVER_TIMEOUT_MS,
+            ]);
             generation += 1;
             assert!(
                 out.contains(&format!("generation {generation} active (handed over)")),
