@@ -44,7 +44,7 @@ pub use phototaxis_launcher::EpisodeRow;
 pub use phototaxis_runtime::liveness::{children_of, exe_name, is_alive};
 pub use phototaxis_types::clock::monotonic_ns;
 pub use recorder::{count_before, mcap_counts_by_python, reported_counts, Recorder};
-pub use remote::{CutProxy, Fleet, LearnerServer};
+pub use remote::{realtime_on_fleet, CutProxy, Fleet, LearnerServer};
 
 /// Folder holding the workspace's binaries.
 pub fn bin_dir() -> PathBuf {

@@ -12,7 +12,34 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::children::TiedCommand;
-use crate::{bin, phototaxis_ok, Host};
+use crate::{bin, phototaxis_ok, Host, LauncherGuard};
+
+/// A real-time set of `robot` on `host` at `period_ms`, its gateway listening on `endpoint`
+/// with the fleet's certificate for it, running until the test ends it.
+pub fn realtime_on_fleet(
+    host: &Host,
+    robot: &str,
+    period_ms: u64,
+    endpoint: &str,
+    fleet: &Fleet,
+) -> LauncherGuard {
+    LauncherGuard::run_on(
+        Some(host),
+        robot,
+        &[
+            "--clock",
+            "realtime",
+            "--period-ms",
+            &period_ms.to_string(),
+            "--episodes",
+            "1000",
+            "--zenoh-listen",
+            endpoint,
+            "--zenoh-config",
+            &fleet.file(&format!("{robot}.json5")),
+        ],
+    )
+}
 
 /// A fleet's keys and configs (`phototaxis fleet init`) in a temporary folder.
 #[derive(Debug)]

@@ -113,22 +113,7 @@ fn a_lost_remote_learner_stops_the_robot_and_the_proxy_goes_on_from_its_last_sta
     let fleet = Fleet::init(&[&robot], &hosts.robot.address);
     let port = hosts.robot.free_port();
     let endpoint = format!("tls/{}:{port}", hosts.robot.address);
-    let set = LauncherGuard::run_on(
-        Some(&hosts.robot),
-        &robot,
-        &[
-            "--clock",
-            "realtime",
-            "--period-ms",
-            &PERIOD_MS.to_string(),
-            "--episodes",
-            "1000",
-            "--zenoh-listen",
-            &endpoint,
-            "--zenoh-config",
-            &fleet.file(&format!("{robot}.json5")),
-        ],
-    );
+    let set = realtime_on_fleet(&hosts.robot, &robot, PERIOD_MS, &endpoint, &fleet);
     set.wait_up(BOUND);
     let states = StreamRecorder::<LearnerState>::start(&robot);
     let safety = StreamRecorder::<SafetyState>::start(&robot);

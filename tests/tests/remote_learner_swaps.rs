@@ -24,22 +24,7 @@ fn twenty_swaps_between_the_robot_and_another_host_lose_no_step_and_keep_the_sta
     let robot = unique_robot("rlswap");
     let fleet = Fleet::init(&[&robot], &hosts.robot.address);
     let endpoint = format!("tls/{}:{}", hosts.robot.address, hosts.robot.free_port());
-    let set = LauncherGuard::run_on(
-        Some(&hosts.robot),
-        &robot,
-        &[
-            "--clock",
-            "realtime",
-            "--period-ms",
-            &PERIOD_MS.to_string(),
-            "--episodes",
-            "1000",
-            "--zenoh-listen",
-            &endpoint,
-            "--zenoh-config",
-            &fleet.file(&format!("{robot}.json5")),
-        ],
-    );
+    let set = realtime_on_fleet(&hosts.robot, &robot, PERIOD_MS, &endpoint, &fleet);
     set.wait_up(BOUND);
     let log = fleet.dir.path().join("learner-serve.log");
     let server = LearnerServer::start(
