@@ -103,6 +103,7 @@ impl Command {
 fn main() {
     let cli = Cli::parse();
     // Zenoh says why a connection failed at warn, once per try; the verb says it once.
+    phototaxis_runtime::process::keep_files_private();
     init_logging(phototaxis_gateway::session::LOG_FILTER);
     std::process::exit(error::exit_status(cli.command.execute()));
 }

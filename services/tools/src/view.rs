@@ -273,6 +273,20 @@ pub fn view(args: &ViewArgs, on_ready: impl FnOnce(u16)) -> Result<RecordReport>
         Some(path) => RobotConfig::load(path)?.world,
         None => WorldConfig::default(),
     };
+    if args
+        .host
+        .parse::<std::net::IpAddr>()
+        .map_or(args.host != "localhost", |ip| !ip.is_loopback())
+    {
+        tracing::warn!(
+            "serving robot {robot:?} on {}: anyone who reaches this address sees its streams \
+             (the Foxglove protocol has no authentication); keep it on 127.0.0.1 and reach it \
+             through `ssh -L {}:127.0.0.1:{}` instead",
+            args.host,
+            args.port,
+            args.port
+        );
+    }
     let session = ToolSession::open(robot, "view")?;
     let channels = Channels::open(session.ipc())?;
     let context = Context::new();

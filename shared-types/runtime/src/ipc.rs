@@ -34,9 +34,16 @@ pub struct IpcError {
 }
 
 pub(crate) fn ipc_error(what: impl Into<String>, detail: impl core::fmt::Debug) -> IpcError {
+    let mut detail = format!("{detail:?}");
+    if detail.contains("InsufficientPermissions") {
+        detail.push_str(
+            " (permission denied: the robot's iceoryx2 files belong to another user; a robot \
+             is only reached by the user who runs it)",
+        );
+    }
     IpcError {
         what: what.into(),
-        detail: format!("{detail:?}"),
+        detail,
     }
 }
 
@@ -87,6 +94,27 @@ pub fn iceoryx_config(prefix: &str) -> Result<Config, IpcError> {
     config.global.prefix = FileName::new(prefix.as_bytes())
         .map_err(|e| ipc_error(format!("invalid iceoryx2 prefix {prefix:?}"), e))?;
     Ok(config)
+}
+
+/// iceoryx2 creates its node counter (`/dev/shm/<prefix>node.<version>.global_mgmt`) for
+/// every user to write; a robot's prefix is its owner's alone, so its counter is made so too.
+fn restrict_node_counter(prefix: &str) {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    let me = rustix::process::geteuid().as_raw();
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(prefix) && name.ends_with(".global_mgmt")) {
+            continue;
+        }
+        let Ok(meta) = entry.metadata() else { continue };
+        if meta.uid() == me && meta.mode() & 0o077 != 0 {
+            let _ = std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
 }
 
 /// One process's connection to its robot's services.
@@ -143,6 +171,7 @@ impl RobotIpc {
             .config(&config)
             .create::<ipc::Service>()
             .map_err(|e| ipc_error(format!("cannot create node {node_name:?}"), e))?;
+        restrict_node_counter(prefix);
         Ok(Self {
             robot: robot.to_owned(),
             prefix: prefix.to_owned(),

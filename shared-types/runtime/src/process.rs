@@ -50,6 +50,14 @@ pub fn init_logging(default_filter: &str) {
         .try_init();
 }
 
+/// Everything this process and its children create from now on — run folders, configs,
+/// logs, checkpoints, recordings, the iceoryx2 files — is its owner's alone: another user on
+/// the machine can neither read a robot's data nor open its streams. (iceoryx2 creates some
+/// of its files for everyone, `0666`; the mask takes that back.)
+pub fn keep_files_private() {
+    rustix::process::umask(rustix::fs::Mode::from_bits_truncate(0o077));
+}
+
 /// Prints `message` and exits with `code` (see [`phototaxis_types::exit`]).
 pub fn fail(role: Role, code: i32, message: impl std::fmt::Display) -> ! {
     eprintln!("{role}: error: {message}");
@@ -83,6 +91,7 @@ impl ServiceProcess {
     /// Logging, config and node; exits with the matching status when one of them fails.
     pub fn start(role: Role, args: &ServiceArgs) -> Self {
         let started = Instant::now();
+        keep_files_private();
         init_logging("warn");
         let config = load_config(role, &args.config);
         let ipc = ipc_or_exit(role, RobotIpc::open(&config.robot, &config.prefix(), role));
