@@ -6,6 +6,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
 
+use ev3_agent::auth::{Key, Session};
 use ev3_agent::protocol::{ErrorKind, Reply, Request};
 
 /// How often a long wait for an answer asks whether to go on waiting.
@@ -44,11 +45,60 @@ pub struct RobotLink {
     writer: TcpStream,
     line: String,
     seq: u64,
+    /// The authenticated link's session (none: plain lines).
+    session: Option<Session>,
 }
 
 impl RobotLink {
     /// Connects to the agent at `address` (`host:port`), trying each address it resolves to.
-    pub fn connect(address: &str, timeout: Duration) -> Result<Self, LinkError> {
+    pub fn connect(address: &str, timeout: Duration, key: Option<&Key>) -> Result<Self, LinkError> {
+        let mut link = Self::connect_plain(address, timeout)?;
+        if let Some(key) = key {
+            link.authenticate(key, timeout)?;
+        }
+        Ok(link)
+    }
+
+    /// The challenge-response of an authenticated link ([`ev3_agent::auth`]).
+    fn authenticate(&mut self, key: &Key, timeout: Duration) -> Result<(), LinkError> {
+        let address = self.address.clone();
+        let refused = |reason: String| LinkError::Connect {
+            address: address.clone(),
+            reason,
+        };
+        let hello = self.read_plain(timeout).map_err(|e| {
+            refused(format!(
+                "no greeting within {} ms ({e}): does the agent run with --key?",
+                timeout.as_millis()
+            ))
+        })?;
+        let (session, auth) = Session::bridge(key, &hello).map_err(|e| refused(e.0))?;
+        writeln!(self.writer, "{auth}")
+            .and_then(|_| self.writer.flush())
+            .map_err(|e| refused(e.to_string()))?;
+        let ok = self
+            .read_plain(timeout)
+            .map_err(|e| refused(format!("no answer to the key's proof: {e}")))?;
+        session.check_ok(&ok).map_err(|e| refused(e.0))?;
+        self.session = Some(session);
+        Ok(())
+    }
+
+    /// One line as it comes, within `timeout`.
+    fn read_plain(&mut self, timeout: Duration) -> Result<String, String> {
+        self.reader
+            .get_ref()
+            .set_read_timeout(Some(timeout))
+            .map_err(|e| e.to_string())?;
+        let mut line = String::new();
+        match self.reader.read_line(&mut line) {
+            Ok(0) => Err("the agent closed the link".into()),
+            Ok(_) => Ok(line),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+
+    fn connect_plain(address: &str, timeout: Duration) -> Result<Self, LinkError> {
         let fail = |reason: String| LinkError::Connect {
             address: address.to_string(),
             reason,
@@ -68,6 +118,7 @@ impl RobotLink {
                         writer,
                         line: String::new(),
                         seq: 0,
+                        session: None,
                     });
                 }
                 Err(e) => last = format!("{candidate}: {e}"),
@@ -93,7 +144,11 @@ impl RobotLink {
     ) -> Result<Reply, LinkError> {
         self.seq += 1;
         let request = make(self.seq);
-        writeln!(self.writer, "{request}")
+        let line = match self.session.as_mut() {
+            Some(session) => session.seal(&request.to_string()),
+            None => request.to_string(),
+        };
+        writeln!(self.writer, "{line}")
             .and_then(|_| self.writer.flush())
             .map_err(|e| self.lost(format!("cannot send {request}: {e}")))?;
         self.reader
@@ -129,12 +184,26 @@ impl RobotLink {
                 Err(e) => return Err(self.lost(e.to_string())),
             }
         }
-        let reply = Reply::parse(&self.line)
+        let opened = match self.session.as_mut() {
+            Some(session) => session.open(&self.line).map(|p| p.len()),
+            None => Ok(self.line.len()),
+        };
+        let payload = match opened {
+            Ok(len) => &self.line[..len],
+            // An error line that is not sealed: the agent refused the link (and closes it).
+            Err(_) if self.line.starts_with("ERR ") => self.line.as_str(),
+            Err(e) => return Err(self.lost(format!("answer to {request}: {e}"))),
+        };
+        let reply = Reply::parse(payload)
             .map_err(|e| self.lost(format!("unreadable answer to {request}: {e}")))?;
         let seq = match &reply {
             Reply::Frame { seq, .. } | Reply::Done { seq } | Reply::Pong { seq } => *seq,
             Reply::Error { seq, kind, message } => {
                 // A protocol error may carry seq 0 (the agent could not read the request).
+                // The agent refused this bridge and closes the link: try again later.
+                if matches!(kind, ErrorKind::Auth | ErrorKind::Busy) {
+                    return Err(self.lost(format!("the agent refused the link: {message}")));
+                }
                 if *seq == request.seq() || *kind == ErrorKind::Protocol {
                     return Err(LinkError::Robot {
                         address: self.address.clone(),

@@ -20,6 +20,7 @@
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+use ev3_agent::auth::Key;
 use hw_bridge::link::{LinkError, RobotLink, Scan};
 use phototaxis_runtime::bridge::{
     log_complete, log_step, wind_up, Answer, BridgeInboxes, BridgeProcess, Held, Phase, Step,
@@ -67,6 +68,8 @@ struct Robot<'a> {
     /// A wait was given up because the bridge is being stopped: the loop ends.
     abandoned: bool,
     link: Option<RobotLink>,
+    /// The robot link's key (`bridge.link_key_file`), if it is authenticated.
+    key: Option<Key>,
     retry_at: Instant,
     backoff: Duration,
     /// Set while the link or the robot is failing, so repeated failures are logged once.
@@ -78,12 +81,13 @@ struct Robot<'a> {
 const BACKOFF_INITIAL: Duration = Duration::from_millis(100);
 
 impl<'a> Robot<'a> {
-    fn new(config: &'a BridgeConfig, inboxes: &'a BridgeInboxes) -> Self {
+    fn new(config: &'a BridgeConfig, inboxes: &'a BridgeInboxes, key: Option<Key>) -> Self {
         Self {
             config,
             inboxes,
             abandoned: false,
             link: None,
+            key,
             retry_at: Instant::now(),
             backoff: BACKOFF_INITIAL,
             failing: false,
@@ -104,7 +108,7 @@ impl<'a> Robot<'a> {
         }
         if self.link.is_none() {
             let timeout = Duration::from_millis(self.config.connect_timeout_ms);
-            match RobotLink::connect(&self.config.link, timeout) {
+            match RobotLink::connect(&self.config.link, timeout, self.key.as_ref()) {
                 Ok(link) => {
                     tracing::info!(robot = %self.config.link, "robot link up");
                     self.link = Some(link);
@@ -265,7 +269,16 @@ fn main() {
     let mut held = Held::default();
     let config = &process.config;
     let clock = config.run.clock;
-    let mut robot = Robot::new(&config.bridge, &inboxes);
+    let key = config.bridge.link_key_file.as_ref().map(|path| {
+        Key::load(path).unwrap_or_else(|e| {
+            phototaxis_runtime::process::fail(
+                phototaxis_types::Role::Bridge,
+                phototaxis_types::exit::BAD_CONFIG,
+                format!("bridge.link_key_file: {e}"),
+            )
+        })
+    });
+    let mut robot = Robot::new(&config.bridge, &inboxes, key);
     let mut phase = Phase::WaitingForStart;
     let mut current: Option<RawFrame> = process.resume_state::<RawFrame>(&cli.service);
     let mut work: Option<Work> = None;

@@ -25,6 +25,8 @@ pub struct FakeRobot {
     /// The agent's `host:port`.
     pub address: String,
     three_lights: bool,
+    /// The robot link's key file, when the link is authenticated.
+    pub key_file: Option<PathBuf>,
     agent: Option<Child>,
     config_file: PathBuf,
     _dir: tempfile::TempDir,
@@ -43,6 +45,16 @@ impl FakeRobot {
 
     /// With one light sensor (a scan is the paper's manoeuvre) or three.
     pub fn with(action_ms: u64, three_lights: bool) -> Self {
+        Self::make(action_ms, three_lights, false)
+    }
+
+    /// [`FakeRobot::with_action_ms`] on an authenticated link: the agent and the bridge
+    /// hold the same key ([`FakeRobot::key_file`]).
+    pub fn authenticated(action_ms: u64) -> Self {
+        Self::make(action_ms, true, true)
+    }
+
+    fn make(action_ms: u64, three_lights: bool, authenticated: bool) -> Self {
         let dir = tempfile::tempdir().expect("temp dir");
         let root = dir.path().join("sys-class");
         let brick = ev3_agent::fake::FakeBrick {
@@ -56,13 +68,30 @@ impl FakeRobot {
             .expect("a free port")
             .port();
         let address = format!("127.0.0.1:{port}");
+        let key_file = authenticated.then(|| {
+            use std::io::Write;
+            use std::os::unix::fs::OpenOptionsExt;
+            let path = dir.path().join("robot.key");
+            let mut file = std::fs::OpenOptions::new()
+                .create_new(true)
+                .write(true)
+                .mode(0o600)
+                .open(&path)
+                .expect("key file");
+            // A fixed key: the test is about who holds it, not about its randomness.
+            writeln!(file, "{}", "5eed".repeat(16)).expect("write the key");
+            path
+        });
+        let key_line = key_file.as_ref().map_or(String::new(), |k| {
+            format!("link_key_file = \"{}\"\n", k.display())
+        });
         // Short drives and fast wheels, so an episode takes seconds on the fake brick.
         let config_file = dir.path().join("hw.toml");
         std::fs::write(
             &config_file,
             format!(
                 "[run]\nmax_steps_per_episode = 300\n\
-                 [bridge]\nkind = \"hw\"\nlink = \"{address}\"\nreply_timeout_ms = 3000\n\
+                 [bridge]\nkind = \"hw\"\nlink = \"{address}\"\nreply_timeout_ms = 3000\n{key_line}\
                  [actuator]\naction_ms = {action_ms}\nmax_wheel_speed_cm_s = 400.0\n"
             ),
         )
@@ -71,6 +100,7 @@ impl FakeRobot {
             brick,
             address,
             three_lights,
+            key_file,
             agent: None,
             config_file,
             _dir: dir,
@@ -100,14 +130,18 @@ impl FakeRobot {
         } else {
             &["--scan-turn-ms", "20"]
         };
-        let child = Command::new(bin("ev3-agent"))
+        let mut command = Command::new(bin("ev3-agent"));
+        if let Some(key) = &self.key_file {
+            command.arg("--key").arg(key);
+        }
+        let child = command
             .args(["--listen", &self.address, "--root", &root])
             .args(ports)
             .args(["--counts-per-cm", &counts])
             // A placement the agent missed is asked for again after this, not after 10 min.
             .args(["--place-timeout-s", "5"])
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(self.agent_log())
             .spawn_tied()
             .expect("start ev3-agent");
         self.agent = Some(child);
@@ -118,6 +152,19 @@ impl FakeRobot {
             }),
             "ev3-agent did not listen on {address}"
         );
+    }
+
+    /// What the agent logged (every start appends).
+    pub fn agent_output(&self) -> String {
+        std::fs::read_to_string(self._dir.path().join("agent.log")).unwrap_or_default()
+    }
+
+    fn agent_log(&self) -> Stdio {
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(self._dir.path().join("agent.log"))
+            .map_or_else(|_| Stdio::null(), Stdio::from)
     }
 
     /// The agent's pid while it runs.

@@ -17,14 +17,15 @@ use phototaxis_types::clock::monotonic_ns;
 const BOUND: Duration = Duration::from_secs(60);
 
 #[test]
-fn the_set_learns_through_hw_bridge_and_the_operator_places_the_robot() {
+fn the_set_learns_through_hw_bridge_over_an_authenticated_link_and_the_operator_places_the_robot() {
     let seeds = [1u64, 2, 3, 4, 5, 6];
     // Robot-paced: the robots run at once without disturbing each other's results.
     let runs: Vec<_> = seeds
         .iter()
         .map(|&seed| {
             std::thread::spawn(move || {
-                let robot = FakeRobot::start();
+                // Over the authenticated link, as a brick on a network is driven.
+                let robot = FakeRobot::authenticated(20);
                 let name = unique_robot(&format!("hwlearn{seed}"));
                 let mut args = robot.run_args();
                 let seed_arg = seed.to_string();

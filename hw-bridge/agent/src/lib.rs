@@ -2,14 +2,18 @@
 //! over the robot link (a line protocol over TCP).
 //!
 //! - [`protocol`]: the link's messages.
+//! - [`auth`]: the link's authentication (pre-shared key, challenge-response, a MAC per
+//!   line) for an agent reachable from a network.
 //! - [`ev3dev`]: sensors and motors through ev3dev's sysfs, found by port address.
 //! - [`robot`]: requests to device actions (scan manoeuvre, timed drives, stops) and the
 //!   link loop that stops the motors when the link ends.
 //! - [`fake`]: a fake ev3dev tree with a kernel thread, for tests on the host.
 //!
-//! Std only: the brick's ARMv5 CPU (`armv5te-unknown-linux-musleabi`) has no 64-bit
-//! atomics, so nothing of iceoryx2 may be linked here.
+//! Std and pure-Rust crates only (lexopt; RustCrypto's hmac and sha2): the brick's ARMv5 CPU
+//! (`armv5te-unknown-linux-musleabi`) has no 64-bit atomics, so nothing of iceoryx2 may be
+//! linked here.
 
+pub mod auth;
 pub mod ev3dev;
 pub mod fake;
 pub mod protocol;

@@ -70,10 +70,15 @@ pub enum ErrorKind {
     Io,
     /// The operator did not confirm a placement in time.
     Timeout,
+    /// The link's authentication failed (no key, a wrong key, a line without or with a bad
+    /// MAC); the agent closes the link.
+    Auth,
+    /// Another bridge controls the robot; the agent closes the link.
+    Busy,
 }
 
 impl ErrorKind {
-    const ALL: [ErrorKind; 8] = [
+    const ALL: [ErrorKind; 10] = [
         ErrorKind::Unplugged,
         ErrorKind::WrongDevice,
         ErrorKind::Stalled,
@@ -82,6 +87,8 @@ impl ErrorKind {
         ErrorKind::Protocol,
         ErrorKind::Io,
         ErrorKind::Timeout,
+        ErrorKind::Auth,
+        ErrorKind::Busy,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -94,6 +101,8 @@ impl ErrorKind {
             ErrorKind::Protocol => "protocol",
             ErrorKind::Io => "io",
             ErrorKind::Timeout => "timeout",
+            ErrorKind::Auth => "auth",
+            ErrorKind::Busy => "busy",
         }
     }
 }

@@ -10,6 +10,7 @@ use std::net::TcpStream;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use crate::auth::{AuthError, Key, Session};
 use crate::ev3dev::{DeviceError, Leds, Motor, Sensor};
 use crate::protocol::{ErrorKind, Reply, Request};
 
@@ -360,19 +361,91 @@ impl Robot {
     }
 }
 
-/// Serves one link until it ends; the motors are stopped whatever ended it.
-pub fn serve(robot: &mut Robot, link: TcpStream) -> std::io::Result<()> {
+/// Serves one link until it ends; the motors are stopped whatever ended it. With `key`,
+/// the bridge must prove it holds the key first and every line must carry its MAC
+/// ([`crate::auth`]); a line that does not is answered with `ERR 0 auth <reason>` and ends
+/// the link before anything moves.
+pub fn serve(robot: &mut Robot, link: TcpStream, key: Option<&Key>) -> std::io::Result<()> {
     robot.link = link.try_clone().ok();
     let mut reader = BufReader::new(link);
+    let result = match key {
+        Some(key) => authenticate(&mut reader, key).and_then(|session| match session {
+            Some(session) => serve_lines(robot, &mut reader, Some(session)),
+            None => Ok(()),
+        }),
+        None => serve_lines(robot, &mut reader, None),
+    };
+    robot.stop();
+    robot.link = None;
+    result
+}
+
+/// How long a connecting bridge has to prove it holds the key.
+const AUTH_WITHIN: Duration = Duration::from_secs(5);
+
+/// The challenge-response; `None` when the bridge failed it (and was told why).
+fn authenticate(reader: &mut BufReader<TcpStream>, key: &Key) -> std::io::Result<Option<Session>> {
+    let (session, hello) = Session::agent(key)?;
+    let link = reader.get_mut();
+    writeln!(link, "{hello}")?;
+    link.flush()?;
+    link.set_read_timeout(Some(AUTH_WITHIN))?;
     let mut line = String::new();
-    let result = loop {
+    let read = reader.read_line(&mut line);
+    reader.get_mut().set_read_timeout(None)?;
+    let answer = match read {
+        Ok(0) => return Ok(None),
+        Ok(_) => session.check_auth(&line),
+        Err(e) => Err(AuthError(format!(
+            "no AUTH line within {} s: {e}",
+            AUTH_WITHIN.as_secs()
+        ))),
+    };
+    let link = reader.get_mut();
+    match answer {
+        Ok(ok) => {
+            writeln!(link, "{ok}")?;
+            link.flush()?;
+            Ok(Some(session))
+        }
+        Err(e) => {
+            refuse(link, &e);
+            Ok(None)
+        }
+    }
+}
+
+/// Tells the peer why it is refused and logs it on the brick.
+fn refuse(link: &mut TcpStream, why: &AuthError) {
+    let peer = link.peer_addr().map(|a| a.to_string()).unwrap_or_default();
+    eprintln!("ev3-agent: bridge {peer} refused: {why}; motors stopped");
+    let _ = writeln!(link, "ERR 0 auth {why}");
+    let _ = link.flush();
+}
+
+fn serve_lines(
+    robot: &mut Robot,
+    reader: &mut BufReader<TcpStream>,
+    mut session: Option<Session>,
+) -> std::io::Result<()> {
+    let mut line = String::new();
+    loop {
         line.clear();
         match reader.read_line(&mut line) {
-            Ok(0) => break Ok(()),
+            Ok(0) => return Ok(()),
             Ok(_) => {}
-            Err(e) => break Err(e),
+            Err(e) => return Err(e),
         }
-        let reply = match Request::parse(&line) {
+        let payload = match session.as_mut().map(|s| s.open(&line)) {
+            None => line.as_str(),
+            Some(Ok(payload)) => payload,
+            Some(Err(e)) => {
+                robot.stop();
+                refuse(reader.get_mut(), &e);
+                return Ok(());
+            }
+        };
+        let reply = match Request::parse(payload) {
             Ok(request) => robot.handle(&request),
             Err(e) => {
                 robot.stop();
@@ -383,12 +456,12 @@ pub fn serve(robot: &mut Robot, link: TcpStream) -> std::io::Result<()> {
                 }
             }
         };
+        let reply = reply.to_string();
+        let reply = match session.as_mut() {
+            Some(s) => s.seal(&reply),
+            None => reply,
+        };
         let link = reader.get_mut();
-        if let Err(e) = writeln!(link, "{reply}").and_then(|_| link.flush()) {
-            break Err(e);
-        }
-    };
-    robot.stop();
-    robot.link = None;
-    result
+        writeln!(link, "{reply}").and_then(|_| link.flush())?;
+    }
 }

@@ -70,3 +70,24 @@ fn a_bad_number_names_the_flag_and_the_value() {
         text(&out.stderr)
     );
 }
+
+#[test]
+fn off_loopback_without_a_key_or_with_a_key_others_may_read_it_does_not_start() {
+    let out = agent(&["--listen", "0.0.0.0:0"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let stderr = text(&out.stderr);
+    assert!(
+        stderr.contains("0.0.0.0:0") && stderr.contains("--key"),
+        "{stderr}"
+    );
+    let dir = tempfile::tempdir().expect("temp dir");
+    let key = dir.path().join("robot.key");
+    std::fs::write(&key, "ab".repeat(32)).expect("write the key");
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o640)).expect("chmod");
+    let key = key.display().to_string();
+    let out = agent(&["--listen", "0.0.0.0:0", "--key", &key]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    let stderr = text(&out.stderr);
+    assert!(stderr.contains(&key) && stderr.contains("640"), "{stderr}");
+}

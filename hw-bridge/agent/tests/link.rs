@@ -46,7 +46,7 @@ fn start(
     let agent = std::thread::spawn(move || {
         let (stream, _) = listener.accept().unwrap();
         let mut robot = Robot::new(config);
-        let _ = serve(&mut robot, stream);
+        let _ = serve(&mut robot, stream, None);
     });
     let stream = TcpStream::connect(address).unwrap();
     stream

@@ -46,6 +46,9 @@ pub struct BridgeConfig {
     pub reconnect_max_ms: u64,
     /// replay: the MCAP file (`phototaxis run --record`) whose frames are played.
     pub recording: String,
+    /// hw: the robot link's pre-shared key (the file `ev3-agent --key` reads too, owner-only);
+    /// none: the link is not authenticated (an agent on loopback, reached through `ssh -L`).
+    pub link_key_file: Option<std::path::PathBuf>,
 }
 
 impl Default for BridgeConfig {
@@ -58,6 +61,7 @@ impl Default for BridgeConfig {
             place_timeout_s: 900,
             reconnect_max_ms: 2000,
             recording: String::new(),
+            link_key_file: None,
         }
     }
 }

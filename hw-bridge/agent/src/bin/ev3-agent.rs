@@ -1,22 +1,34 @@
-//! ev3-agent: serves the robot link on a TCP port, one bridge at a time; the motors stop
-//! whenever a link ends (and by themselves after each timed drive if the agent dies).
+//! ev3-agent: serves the robot link on a TCP port, one bridge at a time (a second one is
+//! refused while the first drives); the motors stop whenever a link ends (and by themselves
+//! after each timed drive if the agent dies). It listens on loopback unless it is given a
+//! key (`--key FILE`): reachable from a network, only a bridge holding the key drives it.
 
 use std::ffi::OsString;
 use std::net::TcpListener;
 use std::path::PathBuf;
 use std::time::Duration;
 
+use ev3_agent::auth::Key;
 use ev3_agent::fake::{FakeBrick, FakeEv3, COUNTS_PER_CM};
 use ev3_agent::robot::{serve, Robot, RobotConfig};
+use std::io::Write;
+use std::net::TcpStream;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
 
-const USAGE: &str = "usage: ev3-agent [--listen ADDR:PORT] [--root DIR] [--light PORT[,PORT,PORT]]
+const USAGE: &str =
+    "usage: ev3-agent [--listen ADDR:PORT] [--key FILE] [--root DIR] [--light PORT[,PORT,PORT]]
                  [--touch-front PORT|none] [--touch-rear PORT|none] [--left PORT] [--right PORT]
                  [--counts-per-cm N] [--scan-turn-ms MS] [--place-timeout-s S] [--fake DIR]
        ev3-agent --help | -h
-defaults: --listen 0.0.0.0:7010 --root /sys/class --light in1 --touch-front in2
+defaults: --listen 127.0.0.1:7010 --root /sys/class --light in1 --touch-front in2
           --touch-rear in3 --left outA --right outB --counts-per-cm 20.5 --scan-turn-ms 300
           --place-timeout-s 600
 a value follows its flag as the next argument or after an '=' (--listen=127.0.0.1:7010).
+--key FILE: a pre-shared key (at least 32 bytes, a file only its owner may read; make one
+            with `openssl rand -hex 32 > FILE; chmod 600 FILE`): the bridge must prove it
+            holds it, and every line carries a MAC. Needed to listen off loopback; without
+            it, reach the agent through `ssh -L 7010:127.0.0.1:7010 robot@brick`.
 --fake DIR: no robot: a fake ev3dev brick in DIR (with a simulated operator who places the
             robot when asked), for trying the hardware path on a PC. With three --light
             ports the fake brick has three light sensors (in1,in2,in3) and a front touch
@@ -35,6 +47,7 @@ enum Command {
 #[derive(Debug, PartialEq)]
 struct Options {
     listen: String,
+    key: Option<PathBuf>,
     config: RobotConfig,
     fake: Option<PathBuf>,
 }
@@ -67,7 +80,8 @@ where
     I::Item: Into<OsString>,
 {
     use lexopt::Arg::{Long, Short};
-    let mut listen = "0.0.0.0:7010".to_string();
+    let mut listen = "127.0.0.1:7010".to_string();
+    let mut key = None;
     let mut config = RobotConfig::default();
     let mut fake = None;
     let optional = |v: String| (v != "none").then_some(v);
@@ -76,6 +90,7 @@ where
         match arg {
             Long("help") | Short('h') => return Ok(Command::Help),
             Long("listen") => listen = text(&mut parser, "--listen")?,
+            Long("key") => key = Some(parser.value()?.into()),
             Long("root") => config.root = parser.value()?.into(),
             Long("light") => {
                 config.light = text(&mut parser, "--light")?
@@ -112,6 +127,7 @@ where
     }
     Ok(Command::Serve(Box::new(Options {
         listen,
+        key,
         config,
         fake,
     })))
@@ -120,6 +136,7 @@ where
 fn main() {
     let Options {
         listen,
+        key,
         mut config,
         fake,
     } = match parse(std::env::args_os().skip(1)) {
@@ -155,6 +172,12 @@ fn main() {
             std::process::exit(3);
         })
     });
+    let key = key.map(|path| {
+        Key::load(&path).unwrap_or_else(|e| {
+            eprintln!("ev3-agent: {e}");
+            std::process::exit(2);
+        })
+    });
     let listener = match TcpListener::bind(&listen) {
         Ok(l) => l,
         Err(e) => {
@@ -162,6 +185,15 @@ fn main() {
             std::process::exit(3);
         }
     };
+    let on_loopback = listener.local_addr().is_ok_and(|a| a.ip().is_loopback());
+    if key.is_none() && !on_loopback {
+        eprintln!(
+            "ev3-agent: listening on {listen} without --key would let anyone who reaches the \
+             brick drive the robot: give a key file (--key FILE), or listen on 127.0.0.1 and \
+             reach the agent through `ssh -L`"
+        );
+        std::process::exit(2);
+    }
     let mut robot = Robot::new(config);
     if let Some(problem) = robot.problem() {
         eprintln!("ev3-agent: warning: {problem} (looked for again on each request)");
@@ -170,25 +202,68 @@ fn main() {
     let bound = listener
         .local_addr()
         .map_or(listen.clone(), |a| a.to_string());
-    eprintln!("ev3-agent: listening on {bound}");
-    for link in listener.incoming() {
-        match link {
-            Ok(stream) => {
+    eprintln!(
+        "ev3-agent: listening on {bound}{}",
+        if key.is_some() {
+            " (authenticated link)"
+        } else {
+            ""
+        }
+    );
+    let (streams, busy) = one_at_a_time(listener);
+    for stream in streams {
+        let peer = stream
+            .peer_addr()
+            .map(|a| a.to_string())
+            .unwrap_or_default();
+        eprintln!("ev3-agent: bridge {peer} connected");
+        let _ = stream.set_nodelay(true);
+        let served = stream
+            .try_clone()
+            .and_then(|link| serve(&mut robot, link, key.as_ref()));
+        if let Err(e) = served {
+            eprintln!("ev3-agent: link to {peer} lost: {e}; motors stopped");
+        } else {
+            eprintln!("ev3-agent: bridge {peer} left; motors stopped");
+        }
+        // Free before the link closes: a bridge that connects again as soon as it sees the
+        // end is not taken for a second one.
+        busy.store(false, Ordering::SeqCst);
+        drop(stream);
+    }
+}
+
+/// The connections to serve, one at a time, and the flag the server clears when it is done
+/// with one: a connection that comes while the flag is set is refused with `ERR 0 busy ...`
+/// and closed, so a second bridge cannot take the robot over.
+fn one_at_a_time(listener: TcpListener) -> (mpsc::Receiver<TcpStream>, Arc<AtomicBool>) {
+    let (to_serve, streams) = mpsc::channel();
+    let busy = Arc::new(AtomicBool::new(false));
+    let flag = busy.clone();
+    std::thread::spawn(move || {
+        for link in listener.incoming() {
+            let mut stream = match link {
+                Ok(stream) => stream,
+                Err(e) => {
+                    eprintln!("ev3-agent: accept failed: {e}");
+                    continue;
+                }
+            };
+            if flag.swap(true, Ordering::SeqCst) {
                 let peer = stream
                     .peer_addr()
                     .map(|a| a.to_string())
                     .unwrap_or_default();
-                eprintln!("ev3-agent: bridge {peer} connected");
-                let _ = stream.set_nodelay(true);
-                if let Err(e) = serve(&mut robot, stream) {
-                    eprintln!("ev3-agent: link to {peer} lost: {e}; motors stopped");
-                } else {
-                    eprintln!("ev3-agent: bridge {peer} left; motors stopped");
-                }
+                eprintln!("ev3-agent: bridge {peer} refused: another bridge controls the robot");
+                let _ = writeln!(stream, "ERR 0 busy another bridge controls the robot");
+                continue;
             }
-            Err(e) => eprintln!("ev3-agent: accept failed: {e}"),
+            if to_serve.send(stream).is_err() {
+                return;
+            }
         }
-    }
+    });
+    (streams, busy)
 }
 
 #[cfg(test)]
@@ -214,7 +289,8 @@ mod tests {
         assert_eq!(
             options(&[]),
             Options {
-                listen: "0.0.0.0:7010".into(),
+                listen: "127.0.0.1:7010".into(),
+                key: None,
                 config: RobotConfig::default(),
                 fake: None,
             }

@@ -220,6 +220,9 @@ fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
             if let Some(file) = config.zenoh.as_mut().and_then(|z| z.config_file.as_mut()) {
                 *file = phototaxis_gateway::session::resolve_beside(path, file);
             }
+            if let Some(file) = config.bridge.link_key_file.as_mut() {
+                *file = phototaxis_gateway::session::resolve_beside(path, file);
+            }
             (
                 config,
                 format!("file {} with command-line overrides", path.display()),
