@@ -14,10 +14,12 @@
 //!
 //! The bench is the `phototaxis-bench` binary and `phototaxis bench`; both expect the
 //! workspace's binaries side by side (`cargo build --workspace --bins`). `--zenoh` measures
-//! only what a robot's Zenoh gateway costs ([`zenoh`]).
+//! only what a robot's Zenoh gateway costs ([`zenoh`]); `--remote-learner` what a learner
+//! on another host costs the loop ([`remote_learner`]).
 
 mod inprocess;
 mod measured;
+mod remote_learner;
 mod report;
 mod rings;
 mod sets;
@@ -58,6 +60,11 @@ pub struct BenchArgs {
     /// with it, its CPU) and its telemetry's latency over loopback.
     #[arg(long)]
     pub zenoh: bool,
+    /// Measure only what a remote learner costs, over loopback: sense->act in real time and
+    /// lockstep steps/s with the learner local and remote (`phototaxis learner serve`, started
+    /// by the bench), and a bare Zenoh ping-pong of the link's messages.
+    #[arg(long, conflicts_with = "zenoh")]
+    pub remote_learner: bool,
 }
 
 /// Processes in a baseline ring.
@@ -120,6 +127,10 @@ pub fn run(args: &BenchArgs, phototaxis: &Path) -> Result<()> {
     if args.zenoh {
         let window = Duration::from_secs_f64(args.realtime_s);
         return zenoh::measure(phototaxis, &out, args.runs, window);
+    }
+    if args.remote_learner {
+        let window = Duration::from_secs_f64(args.realtime_s);
+        return remote_learner::measure(phototaxis, &out, args.runs, window);
     }
     let mut latency = report::LatencyCsv::new();
     let one_cpu = measured::last_cpu();

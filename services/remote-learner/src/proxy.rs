@@ -356,15 +356,13 @@ fn take_answers(
                 s.newest = Some(state);
                 // Sent while the lock is held: once the loop has gone local, no answer of
                 // the remote's is sent any more.
-                let sent = publish
-                    .then(|| states.send(state))
-                    .unwrap_or(Ok(()))
-                    .and_then(|()| {
-                        actions.send(Action {
-                            stamp_ns: now,
-                            ..action
-                        })
-                    });
+                let published = if publish { states.send(state) } else { Ok(()) };
+                let sent = published.and_then(|()| {
+                    actions.send(Action {
+                        stamp_ns: now,
+                        ..action
+                    })
+                });
                 drop(s);
                 if let Err(e) = sent {
                     tracing::error!("cannot send the remote learner's answer: {e}");
