@@ -50,10 +50,6 @@ const FELL_BACK: &str = "goes on locally";
 const SERVE_END: Duration = Duration::from_secs(5);
 /// Every set of this bench is named `rl-…`: the serve process's `--robot` pattern.
 const SET_PREFIX: &str = "rl-";
-/// How the serve process reconnects to the remote sets' gateway port, which each remote set
-/// opens anew: every 100 ms. Zenoh's default backs off to one try in 4 s, which would cost a
-/// remote set up to 4 s of its window (about 2.5 s of a 4 s window on this machine).
-const RECONNECT: &str = "#retry_period_init_ms=100;retry_period_max_ms=100";
 
 pub(crate) fn measure(phototaxis: &Path, out: &Path, runs: u32, window: Duration) -> Result<()> {
     let dir = out.join("remote-learner");
@@ -404,7 +400,7 @@ impl Serve {
         let robots = format!("{}*", set_robot(SET_PREFIX));
         let child = Command::new(phototaxis)
             .args(["learner", "serve", "--robot", &robots, "--zenoh"])
-            .arg(format!("tcp/127.0.0.1:{port}{RECONNECT}"))
+            .arg(format!("tcp/127.0.0.1:{port}"))
             .stdout(Stdio::null())
             .stderr(file)
             .spawn()

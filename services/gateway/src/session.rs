@@ -136,9 +136,19 @@ pub fn open(e: &Endpoints, mode: WhatAmI) -> Result<zenoh::Session> {
 /// Opens a client session, trying again every 200 ms while its endpoints do not answer
 /// (a remote learner started before its robot, a proxy beside a gateway that is not
 /// listening yet) until `give_up` says so. Once connected, Zenoh connects a client again by
-/// itself after a loss.
+/// itself after a loss, here within a second.
 pub fn open_patient(e: &Endpoints, mut give_up: impl FnMut() -> bool) -> Result<zenoh::Session> {
-    let config = zenoh_config(e, WhatAmI::Client)?;
+    let mut config = zenoh_config(e, WhatAmI::Client)?;
+    // After a loss, Zenoh tries again 1 s later, backing off to 4 s: a robot's set that
+    // starts meanwhile would wait for its remote learner that long. Every 100 ms, up to 1 s.
+    for (key, value) in [
+        ("connect/retry/period_init_ms", "100"),
+        ("connect/retry/period_max_ms", "1000"),
+    ] {
+        config
+            .insert_json5(key, value)
+            .map_err(|err| anyhow!("zenoh config {key} = {value}: {err}"))?;
+    }
     loop {
         match zenoh::open(config.clone()).wait() {
             Ok(session) => return Ok(session),
