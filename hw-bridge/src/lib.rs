@@ -6,3 +6,6 @@
 //! - [`link`]: the bridge's end of the robot link (one request, one reply, timeouts).
 
 pub mod link;
+
+#[cfg(test)]
+mod link_bad_input;

@@ -14,3 +14,6 @@ pub mod ev3dev;
 pub mod fake;
 pub mod protocol;
 pub mod robot;
+
+#[cfg(test)]
+mod protocol_bad_input;

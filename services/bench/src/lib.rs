@@ -49,15 +49,29 @@ pub struct BenchArgs {
     #[arg(long, default_value_t = 40)]
     pub runs: u32,
     /// Seconds each real-time run is measured.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, value_parser = seconds)]
     pub realtime_s: f64,
     /// Seconds the idle robot (450 ms period) runs; its CPU is measured over the second half.
-    #[arg(long, default_value_t = 8.0)]
+    #[arg(long, default_value_t = 8.0, value_parser = seconds)]
     pub idle_s: f64,
     /// Measure only what a robot's zenoh gateway costs (steps/s and step p99 without and
     /// with it, its CPU) and its telemetry's latency over loopback.
     #[arg(long)]
     pub zenoh: bool,
+}
+
+/// A measuring window in seconds: above 0 and at most a day (a window becomes a deadline,
+/// and a negative, NaN or endless one cannot).
+fn seconds(text: &str) -> Result<f64, String> {
+    let s: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    if s > 0.0 && s <= phototaxis_types::config::MAX_WAIT_S as f64 {
+        Ok(s)
+    } else {
+        Err(format!(
+            "must be a number of seconds above 0, at most {}",
+            phototaxis_types::config::MAX_WAIT_S
+        ))
+    }
 }
 
 /// Processes in a baseline ring.

@@ -5,6 +5,8 @@ mod args;
 mod command;
 mod error;
 #[cfg(test)]
+mod option_bad_input;
+#[cfg(test)]
 mod tests;
 
 use clap::{Parser, Subcommand};

@@ -45,12 +45,10 @@ impl CommandHandler {
                 };
                 let key = query.key_expr().as_str().to_string();
                 let verb = key.rsplit('/').next().unwrap_or_default().to_string();
-                let body: Value = query
-                    .payload()
-                    .and_then(|p| serde_json::from_slice(&p.to_bytes()).ok())
-                    .unwrap_or(Value::Null);
+                let payload = query.payload().map(|p| p.to_bytes().into_owned());
+                let body = command_body(payload.as_deref());
                 tracing::info!(robot, verb, "remote command");
-                let outcome = execute(&robot, &prefix, &verb, &body);
+                let outcome = execute(&robot, &prefix, &verb, body);
                 let sent = match outcome {
                     Ok(reply) => query
                         .reply(query.key_expr().clone(), reply.to_string())
@@ -80,12 +78,35 @@ impl CommandHandler {
     }
 }
 
-/// Carries out one remote command; `Err` is the message the caller sees.
-fn execute(robot: &str, prefix: &str, verb: &str, body: &Value) -> Result<Value, String> {
+/// A command's body as JSON: none (or an empty one) is `null`; bytes that are not JSON are
+/// refused, never taken for an empty request.
+pub(crate) fn command_body(payload: Option<&[u8]>) -> Result<Value, String> {
+    match payload {
+        None | Some([]) => Ok(Value::Null),
+        Some(bytes) => serde_json::from_slice(bytes).map_err(|e| {
+            format!(
+                "the body ({} bytes) is not JSON: {e}; the commands take a JSON object",
+                bytes.len()
+            )
+        }),
+    }
+}
+
+/// Carries out one remote command; `Err` is the message the caller sees. A stop or a resume
+/// takes no body (a stop is never refused for one); a swap's body says what to swap in.
+pub(crate) fn execute(
+    robot: &str,
+    prefix: &str,
+    verb: &str,
+    body: Result<Value, String>,
+) -> Result<Value, String> {
     let outcome = match verb {
         "stop" => client::stop(robot, prefix, client::REPLY_WITHIN),
         "resume" => client::resume(robot, prefix, client::REPLY_WITHIN),
-        "swap-learner" => return swap_learner(robot, prefix, body),
+        "swap-learner" => {
+            let body = body.map_err(|e| format!("swap-learner: {e}"))?;
+            return swap_learner(robot, prefix, &body);
+        }
         _ => {
             return Err(format!(
                 "unknown command {verb:?}; the commands are {}",
@@ -151,6 +172,11 @@ impl SwapRequest {
     }
 
     pub fn from_json(body: &Value) -> Result<Self, String> {
+        if !(body.is_object() || body.is_null()) {
+            return Err(format!(
+                "swap-learner: the body is not a JSON object: {body}"
+            ));
+        }
         let field = |name: &str| body.get(name).filter(|v| !v.is_null());
         let exe = match field("exe") {
             None => None,
@@ -190,7 +216,10 @@ impl SwapRequest {
     pub fn learner_toml(&self) -> String {
         let mut changes = self.learner.clone();
         if let Some(ms) = self.handover_timeout_ms {
-            changes.insert("handover_timeout_ms".into(), (ms as i64).into());
+            // TOML's integers end at i64::MAX; a larger timeout is refused by the config's
+            // own limit, so it goes as that rather than wrapping to a negative one.
+            let ms = i64::try_from(ms).unwrap_or(i64::MAX);
+            changes.insert("handover_timeout_ms".into(), ms.into());
         }
         changes.to_string()
     }

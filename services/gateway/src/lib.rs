@@ -6,6 +6,8 @@
 //! user/password; [`keys`] names every key; [`fleet`] makes a fleet's keys and configs.
 
 pub mod commands;
+#[cfg(test)]
+mod commands_bad_input;
 pub mod fleet;
 pub mod gateway;
 pub mod keys;

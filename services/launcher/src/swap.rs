@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use phototaxis_types::clock::monotonic_ns;
+use phototaxis_types::config::RobotConfig;
 use phototaxis_types::payloads::tool_to_launcher::{get_str, put_str, MAX_MESSAGE};
 use phototaxis_types::payloads::{
     AdminKind, AdminReply, AdminRequest, HandoverKind, ProcessState, StartMode,
@@ -35,6 +36,30 @@ pub(crate) struct Previous {
     config_file: PathBuf,
     extra_args: Vec<String>,
     generation: u64,
+}
+
+/// The set's `config` with a swap's `[learner]` changes (`options`, TOML) for the learner
+/// of `generation`; the error names the option or the field that is wrong.
+pub fn with_learner_options(
+    config: &RobotConfig,
+    options: &str,
+    generation: u64,
+) -> Result<RobotConfig> {
+    let mut config = config.clone();
+    let mut learner = toml::Value::try_from(&config.learner).context("learner config")?;
+    let changes: toml::Table =
+        toml::from_str(options).map_err(|e| anyhow!("learner options {options:?}: {e}"))?;
+    if let Some(table) = learner.as_table_mut() {
+        table.extend(changes);
+    }
+    config.learner = learner.try_into().map_err(|e: toml::de::Error| {
+        anyhow!("learner options {options:?}: {}", e.to_string().trim())
+    })?;
+    config.learner.generation = generation;
+    config
+        .validate()
+        .map_err(|e| anyhow!("learner options: {e}"))?;
+    Ok(config)
 }
 
 impl ServiceSet {
@@ -134,20 +159,7 @@ impl ServiceSet {
             }
         }
         let generation = self.learner_generation + 1;
-        let mut config = self.config.clone();
-        let mut learner = toml::Value::try_from(&config.learner).context("learner config")?;
-        let changes: toml::Table =
-            toml::from_str(&options).map_err(|e| anyhow!("learner options {options:?}: {e}"))?;
-        if let Some(table) = learner.as_table_mut() {
-            table.extend(changes);
-        }
-        config.learner = learner.try_into().map_err(|e: toml::de::Error| {
-            anyhow!("learner options {options:?}: {}", e.to_string().trim())
-        })?;
-        config.learner.generation = generation;
-        config
-            .validate()
-            .map_err(|e| anyhow!("learner options: {e}"))?;
+        let config = with_learner_options(&self.config, &options, generation)?;
         let config_file = self
             .run_dir
             .join(format!("config.learner-{generation}.toml"));

@@ -53,11 +53,8 @@ pub fn load(path: &Path, robot: &str) -> Result<Option<LearnerState>, String> {
             file.robot
         ));
     }
-    if file.state.weights.iter().any(|w| !w.is_finite()) {
-        return Err(format!(
-            "checkpoint {}: weights are not finite",
-            path.display()
-        ));
+    if let Some(problem) = file.state.unusable() {
+        return Err(format!("checkpoint {}: {problem}", path.display()));
     }
     Ok(Some(file.state))
 }
@@ -69,15 +66,41 @@ pub fn unix_ms() -> u128 {
         .map_or(0, |d| d.as_millis())
 }
 
-/// Moves a checkpoint aside as `<name>.<why>-<unix ms>.toml`; returns the new path.
+/// Moves a checkpoint aside as `<name>.<why>-<unix ms>.toml` (`-<unix ms>-<n>` when one
+/// was set aside in the same millisecond); returns the new path.
 pub fn set_aside(path: &Path, why: &str) -> std::io::Result<PathBuf> {
     let ms = unix_ms();
     let stem = path
         .file_stem()
         .map_or("checkpoint".into(), |s| s.to_string_lossy().into_owned());
-    let aside = path.with_file_name(format!("{stem}.{why}-{ms}.toml"));
-    std::fs::rename(path, &aside)?;
-    Ok(aside)
+    for n in 0u32.. {
+        let name = match n {
+            0 => format!("{stem}.{why}-{ms}.toml"),
+            n => format!("{stem}.{why}-{ms}-{n}.toml"),
+        };
+        let aside = path.with_file_name(name);
+        // The name is taken first (creating a file fails if one is there), so the rename
+        // replaces only this empty placeholder, never a file set aside in the same
+        // millisecond.
+        match std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&aside)
+        {
+            Ok(_) => {
+                return match std::fs::rename(path, &aside) {
+                    Ok(()) => Ok(aside),
+                    Err(e) => {
+                        let _ = std::fs::remove_file(&aside);
+                        Err(e)
+                    }
+                };
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e),
+        }
+    }
+    unreachable!("some name of the 2^32 tried is free")
 }
 
 #[cfg(test)]

@@ -8,6 +8,9 @@ pub mod checkpoint;
 pub mod handover;
 pub mod service;
 
+#[cfg(test)]
+mod checkpoint_bad_input;
+
 use nalgebra::{SMatrix, SVector, Vector3};
 use phototaxis_types::config::{LearnerConfig, Policy, WeightInit};
 use phototaxis_types::payloads::learner_to_actuator::{ACTION_COUNT, ACTION_STOP};
@@ -132,7 +135,8 @@ impl Learner {
         for i in 0..3 {
             self.weights[(action, i)] += step * inputs[i];
         }
-        self.updates += 1;
+        // Saturating: a restored state may carry any count (a checkpoint is a file).
+        self.updates = self.updates.saturating_add(1);
     }
 
     /// The action for `inputs` under the configured policy, and whether it explored (was
@@ -146,7 +150,7 @@ impl Learner {
 
     /// Boltzmann exploration: P(a) proportional to exp(value_a / tau).
     fn choose_softmax(&mut self, inputs: &Vector3<f64>) -> (usize, bool) {
-        self.decisions += 1;
+        self.decisions = self.decisions.saturating_add(1);
         let values = self.values(inputs);
         let best = values.max();
         let weights = values.map(|v| ((v - best) / self.tau).exp());
@@ -160,16 +164,16 @@ impl Learner {
             pick -= w;
         }
         let explored = values[action] < best;
-        self.explorations += explored as u64;
+        self.explorations = self.explorations.saturating_add(explored as u64);
         (action, explored)
     }
 
     /// Epsilon-greedy: with probability epsilon a uniformly random action (all five), else
     /// the greedy one with ties broken at random.
     fn choose_epsilon_greedy(&mut self, inputs: &Vector3<f64>) -> (usize, bool) {
-        self.decisions += 1;
+        self.decisions = self.decisions.saturating_add(1);
         if self.rng.random::<f64>() < self.epsilon {
-            self.explorations += 1;
+            self.explorations = self.explorations.saturating_add(1);
             return (self.rng.random_range(0..ACTION_COUNT), true);
         }
         let values = self.values(inputs);
@@ -247,7 +251,8 @@ impl Learner {
         if let Some(p) = self.pending.take() {
             if sample.follows_action()
                 && sample.is_valid()
-                && sample.seq == p.seq + self.frame_stride
+                // A restored pending step may be the last number there is.
+                && p.seq.checked_add(self.frame_stride) == Some(sample.seq)
             {
                 self.update(&p.inputs, p.action, sample.readings[FORWARD]);
                 learned = true;

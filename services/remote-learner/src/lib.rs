@@ -5,5 +5,7 @@
 //! speak the messages of [`link`].
 
 pub mod link;
+#[cfg(test)]
+mod link_bad_input;
 pub mod proxy;
 pub mod serve;

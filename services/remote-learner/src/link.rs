@@ -107,6 +107,16 @@ pub enum FromRemote {
 }
 
 impl FromRemote {
+    /// The learner state it carries, if any.
+    pub fn state(&self) -> Option<&LearnerState> {
+        match self {
+            FromRemote::Started { state, .. }
+            | FromRemote::Answer { state, .. }
+            | FromRemote::Final { state, .. } => Some(state),
+            FromRemote::Refused { .. } => None,
+        }
+    }
+
     /// The remote that sent it and the generation it is about.
     pub fn origin(&self) -> (u64, u64) {
         match self {

@@ -18,6 +18,7 @@ use phototaxis_learner::service::LearnerService;
 use phototaxis_runtime::wait::requested_end;
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::RobotConfig;
+use phototaxis_types::payloads::LearnerState;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
@@ -34,7 +35,7 @@ pub struct ServeArgs {
 }
 
 /// One robot's learner while a proxy uses it.
-struct Served {
+pub(crate) struct Served {
     /// The proxy's generation (0: none).
     generation: u64,
     learner: LearnerService,
@@ -142,7 +143,7 @@ pub fn serve(args: &ServeArgs) -> Result<()> {
 }
 
 /// What remote `id` answers `message` about `robot`; `None` for what is not for it.
-fn handle(
+pub(crate) fn handle(
     id: u64,
     robot: &str,
     message: ToRemote,
@@ -163,6 +164,13 @@ fn handle(
                     reason,
                 })
             };
+            // Generations count from 1 (the learner's seed is drawn from generation - 1).
+            if generation == 0 {
+                return refuse("generation 0: generations count from 1".into());
+            }
+            if let Some(problem) = state.as_ref().and_then(LearnerState::unusable) {
+                return refuse(format!("the state handed over: {problem}"));
+            }
             if let Some(s) = served.get(robot).filter(|s| s.generation > generation) {
                 return refuse(format!(
                     "this remote serves generation {}, a newer one",

@@ -11,3 +11,6 @@ pub mod plot;
 pub mod record;
 pub mod replay;
 pub mod view;
+
+#[cfg(test)]
+mod recording_bad_input;

@@ -75,9 +75,13 @@ pub fn replay_set(path: &Path, config: Option<&Path>) -> Result<RobotConfig> {
             continue;
         }
         let value = message.json()?;
-        let run = runs.entry(u64_of(&value, "run")?).or_default();
+        // A field's error names the field; the file and the stream are added here.
+        let at = || format!("{}: {}", path.display(), message.topic);
+        let run = runs
+            .entry(u64_of(&value, "run").with_context(at)?)
+            .or_default();
         run.0 += 1;
-        run.1 |= u64_of(&value, "run_complete")? != 0;
+        run.1 |= u64_of(&value, "run_complete").with_context(at)? != 0;
     }
     let finished: Vec<u32> = runs
         .values()
@@ -114,17 +118,18 @@ pub fn replay(path: &Path, config: Option<&Path>) -> Result<ReplayReport> {
     let mut states: HashMap<u64, LearnerState> = HashMap::new();
     for message in recording.messages()? {
         let message = message?;
-        let topic = &message.topic;
+        // A field's error names the field; the file and the stream are added here.
+        let at = || format!("{}: {}", path.display(), message.topic);
         if message.is("sample") {
-            samples.push(sample_of(&message.json()?).with_context(|| topic.clone())?);
+            samples.push(sample_of(&message.json()?).with_context(at)?);
         } else if message.is("action") {
             let value = message.json()?;
-            let seq = u64_of(&value, "seq")?;
+            let seq = u64_of(&value, "seq").with_context(at)?;
             actions
                 .entry(seq)
-                .or_insert(u64_of(&value, "action")? as u32);
+                .or_insert(u64_of(&value, "action").with_context(at)? as u32);
         } else if message.is("learner-state") {
-            let state = state_of(&message.json()?).with_context(|| topic.clone())?;
+            let state = state_of(&message.json()?).with_context(at)?;
             states.entry(state.last_answered_seq).or_insert(state);
         }
     }

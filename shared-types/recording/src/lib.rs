@@ -10,6 +10,8 @@
 
 pub mod json;
 pub mod reader;
+#[cfg(test)]
+mod reader_bad_input;
 pub mod session;
 pub mod status;
 pub mod writer;

@@ -39,6 +39,10 @@ pub enum ReadError {
     },
 }
 
+/// The longest record a recording may hold (16 MiB): a message is one payload's JSON, under
+/// a kilobyte, and a schema is a few.
+const MAX_RECORD: usize = 16 << 20;
+
 /// A recording, read whole.
 #[derive(Debug)]
 pub struct Recording {
@@ -137,6 +141,10 @@ impl Recording {
                     .map_err(|e| bad(format!("{START_STATE_KEY}: not JSON: {e}")))?;
                 let state =
                     state_of(&value).map_err(|e| bad(format!("{START_STATE_KEY}: {e}")))?;
+                // A replay continues a learner from it.
+                if let Some(problem) = state.unusable() {
+                    return Err(bad(format!("{START_STATE_KEY}: {problem}")));
+                }
                 Ok(Some(Start::Learner(state)))
             }
             other => Err(bad(format!(
@@ -149,7 +157,13 @@ impl Recording {
     pub fn messages(
         &self,
     ) -> Result<impl Iterator<Item = Result<Recorded<'_>, ReadError>>, ReadError> {
-        let stream = mcap::MessageStream::new(&self.bytes).map_err(|e| self.not_mcap(e))?;
+        let stream = Messages {
+            reader: mcap::sans_io::MessageReader::new_with_options(
+                mcap::sans_io::LinearReaderOptions::default().with_record_length_limit(MAX_RECORD),
+            ),
+            rest: &self.bytes,
+            done: false,
+        };
         Ok(stream.map(move |message| {
             let message = message.map_err(|e| self.not_mcap(e))?;
             Ok(Recorded {
@@ -158,5 +172,42 @@ impl Recording {
                 path: &self.path,
             })
         }))
+    }
+}
+
+/// The messages of an MCAP file in memory. Not `mcap::MessageStream`: it takes the length of
+/// a record inside a chunk as it stands and allocates that much, so one flipped bit in a
+/// length aborts the process. This reader refuses a record longer than [`MAX_RECORD`], and
+/// hands the MCAP reader no more bytes than the file has left, however many it asks for.
+struct Messages<'a> {
+    reader: mcap::sans_io::MessageReader,
+    rest: &'a [u8],
+    done: bool,
+}
+
+impl Iterator for Messages<'_> {
+    type Item = mcap::McapResult<mcap::Message<'static>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        while let Some(event) = self.reader.next_event() {
+            match event {
+                Ok(mcap::sans_io::MessageReadEvent::ReadRequest(want)) => {
+                    let n = want.min(self.rest.len());
+                    self.reader.insert(n).copy_from_slice(&self.rest[..n]);
+                    self.reader.notify_read(n);
+                    self.rest = &self.rest[n..];
+                }
+                Ok(mcap::sans_io::MessageReadEvent::Message(message)) => return Some(Ok(message)),
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(e));
+                }
+            }
+        }
+        self.done = true;
+        None
     }
 }

@@ -28,6 +28,8 @@ pub mod motor_log;
 pub mod process;
 pub mod registry;
 pub mod resume;
+#[cfg(test)]
+mod resume_bad_input;
 pub mod send_count;
 pub mod service;
 pub mod tap;

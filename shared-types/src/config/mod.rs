@@ -20,6 +20,9 @@ mod validation;
 mod world;
 mod zenoh;
 
+#[cfg(test)]
+mod bad_input;
+
 pub use actuator::ActuatorConfig;
 pub use bridge::{BridgeConfig, BridgeKind};
 pub use ipc::{IpcConfig, WaitMode, WaitSettings, Wake};
@@ -27,7 +30,7 @@ pub use learner::{LearnerConfig, Placement, Policy, WeightInit};
 pub use run::{Clock, RunConfig, SeedStream, MAX_IN_FLIGHT, MAX_PERIOD_MS, MIN_PERIOD_MS};
 pub use sensor::{Channel, FaultConfig, SensorConfig};
 pub use supervisor::{RestartPolicy, SupervisorConfig, WatchdogConfig};
-pub use validation::FieldError;
+pub use validation::{FieldError, MAX_WAIT_S};
 pub use world::{LampMove, LightConfig, MotionConfig, ScanConfig, WorldConfig};
 pub use zenoh::{ZenohConfig, ZenohRates};
 

@@ -87,6 +87,9 @@ fn non_negative(field: &str, value: f64) -> Result<(), FieldError> {
     )
 }
 
+/// The longest wait of any kind a config may ask for, in seconds: a day.
+pub const MAX_WAIT_S: u64 = 86_400;
+
 impl RobotConfig {
     /// Checks every value a process relies on.
     ///
@@ -107,7 +110,58 @@ impl RobotConfig {
         if let Some(zenoh) = &self.zenoh {
             validate_zenoh(zenoh)?;
         }
+        self.validate_waits()?;
         self.validate_placement()
+    }
+
+    /// Every timeout, period and window of the config is at most [`MAX_WAIT_S`]: each
+    /// becomes a deadline (a clock reading plus the wait) in some process, and one far
+    /// enough in the future overflows the clock.
+    fn validate_waits(&self) -> Result<(), FieldError> {
+        let (a, b, l, s) = (
+            &self.actuator,
+            &self.bridge,
+            &self.learner,
+            &self.supervisor,
+        );
+        let w = &self.watchdog;
+        let max_ms = MAX_WAIT_S * 1000;
+        for (field, ms) in [
+            ("run.lockstep_resend_ms", self.run.lockstep_resend_ms),
+            ("sensor.stale_ms", self.sensor.stale_ms),
+            ("learner.handover_timeout_ms", l.handover_timeout_ms),
+            ("learner.remote_fallback_ms", l.remote_fallback_ms),
+            ("actuator.action_ms", a.action_ms),
+            ("actuator.action_timeout_ms", a.action_timeout_ms),
+            ("actuator.command_validity_ms", a.command_validity_ms),
+            ("watchdog.lockstep_stale_ms", w.lockstep_stale_ms),
+            ("watchdog.liveness_check_ms", w.liveness_check_ms),
+            ("supervisor.backoff_initial_ms", s.backoff_initial_ms),
+            ("supervisor.backoff_max_ms", s.backoff_max_ms),
+            ("supervisor.hang_timeout_ms", s.hang_timeout_ms),
+            ("bridge.connect_timeout_ms", b.connect_timeout_ms),
+            ("bridge.reply_timeout_ms", b.reply_timeout_ms),
+            ("bridge.reconnect_max_ms", b.reconnect_max_ms),
+        ] {
+            check(
+                ms <= max_ms,
+                field,
+                ms,
+                &format!("must be at most {max_ms} ms (a day)"),
+            )?;
+        }
+        for (field, seconds) in [
+            ("supervisor.window_s", s.window_s),
+            ("bridge.place_timeout_s", b.place_timeout_s),
+        ] {
+            check(
+                seconds <= MAX_WAIT_S,
+                field,
+                seconds,
+                &format!("must be at most {MAX_WAIT_S} s (a day)"),
+            )?;
+        }
+        Ok(())
     }
 
     /// A remote learner is reached through the robot's gateway, and must be given up (or
@@ -278,6 +332,8 @@ fn validate_learner(l: &LearnerConfig) -> Result<(), FieldError> {
         l.epsilon,
         "must be between 0 and 1",
     )?;
+    // The softmax policy divides by it: 0 or NaN would make every choice NaN.
+    finite_positive("learner.tau", l.tau)?;
     check(
         l.generation >= 1,
         "learner.generation",

@@ -34,5 +34,26 @@ pub struct LearnerState {
     pub reserved: u32,
 }
 
+impl LearnerState {
+    /// Why no learner can continue from this state (one read from a file or the network),
+    /// naming the field; `None` when one can. Weights that are not finite would make every
+    /// prediction NaN, and a pending action that is no action would index past the weights
+    /// at the next update.
+    pub fn unusable(&self) -> Option<String> {
+        if let Some(i) = self.weights.iter().position(|w| !w.is_finite()) {
+            return Some(format!("weights[{i}] = {} is not finite", self.weights[i]));
+        }
+        let action = self.pending_action;
+        if action != u32::MAX && action as usize >= super::learner_to_actuator::ACTION_COUNT {
+            return Some(format!(
+                "pending_action = {action} is no action (0 to {}, or {} for none)",
+                super::learner_to_actuator::ACTION_COUNT - 1,
+                u32::MAX
+            ));
+        }
+        None
+    }
+}
+
 /// This is the learner's last state: it handed over to its successor and ended.
 pub const LEARNER_HANDED_OVER: u32 = 1 << 0;

@@ -3,6 +3,7 @@
 
 use clap::Args;
 use phototaxis_tools::chaos::{self, Chaos};
+use phototaxis_types::config::{RobotConfig, MAX_WAIT_S};
 
 use crate::command::run::{self, RunArgs};
 use crate::error::Failure;
@@ -18,7 +19,8 @@ pub struct ChaosArgs {
     #[arg(long, default_value_t = 10)]
     pub kills: u32,
     /// Longest pause after a recovery before the next kill.
-    #[arg(long, value_name = "MS", default_value_t = 20)]
+    #[arg(long, value_name = "MS", default_value_t = 20,
+          value_parser = clap::value_parser!(u64).range(..=MAX_WAIT_S * 1000))]
     pub max_gap_ms: u64,
 }
 
@@ -29,15 +31,7 @@ pub fn execute(args: ChaosArgs) -> Result<(), Failure> {
         max_gap_ms,
     } = args;
     let mut config = run::prepare(&args, true)?;
-    // Every kill is a restart: the limits must let the planned kills through, and the
-    // backoff meant for crash loops would only stretch the run.
-    let supervisor = &mut config.supervisor;
-    supervisor.max_restarts = supervisor.max_restarts.max(kills + 1);
-    supervisor.backoff_max_ms = supervisor.backoff_max_ms.min(CHAOS_BACKOFF_MAX_MS);
-    supervisor.backoff_initial_ms = supervisor.backoff_initial_ms.min(CHAOS_BACKOFF_MAX_MS);
-    if args.episodes.is_none() {
-        config.run.episodes = config.run.episodes.max(chaos::EPISODES_PER_KILL * kills);
-    }
+    fit_to_kills(&mut config, kills, args.episodes.is_some());
     let mut chaos = Chaos::new(kills, config.run.seed ^ 0xC4A0_5EED, (0, max_gap_ms));
     let (episodes, prefix) = (config.run.episodes, config.prefix());
     let report = run::launch(&args, config, Some(&mut chaos))?;
@@ -62,5 +56,19 @@ pub fn execute(args: ChaosArgs) -> Result<(), Failure> {
     } else {
         println!("chaos: every invariant held");
         Ok(())
+    }
+}
+
+/// Every kill is a restart: the limits must let the planned kills through, and the backoff
+/// meant for crash loops would only stretch the run. Without `--episodes` the run is long
+/// enough for the kills. (Saturating: `--kills` may be any number.)
+pub(crate) fn fit_to_kills(config: &mut RobotConfig, kills: u32, episodes_given: bool) {
+    let supervisor = &mut config.supervisor;
+    supervisor.max_restarts = supervisor.max_restarts.max(kills.saturating_add(1));
+    supervisor.backoff_max_ms = supervisor.backoff_max_ms.min(CHAOS_BACKOFF_MAX_MS);
+    supervisor.backoff_initial_ms = supervisor.backoff_initial_ms.min(CHAOS_BACKOFF_MAX_MS);
+    if !episodes_given {
+        let episodes = chaos::EPISODES_PER_KILL.saturating_mul(kills);
+        config.run.episodes = config.run.episodes.max(episodes);
     }
 }

@@ -100,12 +100,12 @@ const MOVING_LAMP: ExperimentKindFiles = ExperimentKindFiles {
     criteria: false,
 };
 
-fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> Result<(), Failure> {
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(kind.name));
-    let started = Instant::now();
+/// The most runs per case: every run's episodes are kept until the tables are written.
+const MAX_RUNS: u32 = 100_000;
+
+/// The config every case starts from: the `--config` file (or the defaults) with the
+/// command line's options, checked, and the options that are the experiment's own.
+pub(crate) fn base_config(args: &PaperArgs) -> Result<RobotConfig, Failure> {
     let mut base = match &args.config {
         Some(path) => RobotConfig::load(path).map_err(Failure::bad_input)?,
         None => RobotConfig::default(),
@@ -128,6 +128,22 @@ fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> Result<(), Fai
     if args.runs == 0 || args.jobs == 0 {
         return Err(Failure::bad_input("--runs and --jobs must be at least 1"));
     }
+    if args.runs > MAX_RUNS {
+        return Err(Failure::bad_input(format!(
+            "--runs {}: at most {MAX_RUNS} runs per case",
+            args.runs
+        )));
+    }
+    Ok(base)
+}
+
+fn run_experiment(args: PaperArgs, kind: &ExperimentKindFiles) -> Result<(), Failure> {
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("phototaxis-runs").join(kind.name));
+    let started = Instant::now();
+    let base = base_config(&args)?;
     std::fs::create_dir_all(out.join("runs"))
         .map_err(|e| Failure::runtime(format!("cannot create {}: {e}", out.display())))?;
     let me = std::env::current_exe()

@@ -198,7 +198,7 @@ pub fn launch<'a>(
 }
 
 /// The config file (or a recording's, or the defaults) with the command line's overrides.
-fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
+pub(crate) fn resolve(args: &RunArgs) -> anyhow::Result<RobotConfig> {
     let (mut config, origin) = match (&args.replay, &args.config) {
         (Some(recording), config) => (
             phototaxis_tools::replay::replay_set(recording, config.as_deref())?,

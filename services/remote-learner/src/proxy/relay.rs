@@ -309,6 +309,15 @@ fn take_answers(
                 continue;
             }
         };
+        // Its states are published, checkpointed and restored if the proxy falls back: one
+        // no learner can continue from is dropped like bytes that do not decode.
+        if let Some(problem) = message.state().and_then(LearnerState::unusable) {
+            tracing::warn!(
+                "{}: a state no learner can use: {problem}",
+                received.key_expr()
+            );
+            continue;
+        }
         let (remote, generation) = message.origin();
         let mut s = lock(shared);
         let ours = s.taking && remote == s.remote && generation == s.generation;

@@ -1,0 +1,116 @@
+//! Generated answers of a fake agent against the bridge's end of the robot link: every
+//! answer is taken as the reply to its request, or ends the link with an error that names
+//! the robot's address, never a panic. Answers are mutations of the replies a real agent
+//! sends, with the request's own sequence number put in, so most get past the parser.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpListener;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use phototaxis_bad_input::{bad_bytes, check_all};
+
+use crate::link::{LinkError, RobotLink};
+
+/// Answers checked over a real loopback link. Each costs a round trip between two threads
+/// over TCP (about 150 us in a debug build), so this checks a quarter of the 100,000 inputs
+/// the parser itself gets (`ev3_agent`'s `every_generated_reply_line_is_parsed_or_refused_by_name`):
+/// what is tested here is what the bridge does with a reply it parsed.
+const LINK_CASES: u32 = 25_000;
+
+/// Where the fake agent puts the sequence number of the request it answers.
+const SEQ: &str = "{seq}";
+
+const WORDS: &[&str] = &[
+    SEQ, "FRAME", "DONE", "PONG", "ERR", "protocol", "stalled", " ", "\n", "\r",
+];
+
+/// A fake agent on a loopback port: answers each request line with the next answer it is
+/// handed, the request's sequence number in place of [`SEQ`]. It serves one link after the
+/// other.
+fn fake_agent() -> (String, mpsc::Sender<Vec<u8>>) {
+    let listener = TcpListener::bind("127.0.0.1:0").expect("a loopback port");
+    let address = listener.local_addr().expect("its address").to_string();
+    let (answers, to_send) = mpsc::channel::<Vec<u8>>();
+    std::thread::spawn(move || {
+        for stream in listener.incoming() {
+            let Ok(stream) = stream else { return };
+            let mut writer = stream.try_clone().expect("a second handle");
+            let mut reader = BufReader::new(stream);
+            let mut line = String::new();
+            while matches!(reader.read_line(&mut line), Ok(n) if n > 0) {
+                let seq = line.split(' ').nth(1).unwrap_or("0").trim_end().to_string();
+                let Ok(answer) = to_send.recv() else { return };
+                let mut answer = String::from_utf8_lossy(&answer)
+                    .replace(SEQ, &seq)
+                    .into_bytes();
+                answer.push(b'\n');
+                if writer.write_all(&answer).is_err() {
+                    break;
+                }
+                line.clear();
+            }
+        }
+    });
+    (address, answers)
+}
+
+#[test]
+fn every_generated_agent_answer_is_taken_or_ends_the_link_by_name() {
+    let valid: Vec<Vec<u8>> = [
+        "FRAME {seq} 58 61.5 0 1 0",
+        "FRAME {seq} 1e300 -0.5 NaN 0 0",
+        "DONE {seq}",
+        "PONG {seq}",
+        "ERR {seq} stalled outA: motor stalled",
+        "ERR 0 protocol unknown request",
+        "ERR 0 io the agent cannot write its reply",
+        "DONE 0",
+    ]
+    .iter()
+    .map(|s| s.as_bytes().to_vec())
+    .collect();
+    let (address, answers) = fake_agent();
+    let timeout = Duration::from_secs(5);
+    let connect = || RobotLink::connect(&address, timeout).expect("the fake agent");
+    let link = std::cell::RefCell::new(connect());
+    let n = check_all(
+        "agent answers",
+        25,
+        LINK_CASES,
+        bad_bytes(valid, WORDS, 48),
+        |answer| {
+            // An answer of two lines leaves one for the next request, as a confused agent
+            // would, and the link is reconnected (as the bridge's loop does after a lost link).
+            // Otherwise it goes on, one answer per request, so the next input is an answer too.
+            let desynced = answer[..answer.len().saturating_sub(1)].contains(&b'\n');
+            answers.send(answer.0.clone()).expect("the fake agent runs");
+            let link = &mut *link.borrow_mut();
+            let keep_waiting = &mut || true;
+            let request = answer.len() % 4;
+            let outcome = match request {
+                0 => link
+                    .scan(answer.len() % 3 == 0, timeout, keep_waiting)
+                    .map(|_| ()),
+                1 => link.drive([5.0, -5.0], 100, timeout, keep_waiting),
+                2 => link.stop(timeout, keep_waiting),
+                _ => link.place(timeout, keep_waiting),
+            };
+            let refused = match outcome {
+                Ok(()) => None,
+                Err(e @ (LinkError::Lost { .. } | LinkError::Robot { .. })) => Some(e.to_string()),
+                Err(other) => return Err(format!("{answer:?}: not a reply's error: {other}")),
+            };
+            if let Some(error) = &refused {
+                if !error.contains(&address) {
+                    return Err(format!("{answer:?}: the error {error:?} names no robot"));
+                }
+            }
+            if desynced {
+                *link = connect();
+            }
+            Ok(())
+        },
+    );
+    assert!(n >= u64::from(LINK_CASES));
+}
