@@ -72,7 +72,7 @@ fn every_generated_agent_answer_is_taken_or_ends_the_link_by_name() {
     .collect();
     let (address, answers) = fake_agent();
     let timeout = Duration::from_secs(5);
-    let connect = || RobotLink::connect(&address, timeout).expect("the fake agent");
+    let connect = || RobotLink::connect(&address, timeout, None).expect("the fake agent");
     let link = std::cell::RefCell::new(connect());
     let n = check_all(
         "agent answers",
