@@ -346,7 +346,7 @@ impl Service for ProxyService {
             );
         }
         let link = Link::open(&config, checkpoint::path(&args.run_dir()))
-            .unwrap_or_else(|e| fail(Role::Learner, exit::BAD_CONFIG, e));
+            .unwrap_or_else(|(code, e)| fail(Role::Learner, code, e));
         let fallback_ms = config.learner.remote_fallback_ms;
         let fallback = (fallback_ms > 0).then(|| Duration::from_millis(fallback_ms));
         let tick = Duration::from_millis((fallback_ms / 10).clamp(2, 20));

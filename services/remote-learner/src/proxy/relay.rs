@@ -15,7 +15,7 @@ use phototaxis_runtime::ipc::{IpcError, RobotIpc};
 use phototaxis_types::clock::monotonic_ns;
 use phototaxis_types::config::{RobotConfig, ZenohConfig};
 use phototaxis_types::payloads::{Action, LearnerState};
-use phototaxis_types::Role;
+use phototaxis_types::{exit, Role};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
 
@@ -103,15 +103,30 @@ fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 }
 
 impl Link {
-    pub(super) fn open(config: &RobotConfig, checkpoint: PathBuf) -> Result<Self, String> {
-        let zenoh = config
-            .zenoh
-            .as_ref()
-            .ok_or("learner.placement = \"remote\" needs the robot's [zenoh] section")?;
+    /// Opens the link; the error comes with the exit status it means: the config's fault
+    /// ([`exit::BAD_CONFIG`]), or a gateway that cannot be reached ([`exit::NO_REMOTE`]:
+    /// during a swap the running learner then goes on).
+    pub(super) fn open(config: &RobotConfig, checkpoint: PathBuf) -> Result<Self, (i32, String)> {
+        let bad = |e: String| (exit::BAD_CONFIG, e);
+        let zenoh = config.zenoh.as_ref().ok_or_else(|| {
+            bad("learner.placement = \"remote\" needs the robot's [zenoh] section".into())
+        })?;
         let endpoints = endpoints(zenoh);
+        session::zenoh_config(&endpoints, zenoh::config::WhatAmI::Client)
+            .map_err(|e| bad(format!("{e:#}")))?;
         let deadline = Instant::now() + START_WAIT;
         let session = session::open_patient(&endpoints, || Instant::now() > deadline)
-            .map_err(|e| format!("{e:#}"))?;
+            .map_err(|e| (exit::NO_REMOTE, format!("{e:#}")))?;
+        Self::with_session(session, config, checkpoint, endpoints.connect)
+            .map_err(|e| (exit::RUNTIME_FAILURE, e))
+    }
+
+    fn with_session(
+        session: zenoh::Session,
+        config: &RobotConfig,
+        checkpoint: PathBuf,
+        connect: Vec<String>,
+    ) -> Result<Self, String> {
         let robot = config.robot.clone();
         let z = |e: zenoh::Error| format!("zenoh: {e}");
         // Samples may be dropped when the link is congested, never queued behind it: a late
@@ -148,7 +163,7 @@ impl Link {
             shared,
             answers: Some(answers),
             robot,
-            connect: endpoints.connect,
+            connect,
         })
     }
 
