@@ -138,17 +138,7 @@ pub fn open(e: &Endpoints, mode: WhatAmI) -> Result<zenoh::Session> {
 /// listening yet) until `give_up` says so. Once connected, Zenoh connects a client again by
 /// itself after a loss, here within a second.
 pub fn open_patient(e: &Endpoints, mut give_up: impl FnMut() -> bool) -> Result<zenoh::Session> {
-    let mut config = zenoh_config(e, WhatAmI::Client)?;
-    // After a loss, Zenoh tries again 1 s later, backing off to 4 s: a robot's set that
-    // starts meanwhile would wait for its remote learner that long. Every 100 ms, up to 1 s.
-    for (key, value) in [
-        ("connect/retry/period_init_ms", "100"),
-        ("connect/retry/period_max_ms", "1000"),
-    ] {
-        config
-            .insert_json5(key, value)
-            .map_err(|err| anyhow!("zenoh config {key} = {value}: {err}"))?;
-    }
+    let config = patient_config(e)?;
     loop {
         match zenoh::open(config.clone()).wait() {
             Ok(session) => return Ok(session),
@@ -161,6 +151,18 @@ pub fn open_patient(e: &Endpoints, mut give_up: impl FnMut() -> bool) -> Result<
             Err(_) => std::thread::sleep(std::time::Duration::from_millis(200)),
         }
     }
+}
+
+/// A client's config that connects again every 100 ms after a loss, up to 1 s apart:
+/// Zenoh's own retry (1 s, backing off to 4 s) would have a robot's set that starts meanwhile
+/// wait for its remote learner that long.
+fn patient_config(e: &Endpoints) -> Result<zenoh::Config> {
+    let mut config = zenoh_config(e, WhatAmI::Client)?;
+    let retry = "{ period_init_ms: 100, period_max_ms: 1000 }";
+    config
+        .insert_json5("connect/retry", retry)
+        .map_err(|err| anyhow!("zenoh config connect/retry = {retry}: {err}"))?;
+    Ok(config)
 }
 
 fn json_list(items: &[String]) -> String {
@@ -260,6 +262,18 @@ mod tests {
         let mut insecure = endpoints(&["tcp/10.0.0.1:7447"], &[]);
         insecure.insecure = true;
         ok(&insecure).unwrap();
+    }
+
+    #[test]
+    fn a_patient_client_tries_again_every_100_ms_up_to_a_second() {
+        let config = patient_config(&endpoints(&["tcp/127.0.0.1:7447"], &[])).expect("config");
+        let retry = config.get_json("connect/retry").expect("retry");
+        let retry: serde_json::Value = serde_json::from_str(&retry).expect("json");
+        assert_eq!(
+            (&retry["period_init_ms"], &retry["period_max_ms"]),
+            (&serde_json::json!(100), &serde_json::json!(1000)),
+            "{retry}"
+        );
     }
 
     #[test]
