@@ -347,10 +347,13 @@ where
         panic!("{name}: {e}");
     }
     let n = checked.get();
-    eprintln!(
-        "{name}: {n} generated inputs checked in {:.2} s",
+    // Written to the process's stderr, not through `eprintln!`, which the test harness
+    // captures: the count shows in every test run, CI's included.
+    let line = format!(
+        "{name}: {n} generated inputs checked in {:.2} s\n",
         started.elapsed().as_secs_f64()
     );
+    let _ = std::io::Write::write_all(&mut std::io::stderr(), line.as_bytes());
     n
 }
 
