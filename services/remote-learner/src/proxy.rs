@@ -95,14 +95,16 @@ impl ProxyService {
     }
 
     fn forward(&mut self, sample: &SensorSample) {
-        {
+        // One lock per sample: the answer thread takes it for every answer.
+        let remote = {
             let mut s = self.link.shared();
             if s.outstanding.len() < MAX_OUTSTANDING {
                 s.outstanding.push_back((sample.seq, Instant::now()));
             }
-        }
+            s.remote
+        };
         self.link.send(&ToRemote::Sample {
-            remote: self.link.shared().remote,
+            remote,
             generation: self.generation(),
             sample: *sample,
         });
