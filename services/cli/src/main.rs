@@ -12,7 +12,7 @@ mod tests;
 use clap::{Parser, Subcommand};
 use command::{
     bench, chaos, echo, experiment, fleet, kill, learner, list, plot, record, replay, run, status,
-    stop, swap_learner, view,
+    stop, swap_learner, top, up, view,
 };
 use error::Failure;
 use phototaxis_runtime::process::init_logging;
@@ -41,6 +41,15 @@ enum Command {
     Resume(args::RobotArgs),
     /// Every robot's service set running on this machine, with its processes.
     List(list::ListArgs),
+    /// Start every robot of a fleet file, each its own service set; returns once all run
+    /// (or, with --foreground, stays and stops them on Ctrl-C).
+    Up(up::UpArgs),
+    /// Stop the robots of a fleet file (or named ones, or every robot on this machine) as
+    /// Ctrl-C stops a run: safe stop, motors stopped, processes ended in order.
+    Down(up::DownArgs),
+    /// A live view of every robot on this machine: state, episodes, steps/s, safe stops,
+    /// restarts, loop latency, CPU and memory per process; `q` quits.
+    Top(phototaxis_fleet::top::TopArgs),
     /// Print one stream of a running robot live (text or JSON lines), or its rate (--hz).
     Echo(echo::EchoCli),
     /// Record every data stream of a running robot to an MCAP file until Ctrl-C or the end
@@ -86,6 +95,9 @@ impl Command {
             Command::Stop(args) => stop::execute_stop(args),
             Command::Resume(args) => stop::execute_resume(args),
             Command::List(args) => list::execute(args),
+            Command::Up(args) => up::execute_up(args),
+            Command::Down(args) => up::execute_down(args),
+            Command::Top(args) => top::execute(args),
             Command::Echo(args) => echo::execute(args),
             Command::Record(args) => record::execute(args),
             Command::View(args) => view::execute(args),

@@ -15,4 +15,6 @@ pub mod run;
 pub mod status;
 pub mod stop;
 pub mod swap_learner;
+pub mod top;
+pub mod up;
 pub mod view;
