@@ -365,6 +365,9 @@ fn main() {
                             return Next::Wait;
                         }
                     };
+                    if clock == Clock::Realtime && matches!(step, Step::Idle(_)) {
+                        timer.unanswered(frame.stamp_ns, now);
+                    }
                     work = Some(work_for(step, &frame, now));
                 } else if clock == Clock::Lockstep && (now - last_sent_ns > resend_ns || wake.start)
                 {

@@ -262,7 +262,12 @@ fn main() {
                     };
                     match step {
                         Step::NextRun(run) => tracing::debug!(run, "next run"),
-                        Step::Idle(_) => idle_periods += 1,
+                        Step::Idle(_) => {
+                            idle_periods += 1;
+                            if let (Clock::Realtime, Some(frame)) = (clock, &current[lane]) {
+                                timer.unanswered(frame.stamp_ns, now);
+                            }
+                        }
                         _ => {}
                     }
                     let Some(frame) = robots[lane].frame_after(&step, config, now) else {

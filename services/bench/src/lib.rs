@@ -15,8 +15,10 @@
 //! The bench is the `phototaxis-bench` binary and `phototaxis bench`; both expect the
 //! workspace's binaries side by side (`cargo build --workspace --bins`). `--zenoh` measures
 //! only what a robot's Zenoh gateway costs ([`zenoh`]); `--remote-learner` what a learner
-//! on another host costs the loop ([`remote_learner`]).
+//! on another host costs the loop ([`remote_learner`]); `--fleet` what many robots on one
+//! machine cost as the fleet grows ([`fleet`]).
 
+mod fleet;
 mod inprocess;
 mod measured;
 mod remote_learner;
@@ -65,6 +67,17 @@ pub struct BenchArgs {
     /// by the bench), and a bare Zenoh ping-pong of the link's messages.
     #[arg(long, conflicts_with = "zenoh")]
     pub remote_learner: bool,
+    /// Measure only what a fleet on this machine costs as it grows: `phototaxis up` of each
+    /// size in --fleet-sizes at a 20 ms and the paper's 450 ms period, measured for
+    /// --fleet-s each (fleet.csv, fleet.png).
+    #[arg(long, conflicts_with_all = ["zenoh", "remote_learner"])]
+    pub fleet: bool,
+    /// The fleet sizes --fleet measures.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32", value_parser = clap::value_parser!(u16).range(1..=256))]
+    pub fleet_sizes: Vec<u16>,
+    /// Seconds each fleet runs; the second half is measured.
+    #[arg(long, default_value_t = 10.0, value_parser = seconds)]
+    pub fleet_s: f64,
 }
 
 /// A measuring window in seconds: above 0 and at most a day (a window becomes a deadline,
@@ -141,6 +154,10 @@ pub fn run(args: &BenchArgs, phototaxis: &Path) -> Result<()> {
     if args.zenoh {
         let window = Duration::from_secs_f64(args.realtime_s);
         return zenoh::measure(phototaxis, &out, args.runs, window);
+    }
+    if args.fleet {
+        let sizes: Vec<usize> = args.fleet_sizes.iter().map(|n| usize::from(*n)).collect();
+        return fleet::measure(phototaxis, &out, &sizes, Duration::from_secs_f64(args.fleet_s));
     }
     if args.remote_learner {
         let window = Duration::from_secs_f64(args.realtime_s);

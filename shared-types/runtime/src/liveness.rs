@@ -84,6 +84,37 @@ pub fn read_ns(clock: nix::time::ClockId) -> Option<u64> {
     Some(now.tv_sec() as u64 * 1_000_000_000 + now.tv_nsec() as u64)
 }
 
+/// Resident memory of process `pid` in kB (`VmRSS`: shared pages count in every process
+/// that maps them).
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    first_number(&status, "VmRSS:")
+}
+
+/// Context switches of every thread of process `pid` so far, voluntary (it waited) and
+/// not (it was preempted): how often it was woken or put aside.
+pub fn context_switches(pid: u32) -> Option<u64> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
+    let mut total = 0;
+    for task in tasks.flatten() {
+        let Ok(status) = std::fs::read_to_string(task.path().join("status")) else {
+            continue; // a thread that just ended
+        };
+        total += first_number(&status, "voluntary_ctxt_switches:").unwrap_or(0)
+            + first_number(&status, "nonvoluntary_ctxt_switches:").unwrap_or(0);
+    }
+    Some(total)
+}
+
+/// The first number after `field` in a `/proc` status text.
+fn first_number(status: &str, field: &str) -> Option<u64> {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(field))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+}
+
 /// Pids of the direct children of `pid`.
 pub fn children_of(pid: u32) -> Vec<u32> {
     std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
@@ -104,6 +135,14 @@ pub fn exe_name(pid: u32) -> Option<String> {
 mod tests {
     use super::*;
     use std::time::{Duration, Instant};
+
+    #[test]
+    fn this_process_has_memory_and_has_been_switched() {
+        let me = std::process::id();
+        assert!(rss_kib(me).expect("VmRSS") > 100);
+        std::thread::sleep(Duration::from_millis(2));
+        assert!(context_switches(me).expect("switches") > 0);
+    }
 
     #[test]
     fn cpu_time_grows_by_the_time_spent_computing() {

@@ -29,10 +29,13 @@ pub enum Metric {
     Step,
     /// Real time: |interval between frames − period|.
     PeriodDeviation,
+    /// Real time: a period that ended with its frame unanswered (no command to drive, or
+    /// no verdict): the frame's age then. Its count is the periods the set missed.
+    Unanswered,
 }
 
 impl Metric {
-    pub const ALL: [Metric; 7] = [
+    pub const ALL: [Metric; 8] = [
         Metric::BridgeToSensor,
         Metric::SensorToLearner,
         Metric::LearnerToActuator,
@@ -40,6 +43,7 @@ impl Metric {
         Metric::SenseToAct,
         Metric::Step,
         Metric::PeriodDeviation,
+        Metric::Unanswered,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -51,6 +55,7 @@ impl Metric {
             Metric::SenseToAct => "sense->act",
             Metric::Step => "step",
             Metric::PeriodDeviation => "period-deviation",
+            Metric::Unanswered => "unanswered",
         }
     }
 }
@@ -92,7 +97,7 @@ impl Distribution {
 /// The bridge's timer of the loop.
 #[derive(Debug, Default)]
 pub struct LoopTimer {
-    metrics: [Distribution; 7],
+    metrics: [Distribution; 8],
     last_frame_ns: Option<u64>,
 }
 
@@ -137,6 +142,12 @@ impl LoopTimer {
                 self.record(Metric::PeriodDeviation, interval.abs_diff(period_ns));
             }
         }
+    }
+
+    /// Real time: the tick at `now_ns` found the frame published at `frame_ns` without an
+    /// answer it could carry out.
+    pub fn unanswered(&mut self, frame_ns: u64, now_ns: u64) {
+        self.record(Metric::Unanswered, now_ns.saturating_sub(frame_ns));
     }
 
     /// Forgets the last frame (the robot was stopped: the next interval is not a period).

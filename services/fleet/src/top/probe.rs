@@ -6,7 +6,7 @@ use std::collections::{HashMap, VecDeque};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use phototaxis_runtime::liveness::cpu_time_ns;
+use phototaxis_runtime::liveness::{cpu_time_ns, rss_kib};
 use phototaxis_runtime::registry::RegisteredRobot;
 use phototaxis_runtime::tap::Tap;
 use phototaxis_types::clock::monotonic_ns;
@@ -247,16 +247,6 @@ fn quantile(sorted: &[u64], q: f64) -> Option<f64> {
     Some(sorted[i.min(last)] as f64 / 1e6)
 }
 
-/// Resident memory of process `pid` (kB, from /proc/<pid>/status).
-fn rss_kib(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next())
-        .and_then(|v| v.parse().ok())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -267,11 +257,5 @@ mod tests {
         assert_eq!(quantile(&ns, 0.5), Some(51.0));
         assert_eq!(quantile(&ns, 0.99), Some(99.0));
         assert_eq!(quantile(&[], 0.5), None);
-    }
-
-    #[test]
-    fn this_process_has_resident_memory() {
-        let kib = rss_kib(std::process::id()).expect("VmRSS of this process");
-        assert!(kib > 100, "{kib} kB");
     }
 }

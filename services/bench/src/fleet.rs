@@ -1,0 +1,366 @@
+//! `phototaxis bench --fleet`: what a fleet on one machine costs as it grows. For each
+//! period (20 ms, and the paper's 450 ms) and fleet size (1, 2, 4, ... robots) a fleet file
+//! is brought up with `phototaxis up`, measured for a fixed window and brought down with
+//! `phototaxis down`, as a user would. Per size: start-up time, missed periods and safe
+//! stops in the window, sense→act p50/p99, CPU in total, per robot and per process, memory
+//! per robot, and wake-ups (context switches) per second. Written to `fleet.csv`, drawn in
+//! `fleet.png`.
+//!
+//! Missed periods are the frames of the window that followed no action (the bridge marks
+//! them `FRAME_IDLE`: the set's answer did not come in its period, or a safe stop held the
+//! motors), counted from the frame stream through a tap read once a second, so the bench
+//! wakes no process of the fleet.
+
+mod plot;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use phototaxis_runtime::decimals::decimals;
+use phototaxis_runtime::ipc::RobotIpc;
+use phototaxis_runtime::liveness::{children_of, context_switches, cpu_time_ns, exe_name, rss_kib};
+use phototaxis_runtime::measure;
+use phototaxis_runtime::registry::registered_robots;
+use phototaxis_runtime::tap::Tap;
+use phototaxis_types::names;
+use phototaxis_types::payloads::bridge_to_sensor::FRAME_IDLE;
+use phototaxis_types::payloads::{RawFrame, SafetyState};
+
+/// The periods measured: a fast control loop, and the paper's.
+pub(crate) const PERIODS_MS: [f64; 2] = [20.0, 450.0];
+
+/// One fleet size at one period.
+#[derive(Debug, Clone, serde::Serialize)]
+pub(crate) struct FleetRow {
+    pub(crate) period_ms: f64,
+    pub(crate) robots: usize,
+    #[serde(serialize_with = "decimals::<2, _>")]
+    pub(crate) startup_s: f64,
+    #[serde(serialize_with = "decimals::<2, _>")]
+    pub(crate) stop_s: f64,
+    /// Frames in the window, over all robots.
+    pub(crate) frames: u64,
+    pub(crate) missed_periods: u64,
+    pub(crate) safe_stops: u64,
+    /// The median robot's sense→act median, and the worst robot's p99.
+    #[serde(serialize_with = "decimals::<1, _>")]
+    pub(crate) sense_act_p50_us: f64,
+    #[serde(serialize_with = "decimals::<1, _>")]
+    pub(crate) sense_act_p99_us: f64,
+    /// % of one core: every process of the fleet, per robot, per process (mean and most).
+    #[serde(serialize_with = "decimals::<2, _>")]
+    pub(crate) cpu_total_pct: f64,
+    #[serde(serialize_with = "decimals::<3, _>")]
+    pub(crate) cpu_per_robot_pct: f64,
+    #[serde(serialize_with = "decimals::<3, _>")]
+    pub(crate) cpu_per_process_pct: f64,
+    #[serde(serialize_with = "decimals::<3, _>")]
+    pub(crate) cpu_max_process_pct: f64,
+    /// Resident memory of one robot's processes (shared pages counted in each).
+    #[serde(serialize_with = "decimals::<1, _>")]
+    pub(crate) rss_per_robot_mib: f64,
+    #[serde(serialize_with = "decimals::<0, _>")]
+    pub(crate) wakeups_per_s: f64,
+    /// Mean CPU % of one core per process of each role, e.g. `bridge=0.41 learner=0.12`.
+    pub(crate) cpu_by_role: String,
+}
+
+/// Measures every size in `sizes` at both periods for `window` each; prints and writes
+/// `fleet.csv` and `fleet.png` into `out`.
+pub(crate) fn measure(
+    phototaxis: &Path,
+    out: &Path,
+    sizes: &[usize],
+    window: Duration,
+) -> Result<()> {
+    println!(
+        "fleet: {} robots at {:?} ms periods, {:.0} s measured each",
+        sizes
+            .iter()
+            .map(|n| n.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        PERIODS_MS,
+        window.as_secs_f64()
+    );
+    println!(
+        "{:>6} {:>6} {:>8} {:>7} {:>6} {:>6} {:>9} {:>9} {:>8} {:>9} {:>9} {:>8} {:>9}",
+        "period",
+        "robots",
+        "start s",
+        "frames",
+        "missed",
+        "stops",
+        "s>a p50",
+        "s>a p99",
+        "cpu %",
+        "%/robot",
+        "%/proc",
+        "MiB/rob",
+        "wakeups/s"
+    );
+    let mut rows = Vec::new();
+    for period_ms in PERIODS_MS {
+        for &n in sizes {
+            let row = one_fleet(phototaxis, out, period_ms, n, window)?;
+            println!(
+                "{:>6} {:>6} {:>8.2} {:>7} {:>6} {:>6} {:>9.0} {:>9.0} {:>8.1} {:>9.3} {:>9.3} {:>8.1} {:>9.0}",
+                row.period_ms,
+                row.robots,
+                row.startup_s,
+                row.frames,
+                row.missed_periods,
+                row.safe_stops,
+                row.sense_act_p50_us,
+                row.sense_act_p99_us,
+                row.cpu_total_pct,
+                row.cpu_per_robot_pct,
+                row.cpu_per_process_pct,
+                row.rss_per_robot_mib,
+                row.wakeups_per_s
+            );
+            rows.push(row);
+        }
+    }
+    let csv_path = out.join("fleet.csv");
+    let mut writer = csv::Writer::from_path(&csv_path)
+        .with_context(|| format!("cannot write {}", csv_path.display()))?;
+    for row in &rows {
+        writer.serialize(row)?;
+    }
+    writer.flush()?;
+    let png = out.join("fleet.png");
+    plot::draw(&rows, &png)?;
+    println!("{}", verdict(&rows, sizes));
+    println!("wrote {} and {}", csv_path.display(), png.display());
+    Ok(())
+}
+
+/// The largest fleet that held its period, and what the largest one measured ran out of.
+fn verdict(rows: &[FleetRow], sizes: &[usize]) -> String {
+    let fast: Vec<&FleetRow> = rows.iter().filter(|r| r.period_ms == PERIODS_MS[0]).collect();
+    let clean = |r: &&&FleetRow| r.missed_periods == 0 && r.safe_stops == 0;
+    let held = fast.iter().filter(clean).map(|r| r.robots).max();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    let idle_ok = rows
+        .iter()
+        .filter(|r| r.period_ms == PERIODS_MS[1])
+        .all(|r| r.cpu_max_process_pct < 1.0);
+    let mut text = match held {
+        Some(n) if Some(&n) == sizes.iter().max() => format!(
+            "at {} ms every fleet measured held its period (up to {n} robots: 0 missed, 0 safe stops)",
+            PERIODS_MS[0]
+        ),
+        Some(n) => format!(
+            "at {} ms the largest fleet with 0 missed periods and 0 safe stops: {n} robots",
+            PERIODS_MS[0]
+        ),
+        None => format!("at {} ms no fleet measured held its period", PERIODS_MS[0]),
+    };
+    if let Some(biggest) = fast.iter().max_by_key(|r| r.robots) {
+        text += &format!(
+            "; the largest ({} robots) used {:.0} % of one core of {cores:.0} ({:.0} % of the machine), {:.0} wake-ups/s, {:.0} MiB",
+            biggest.robots,
+            biggest.cpu_total_pct,
+            biggest.cpu_total_pct / cores,
+            biggest.wakeups_per_s,
+            biggest.rss_per_robot_mib * biggest.robots as f64
+        );
+    }
+    text += &format!(
+        "\nat {} ms every process stayed under 1 % of a core at every size: {}",
+        PERIODS_MS[1],
+        if idle_ok { "yes" } else { "NO" }
+    );
+    text
+}
+
+/// Brings up `n` robots at `period_ms`, measures them for `window`, brings them down.
+fn one_fleet(
+    phototaxis: &Path,
+    out: &Path,
+    period_ms: f64,
+    n: usize,
+    window: Duration,
+) -> Result<FleetRow> {
+    let tag = format!("{period_ms:.0}ms-{n}");
+    let dir = out.join("fleet").join(&tag);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let robots: Vec<String> = (0..n)
+        .map(|i| format!("fb{}-{tag}-{i}", std::process::id()))
+        .collect();
+    let file = dir.join("fleet.toml");
+    let mut text = format!(
+        "[fleet]\nout = \"runs\"\n[defaults]\nrun.clock = \"realtime\"\nrun.period_ms = {period_ms}\nrun.episodes = 100000\n"
+    );
+    for (i, robot) in robots.iter().enumerate() {
+        text += &format!("[[robot]]\nname = \"{robot}\"\nrun.seed = {}\n", i + 1);
+    }
+    std::fs::write(&file, text).with_context(|| format!("cannot write {}", file.display()))?;
+
+    let began = Instant::now();
+    let up = Command::new(phototaxis)
+        .arg("up")
+        .arg(&file)
+        .output()
+        .context("cannot run phototaxis up")?;
+    let startup_s = began.elapsed().as_secs_f64();
+    std::fs::write(dir.join("up.log"), [&up.stdout[..], &up.stderr[..]].concat())?;
+    let result = measure_running(&robots, window);
+    let began = Instant::now();
+    let down = Command::new(phototaxis)
+        .arg("down")
+        .arg(&file)
+        .output()
+        .context("cannot run phototaxis down")?;
+    let stop_s = began.elapsed().as_secs_f64();
+    std::fs::write(dir.join("down.log"), [&down.stdout[..], &down.stderr[..]].concat())?;
+    if !up.status.success() {
+        bail!(
+            "phototaxis up of {n} robots failed ({}): see {}",
+            up.status,
+            dir.join("up.log").display()
+        );
+    }
+    if !down.status.success() {
+        bail!(
+            "phototaxis down of {n} robots failed ({}): see {}",
+            down.status,
+            dir.join("down.log").display()
+        );
+    }
+    let live = result?;
+    // Each bridge wrote its loop's timings when it ended.
+    let mut p50s = Vec::new();
+    let mut p99 = 0.0f64;
+    for robot in &robots {
+        let path = measure::latency_path(&dir.join("runs").join(robot));
+        let rows = measure::read_latency_csv(&path).map_err(anyhow::Error::msg)?;
+        if let Some(r) = rows.iter().find(|r| r.metric == "sense->act") {
+            p50s.push(r.p50_us);
+            p99 = p99.max(r.p99_us);
+        }
+    }
+    p50s.sort_by(f64::total_cmp);
+    let processes: usize = live.cpu.values().map(Vec::len).sum();
+    let cpu: Vec<f64> = live.cpu.values().flatten().copied().collect();
+    let total: f64 = cpu.iter().sum();
+    Ok(FleetRow {
+        period_ms,
+        robots: n,
+        startup_s,
+        stop_s,
+        frames: live.frames,
+        missed_periods: live.missed,
+        safe_stops: live.safe_stops,
+        sense_act_p50_us: p50s.get(p50s.len() / 2).copied().unwrap_or(f64::NAN),
+        sense_act_p99_us: p99,
+        cpu_total_pct: total,
+        cpu_per_robot_pct: total / n as f64,
+        cpu_per_process_pct: total / processes.max(1) as f64,
+        cpu_max_process_pct: cpu.iter().copied().fold(0.0, f64::max),
+        rss_per_robot_mib: live.rss_kib as f64 / 1024.0 / n as f64,
+        wakeups_per_s: live.wakeups_per_s,
+        cpu_by_role: live
+            .cpu
+            .iter()
+            .map(|(role, v)| format!("{role}={:.3}", v.iter().sum::<f64>() / v.len() as f64))
+            .collect::<Vec<_>>()
+            .join(" "),
+    })
+}
+
+/// What the window showed of the running fleet.
+#[derive(Debug, Default)]
+struct Live {
+    frames: u64,
+    missed: u64,
+    safe_stops: u64,
+    /// CPU % of one core of each process, by role (executable name).
+    cpu: BTreeMap<String, Vec<f64>>,
+    rss_kib: u64,
+    wakeups_per_s: f64,
+}
+
+/// A robot's taps for the window.
+struct Watched {
+    // The taps go before the node they were opened on.
+    frames: Tap<RawFrame>,
+    safety: Tap<SafetyState>,
+    _ipc: RobotIpc,
+}
+
+/// Watches the running `robots` for `window`: the first half lets them settle, the
+/// second is measured.
+fn measure_running(robots: &[String], window: Duration) -> Result<Live> {
+    let registered = registered_robots()?;
+    let mut launchers = Vec::new();
+    for robot in robots {
+        let r = registered
+            .iter()
+            .find(|r| &r.robot == robot && r.alive)
+            .with_context(|| format!("robot {robot} is not running after phototaxis up"))?;
+        launchers.push((r.launcher_pid, names::default_prefix(robot)));
+    }
+    std::thread::sleep(window / 2);
+    let mut watched = Vec::new();
+    for robot in robots {
+        let ipc = RobotIpc::open_tool(robot, &names::default_prefix(robot), "bench")?;
+        let mut w = Watched {
+            frames: ipc.recording_tap()?,
+            safety: ipc.tap()?,
+            _ipc: ipc,
+        };
+        w.frames.poll();
+        watched.push(w);
+    }
+    // The newest safety state is history; frames count from here on.
+    let stops_before: Vec<u64> = watched
+        .iter_mut()
+        .map(|w| w.safety.poll().map_or(0, |s| s.safe_stops))
+        .collect();
+    let pids: Vec<u32> = launchers
+        .iter()
+        .flat_map(|(pid, _)| std::iter::once(*pid).chain(children_of(*pid)))
+        .collect();
+    let before: Vec<(Option<u64>, Option<u64>)> =
+        pids.iter().map(|p| (cpu_time_ns(*p), context_switches(*p))).collect();
+    let from = Instant::now();
+    let mut live = Live::default();
+    let measured = window / 2;
+    while from.elapsed() < measured {
+        std::thread::sleep(Duration::from_secs(1).min(measured.saturating_sub(from.elapsed())));
+        for w in &mut watched {
+            w.frames.poll_each(|f| {
+                live.frames += 1;
+                if f.flags & FRAME_IDLE != 0 {
+                    live.missed += 1;
+                }
+            });
+        }
+    }
+    let seconds = from.elapsed().as_secs_f64();
+    let mut switched = 0u64;
+    for (pid, (cpu0, sw0)) in pids.iter().zip(before) {
+        if let (Some(a), Some(b)) = (cpu0, cpu_time_ns(*pid)) {
+            let role = exe_name(*pid).unwrap_or_else(|| "?".into());
+            let pct = 100.0 * b.saturating_sub(a) as f64 / 1e9 / seconds;
+            live.cpu.entry(role).or_default().push(pct);
+        }
+        if let (Some(a), Some(b)) = (sw0, context_switches(*pid)) {
+            switched += b.saturating_sub(a);
+        }
+        live.rss_kib += rss_kib(*pid).unwrap_or(0);
+    }
+    live.wakeups_per_s = switched as f64 / seconds;
+    live.safe_stops = watched
+        .iter_mut()
+        .zip(stops_before)
+        .map(|(w, before)| w.safety.poll().map_or(0, |s| s.safe_stops.saturating_sub(before)))
+        .sum();
+    Ok(live)
+}
