@@ -12,6 +12,7 @@
 //! - [`observer`]: watching a running robot's status and streams.
 //! - [`fake_robot`]: a fake EV3 robot for `hw-bridge`.
 //! - [`fixtures`]: sets with misbehaving processes.
+//! - [`fleet`]: a fleet file brought up and down by a test.
 //! - [`network`]: two hosts (network namespaces) for the tests that cross a network.
 //! - [`recorder`]: a `phototaxis record` started by a test.
 //! - [`remote`]: a fleet's keys, a remote learner, a link the test can cut.
@@ -19,6 +20,7 @@
 pub mod children;
 pub mod fake_robot;
 pub mod fixtures;
+pub mod fleet;
 pub mod launcher;
 pub mod network;
 pub mod observer;

@@ -141,7 +141,10 @@ pub(crate) fn measure(
 
 /// The largest fleet that held its period, and what the largest one measured ran out of.
 fn verdict(rows: &[FleetRow], sizes: &[usize]) -> String {
-    let fast: Vec<&FleetRow> = rows.iter().filter(|r| r.period_ms == PERIODS_MS[0]).collect();
+    let fast: Vec<&FleetRow> = rows
+        .iter()
+        .filter(|r| r.period_ms == PERIODS_MS[0])
+        .collect();
     let clean = |r: &&&FleetRow| r.missed_periods == 0 && r.safe_stops == 0;
     let held = fast.iter().filter(clean).map(|r| r.robots).max();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
@@ -209,7 +212,10 @@ fn one_fleet(
         .output()
         .context("cannot run phototaxis up")?;
     let startup_s = began.elapsed().as_secs_f64();
-    std::fs::write(dir.join("up.log"), [&up.stdout[..], &up.stderr[..]].concat())?;
+    std::fs::write(
+        dir.join("up.log"),
+        [&up.stdout[..], &up.stderr[..]].concat(),
+    )?;
     let result = measure_running(&robots, window);
     let began = Instant::now();
     let down = Command::new(phototaxis)
@@ -218,7 +224,10 @@ fn one_fleet(
         .output()
         .context("cannot run phototaxis down")?;
     let stop_s = began.elapsed().as_secs_f64();
-    std::fs::write(dir.join("down.log"), [&down.stdout[..], &down.stderr[..]].concat())?;
+    std::fs::write(
+        dir.join("down.log"),
+        [&down.stdout[..], &down.stderr[..]].concat(),
+    )?;
     if !up.status.success() {
         bail!(
             "phototaxis up of {n} robots failed ({}): see {}",
@@ -327,8 +336,10 @@ fn measure_running(robots: &[String], window: Duration) -> Result<Live> {
         .iter()
         .flat_map(|(pid, _)| std::iter::once(*pid).chain(children_of(*pid)))
         .collect();
-    let before: Vec<(Option<u64>, Option<u64>)> =
-        pids.iter().map(|p| (cpu_time_ns(*p), context_switches(*p))).collect();
+    let before: Vec<(Option<u64>, Option<u64>)> = pids
+        .iter()
+        .map(|p| (cpu_time_ns(*p), context_switches(*p)))
+        .collect();
     let from = Instant::now();
     let mut live = Live::default();
     let measured = window / 2;
@@ -360,7 +371,11 @@ fn measure_running(robots: &[String], window: Duration) -> Result<Live> {
     live.safe_stops = watched
         .iter_mut()
         .zip(stops_before)
-        .map(|(w, before)| w.safety.poll().map_or(0, |s| s.safe_stops.saturating_sub(before)))
+        .map(|(w, before)| {
+            w.safety
+                .poll()
+                .map_or(0, |s| s.safe_stops.saturating_sub(before))
+        })
         .sum();
     Ok(live)
 }

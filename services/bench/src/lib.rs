@@ -157,7 +157,12 @@ pub fn run(args: &BenchArgs, phototaxis: &Path) -> Result<()> {
     }
     if args.fleet {
         let sizes: Vec<usize> = args.fleet_sizes.iter().map(|n| usize::from(*n)).collect();
-        return fleet::measure(phototaxis, &out, &sizes, Duration::from_secs_f64(args.fleet_s));
+        return fleet::measure(
+            phototaxis,
+            &out,
+            &sizes,
+            Duration::from_secs_f64(args.fleet_s),
+        );
     }
     if args.remote_learner {
         let window = Duration::from_secs_f64(args.realtime_s);

@@ -6,7 +6,7 @@
 //! robot's resolved config to `<run folder>/fleet-config.toml`, starts
 //! `phototaxis run --config <it> --out <run folder> --quiet` with its output appended to
 //! `<run folder>/launcher.log`, and calls the robot running once its launcher publishes a
-//! status in which every process runs. A robot that cannot start is reported with its log's
+//! status in which every process runs and the bridge has published its first frame. A robot that cannot start is reported with its log's
 //! last lines and stopped; the others go on.
 
 use std::fs::OpenOptions;
@@ -19,6 +19,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
+use phototaxis_runtime::ipc::clean_up_after_dead;
 
 use crate::file::FleetRobot;
 use crate::watch::{all_running, running, StatusWatch};
@@ -37,7 +38,7 @@ const STOP_GRACE: Duration = Duration::from_secs(10);
 /// How one robot's start went.
 #[derive(Debug)]
 pub enum Start {
-    /// Every process of its set runs.
+    /// Every process of its set runs and its frames flow.
     Running { launcher_pid: u32, took: Duration },
     /// Its run ended (all its episodes) before `up` saw it running.
     Finished { took: Duration },
@@ -107,6 +108,8 @@ pub fn up(
                 }
                 None if Instant::now() > deadline => {
                     let stopped = stop_child(&mut p.child);
+                    // A killed set leaves its files; a stopped one has removed them.
+                    clean_up_after_dead(&p.robot.config.prefix());
                     let launched = Launched {
                         robot: p.robot.name().to_string(),
                         run_dir: p.robot.run_dir.clone(),

@@ -7,6 +7,7 @@ use phototaxis_runtime::ipc::RobotIpc;
 use phototaxis_runtime::registry::{registered_robots, RegisteredRobot};
 use phototaxis_runtime::tap::Tap;
 use phototaxis_types::payloads::{ProcessState, SetStatus};
+use phototaxis_types::Role;
 
 /// The robot `robot` as the registry has it while its launcher is alive.
 pub fn running(robot: &str) -> Result<Option<RegisteredRobot>> {
@@ -45,10 +46,14 @@ impl StatusWatch {
     }
 }
 
-/// True once every process of the set runs.
+/// True once every process of the set runs and the bridge has published a frame: the
+/// robot's loop goes round (a bridge that cannot reach its robot publishes none).
 pub fn all_running(status: &SetStatus) -> bool {
-    status
-        .processes
-        .iter()
-        .all(|p| ProcessState::from_u32(p.state) == Some(ProcessState::Running))
+    let bridge = Role::SERVICE_SET.iter().position(|r| *r == Role::Bridge);
+    let framed = bridge.is_some_and(|i| status.processes[i].last_sample_age_ms.is_finite());
+    framed
+        && status
+            .processes
+            .iter()
+            .all(|p| ProcessState::from_u32(p.state) == Some(ProcessState::Running))
 }

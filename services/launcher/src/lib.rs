@@ -49,8 +49,22 @@ pub use supervision::ServiceSet;
 use crate::ports::Reports;
 use crate::run_folder::{EpisodeLog, RunFolder};
 
-/// How often the supervisor looks at its children and publishes the set's status.
-const SUPERVISOR_TICK: Duration = Duration::from_millis(10);
+/// How often the supervisor looks at its children and publishes the set's status: a tenth
+/// of a real-time period, between these bounds. A dead child is found within a tick, so a
+/// fast loop gets its respawn as soon as a tick allows; a robot at the paper's 450 ms
+/// period, idle between its steps, wakes its launcher 22 times a second instead of 100
+/// (each tick costs about 100 us: at 10 ms that alone was 1 % of a core per robot).
+const SUPERVISOR_TICK_MIN: Duration = Duration::from_millis(10);
+const SUPERVISOR_TICK_MAX: Duration = Duration::from_millis(45);
+
+fn supervisor_tick(config: &RobotConfig) -> Duration {
+    match config.run.clock {
+        phototaxis_types::config::Clock::Lockstep => SUPERVISOR_TICK_MIN,
+        phototaxis_types::config::Clock::Realtime => {
+            (config.run.period() / 10).clamp(SUPERVISOR_TICK_MIN, SUPERVISOR_TICK_MAX)
+        }
+    }
+}
 
 /// What a finished run reports.
 #[derive(Debug)]
@@ -216,7 +230,7 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
     let inboxes: [&dyn Wakeable; 3] = [&reports.lifecycle, &reports.summaries, &reports.admin];
     let end = wait_loop(
         &inboxes,
-        Ticks::Every(SUPERVISOR_TICK),
+        Ticks::Every(supervisor_tick(&config)),
         WaitSettings::BLOCK,
         |_| {
             let mut tick = || -> Result<bool> {
@@ -297,4 +311,25 @@ pub fn run(config: RobotConfig, out_dir: &Path, options: RunOptions) -> Result<R
         restarts,
         pids,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use phototaxis_types::config::Clock;
+
+    #[test]
+    fn the_supervisor_ticks_a_tenth_of_the_period_within_its_bounds() {
+        let tick = |clock, period_ms| {
+            let mut config = RobotConfig::default();
+            config.run.clock = clock;
+            config.run.period_ms = period_ms;
+            supervisor_tick(&config).as_millis()
+        };
+        assert_eq!(tick(Clock::Lockstep, 450.0), 10);
+        assert_eq!(tick(Clock::Realtime, 20.0), 10);
+        assert_eq!(tick(Clock::Realtime, 200.0), 20);
+        assert_eq!(tick(Clock::Realtime, 450.0), 45);
+        assert_eq!(tick(Clock::Realtime, 5000.0), 45);
+    }
 }

@@ -21,12 +21,9 @@ fn draw_both(rows: &[FleetRow], path: &Path) -> DrawResult {
     let root = BitMapBackend::new(path, (1200, 500)).into_drawing_area();
     root.fill(&WHITE)?;
     let (left, right) = root.split_horizontally(600);
-    panel(
-        &left,
-        rows,
-        "CPU per robot (% of one core)",
-        |r| r.cpu_per_robot_pct,
-    )?;
+    panel(&left, rows, "CPU per robot (% of one core)", |r| {
+        r.cpu_per_robot_pct
+    })?;
     panel(&right, rows, "sense->act p99, worst robot (ms)", |r| {
         r.sense_act_p99_us / 1000.0
     })?;
@@ -45,7 +42,12 @@ where
     DB::ErrorType: 'static,
 {
     let most = rows.iter().map(|r| r.robots).max().unwrap_or(1).max(2) as f64;
-    let top = rows.iter().map(&value).filter(|v| v.is_finite()).fold(0.0, f64::max) * 1.15;
+    let top = rows
+        .iter()
+        .map(&value)
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max)
+        * 1.15;
     let mut chart = ChartBuilder::on(area)
         .caption(caption, ("sans-serif", 20))
         .margin(15)
@@ -70,7 +72,11 @@ where
             .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))?
             .label(format!("{period} ms period"))
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
-        chart.draw_series(points.into_iter().map(|p| Circle::new(p, 4, colour.filled())))?;
+        chart.draw_series(
+            points
+                .into_iter()
+                .map(|p| Circle::new(p, 4, colour.filled())),
+        )?;
     }
     chart
         .configure_series_labels()

@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use phototaxis_runtime::registry::registered_robots;
 use ratatui::crossterm::event::{self, Event, KeyCode, KeyEvent, KeyEventKind, KeyModifiers};
 
@@ -60,7 +60,10 @@ pub struct TopArgs {
 /// What is on the screen and how the user arranged it.
 #[derive(Debug)]
 pub struct App {
+    /// The robots that pass the filter.
     pub rows: Vec<RobotRow>,
+    /// Robots running on the machine, shown or not.
+    pub on_machine: usize,
     pub sort: SortKey,
     pub reverse: bool,
     pub filter: String,
@@ -74,6 +77,7 @@ impl App {
     pub fn new(args: &TopArgs) -> Self {
         Self {
             rows: Vec::new(),
+            on_machine: 0,
             sort: args.sort,
             reverse: false,
             filter: args.filter.clone(),
@@ -163,9 +167,13 @@ struct Probes {
 }
 
 impl Probes {
-    /// Looks at every robot in the registry: new ones are opened, gone ones dropped.
-    fn refresh(&mut self) -> Vec<RobotRow> {
-        let registered = registered_robots().unwrap_or_default();
+    /// Looks at every robot in the registry whose name contains `filter` (a robot `top`
+    /// does not show is not looked at): new ones are opened, gone ones dropped. Returns
+    /// their rows and how many robots the registry has.
+    fn refresh(&mut self, filter: &str) -> (Vec<RobotRow>, usize) {
+        let mut registered = registered_robots().unwrap_or_default();
+        let all = registered.iter().filter(|r| r.alive).count();
+        registered.retain(|r| r.robot.contains(filter));
         self.by_robot.retain(|name, p| {
             registered
                 .iter()
@@ -183,7 +191,7 @@ impl Probes {
             }
         }
         rows.extend(self.by_robot.values_mut().map(|p| p.row()));
-        rows
+        (rows, all)
     }
 
     fn drain(&mut self) {
@@ -221,9 +229,18 @@ pub fn run(args: &TopArgs) -> Result<()> {
     if !std::io::stdout().is_terminal() {
         bail!("phototaxis top draws on a terminal; for text, use `phototaxis list` or `phototaxis status`");
     }
+    // A log line on the terminal would tear the screen: while it draws, this process's
+    // own warnings (a robot that went away while it was looked at) go nowhere.
+    let stderr = rustix::io::dup(std::io::stderr()).context("cannot keep stderr")?;
+    let null = std::fs::File::options()
+        .write(true)
+        .open("/dev/null")
+        .context("cannot open /dev/null")?;
+    rustix::stdio::dup2_stderr(&null).context("cannot set stderr aside")?;
     let mut terminal = ratatui::init();
     let result = show(&mut terminal, args);
     ratatui::restore();
+    let _ = rustix::stdio::dup2_stderr(&stderr);
     result
 }
 
@@ -237,7 +254,7 @@ fn show(terminal: &mut ratatui::DefaultTerminal, args: &TopArgs) -> Result<()> {
     loop {
         let now = Instant::now();
         if now >= next_refresh {
-            app.rows = probes.refresh();
+            (app.rows, app.on_machine) = probes.refresh(&app.filter);
             app.keep_selection_on_screen();
             terminal.draw(|frame| view::draw(frame, &app))?;
             next_refresh = now + refresh;
@@ -354,7 +371,7 @@ mod tests {
     fn the_screen_fits_80_by_24_with_every_figure_and_the_keys() {
         let text = screen(&app());
         for expected in [
-            "phototaxis top: 3 robots, 3 shown; sort: robot a-z",
+            "phototaxis top: 4 robots, 3 shown; sort: robot a-z",
             "ROBOT",
             "AGEms",
             "alpha",
@@ -377,6 +394,7 @@ mod tests {
     fn an_empty_machine_says_so() {
         let mut app = app();
         app.rows.clear();
+        app.on_machine = 0;
         let text = screen(&app);
         assert!(
             text.contains("no robot is running on this machine"),

@@ -49,7 +49,7 @@ fn title_line(app: &App, shown: usize) -> String {
     };
     let mut text = format!(
         "phototaxis top: {} robots, {shown} shown; sort: {} {order}",
-        app.rows.len(),
+        app.on_machine,
         app.sort.name()
     );
     if !app.filter.is_empty() || app.editing_filter {
@@ -99,7 +99,7 @@ fn draw_robots(frame: &mut Frame, area: Rect, app: &App, shown: &[&RobotRow]) {
         TableState::default().with_selected((!shown.is_empty()).then_some(app.selected));
     frame.render_stateful_widget(table, area, &mut state);
     if shown.is_empty() {
-        let note = if app.rows.is_empty() {
+        let note = if app.on_machine == 0 {
             "no robot is running on this machine"
         } else {
             "no robot matches the filter"
