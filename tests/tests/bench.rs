@@ -161,3 +161,75 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
         .collect();
     assert!(left.is_empty(), "left behind: {left:?}");
 }
+
+#[test]
+fn a_small_fleet_bench_writes_every_size_and_period_and_its_plot() {
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_string_lossy().into_owned();
+    let stdout = phototaxis_ok(&[
+        "bench",
+        "--fleet",
+        "--fleet-sizes",
+        "1,2",
+        "--fleet-s",
+        "2",
+        "--out",
+        &dir,
+    ]);
+    let mut reader = csv::Reader::from_path(out.path().join("fleet.csv")).expect("fleet.csv");
+    let header: Vec<String> = reader.headers().unwrap().iter().map(String::from).collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name} in {header:?}"))
+    };
+    let rows: Vec<csv::StringRecord> = reader.records().map(|r| r.unwrap()).collect();
+    let sizes: Vec<(String, String)> = rows
+        .iter()
+        .map(|r| {
+            (
+                r[column("period_ms")].to_string(),
+                r[column("robots")].to_string(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        sizes,
+        [("20.0", "1"), ("20.0", "2"), ("450.0", "1"), ("450.0", "2")]
+            .map(|(p, n)| (p.to_string(), n.to_string()))
+    );
+    for row in &rows {
+        let number = |name: &str| -> f64 {
+            row[column(name)]
+                .parse()
+                .unwrap_or_else(|e| panic!("{name} of {row:?}: {e}"))
+        };
+        assert!(number("frames") > 0.0, "no frame in the window: {row:?}");
+        assert!(number("cpu_total_pct") > 0.0, "{row:?}");
+        assert!(number("rss_per_robot_mib") > 1.0, "{row:?}");
+        assert!(number("loop_p50_us") > 0.0, "{row:?}");
+        assert!(
+            number("sense_act_p99_us") >= number("sense_act_p50_us"),
+            "{row:?}"
+        );
+        assert!(number("startup_s") > 0.0, "{row:?}");
+    }
+    let png = std::fs::read(out.path().join("fleet.png")).expect("fleet.png");
+    assert!(png.starts_with(b"\x89PNG"), "fleet.png is not a PNG");
+    assert!(
+        stdout.contains("at 450 ms every process stayed"),
+        "{stdout}"
+    );
+    // Every robot of the bench is down, its files gone.
+    let left: Vec<String> = phototaxis_runtime::registry::registered_robots()
+        .unwrap()
+        .into_iter()
+        // The bench names its fleets' robots fb<its pid>-...
+        .filter(|r| r.alive && r.robot.starts_with("fb"))
+        .map(|r| r.robot)
+        .collect();
+    assert!(left.is_empty(), "robots left running: {left:?}");
+    let leftovers = ipc::leftover_files("px_fb");
+    assert!(leftovers.is_empty(), "files left: {leftovers:?}");
+}

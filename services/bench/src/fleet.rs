@@ -6,10 +6,12 @@
 //! per robot, and wake-ups (context switches) per second. Written to `fleet.csv`, drawn in
 //! `fleet.png`.
 //!
-//! Missed periods are the frames of the window that followed no action (the bridge marks
-//! them `FRAME_IDLE`: the set's answer did not come in its period, or a safe stop held the
-//! motors), counted from the frame stream through a tap read once a second, so the bench
-//! wakes no process of the fleet.
+//! The window's figures come from the streams, through taps read once a second that wake no
+//! process of the fleet: missed periods are the frames that followed no action (the bridge
+//! marks them `FRAME_IDLE`: the set's answer did not come in its period, or a safe stop held
+//! the motors), the loop is frame published → motor command published. Sense→act (to the
+//! command taken by the bridge) is the bridge's own timing over the whole run, start-up of
+//! the fleet included.
 
 mod plot;
 
@@ -19,15 +21,16 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
+use phototaxis_fleet::watch::LoopTap;
 use phototaxis_runtime::decimals::decimals;
 use phototaxis_runtime::ipc::RobotIpc;
 use phototaxis_runtime::liveness::{children_of, context_switches, cpu_time_ns, exe_name, rss_kib};
 use phototaxis_runtime::measure;
 use phototaxis_runtime::registry::registered_robots;
 use phototaxis_runtime::tap::Tap;
+use phototaxis_types::config::WaitMode;
 use phototaxis_types::names;
-use phototaxis_types::payloads::bridge_to_sensor::FRAME_IDLE;
-use phototaxis_types::payloads::{RawFrame, SafetyState};
+use phototaxis_types::payloads::SafetyState;
 
 /// The periods measured: a fast control loop, and the paper's.
 pub(crate) const PERIODS_MS: [f64; 2] = [20.0, 450.0];
@@ -35,6 +38,7 @@ pub(crate) const PERIODS_MS: [f64; 2] = [20.0, 450.0];
 /// One fleet size at one period.
 #[derive(Debug, Clone, serde::Serialize)]
 pub(crate) struct FleetRow {
+    pub(crate) wait: String,
     pub(crate) period_ms: f64,
     pub(crate) robots: usize,
     #[serde(serialize_with = "decimals::<2, _>")]
@@ -45,7 +49,14 @@ pub(crate) struct FleetRow {
     pub(crate) frames: u64,
     pub(crate) missed_periods: u64,
     pub(crate) safe_stops: u64,
-    /// The median robot's sense→act median, and the worst robot's p99.
+    /// In the window, frame → motor command: the median robot's median, the worst
+    /// robot's p99.
+    #[serde(serialize_with = "decimals::<1, _>")]
+    pub(crate) loop_p50_us: f64,
+    #[serde(serialize_with = "decimals::<1, _>")]
+    pub(crate) loop_p99_us: f64,
+    /// Over the whole run, frame → command taken by the bridge: the median robot's
+    /// median, the worst robot's p99.
     #[serde(serialize_with = "decimals::<1, _>")]
     pub(crate) sense_act_p50_us: f64,
     #[serde(serialize_with = "decimals::<1, _>")]
@@ -75,25 +86,29 @@ pub(crate) fn measure(
     out: &Path,
     sizes: &[usize],
     window: Duration,
+    wait: Option<WaitMode>,
 ) -> Result<()> {
     println!(
-        "fleet: {} robots at {:?} ms periods, {:.0} s measured each",
+        "fleet: {} robots at {:?} ms periods, {:.0} s measured each, wait {}",
         sizes
             .iter()
             .map(|n| n.to_string())
             .collect::<Vec<_>>()
             .join(", "),
         PERIODS_MS,
-        window.as_secs_f64()
+        window.as_secs_f64(),
+        wait.map_or("adaptive (the default)".to_string(), |w| w.to_string())
     );
     println!(
-        "{:>6} {:>6} {:>8} {:>7} {:>6} {:>6} {:>9} {:>9} {:>8} {:>9} {:>9} {:>8} {:>9}",
+        "{:>6} {:>6} {:>8} {:>7} {:>6} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>8} {:>9}",
         "period",
         "robots",
         "start s",
         "frames",
         "missed",
         "stops",
+        "loop p50",
+        "loop p99",
         "s>a p50",
         "s>a p99",
         "cpu %",
@@ -105,15 +120,17 @@ pub(crate) fn measure(
     let mut rows = Vec::new();
     for period_ms in PERIODS_MS {
         for &n in sizes {
-            let row = one_fleet(phototaxis, out, period_ms, n, window)?;
+            let row = one_fleet(phototaxis, out, period_ms, n, window, wait)?;
             println!(
-                "{:>6} {:>6} {:>8.2} {:>7} {:>6} {:>6} {:>9.0} {:>9.0} {:>8.1} {:>9.3} {:>9.3} {:>8.1} {:>9.0}",
+                "{:>6} {:>6} {:>8.2} {:>7} {:>6} {:>6} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>8.1} {:>9.3} {:>9.3} {:>8.1} {:>9.0}",
                 row.period_ms,
                 row.robots,
                 row.startup_s,
                 row.frames,
                 row.missed_periods,
                 row.safe_stops,
+                row.loop_p50_us,
+                row.loop_p99_us,
                 row.sense_act_p50_us,
                 row.sense_act_p99_us,
                 row.cpu_total_pct,
@@ -188,6 +205,7 @@ fn one_fleet(
     period_ms: f64,
     n: usize,
     window: Duration,
+    wait: Option<WaitMode>,
 ) -> Result<FleetRow> {
     let tag = format!("{period_ms:.0}ms-{n}");
     let dir = out.join("fleet").join(&tag);
@@ -200,6 +218,9 @@ fn one_fleet(
     let mut text = format!(
         "[fleet]\nout = \"runs\"\n[defaults]\nrun.clock = \"realtime\"\nrun.period_ms = {period_ms}\nrun.episodes = 100000\n"
     );
+    if let Some(wait) = wait {
+        text += &format!("ipc.wait = \"{wait}\"\n");
+    }
     for (i, robot) in robots.iter().enumerate() {
         text += &format!("[[robot]]\nname = \"{robot}\"\nrun.seed = {}\n", i + 1);
     }
@@ -258,7 +279,10 @@ fn one_fleet(
     let processes: usize = live.cpu.values().map(Vec::len).sum();
     let cpu: Vec<f64> = live.cpu.values().flatten().copied().collect();
     let total: f64 = cpu.iter().sum();
+    let mut loop_p50s: Vec<f64> = live.loops.iter().filter_map(|l| quantile(l, 0.5)).collect();
+    loop_p50s.sort_by(f64::total_cmp);
     Ok(FleetRow {
+        wait: wait.map_or("adaptive".to_string(), |w| w.to_string()),
         period_ms,
         robots: n,
         startup_s,
@@ -266,6 +290,15 @@ fn one_fleet(
         frames: live.frames,
         missed_periods: live.missed,
         safe_stops: live.safe_stops,
+        loop_p50_us: loop_p50s
+            .get(loop_p50s.len() / 2)
+            .copied()
+            .unwrap_or(f64::NAN),
+        loop_p99_us: live
+            .loops
+            .iter()
+            .filter_map(|l| quantile(l, 0.99))
+            .fold(f64::NAN, f64::max),
         sense_act_p50_us: p50s.get(p50s.len() / 2).copied().unwrap_or(f64::NAN),
         sense_act_p99_us: p99,
         cpu_total_pct: total,
@@ -293,12 +326,20 @@ struct Live {
     cpu: BTreeMap<String, Vec<f64>>,
     rss_kib: u64,
     wakeups_per_s: f64,
+    /// Per robot, its frame → motor command times in the window (sorted, us).
+    loops: Vec<Vec<f64>>,
+}
+
+/// The `q` quantile of sorted values.
+fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
+    let last = sorted.len().checked_sub(1)?;
+    Some(sorted[((last as f64 * q).round() as usize).min(last)])
 }
 
 /// A robot's taps for the window.
 struct Watched {
     // The taps go before the node they were opened on.
-    frames: Tap<RawFrame>,
+    stream: LoopTap,
     safety: Tap<SafetyState>,
     _ipc: RobotIpc,
 }
@@ -320,11 +361,11 @@ fn measure_running(robots: &[String], window: Duration) -> Result<Live> {
     for robot in robots {
         let ipc = RobotIpc::open_tool(robot, &names::default_prefix(robot), "bench")?;
         let mut w = Watched {
-            frames: ipc.recording_tap()?,
+            stream: LoopTap::open(&ipc)?,
             safety: ipc.tap()?,
             _ipc: ipc,
         };
-        w.frames.poll();
+        w.stream.drain(|_, _| {});
         watched.push(w);
     }
     // The newest safety state is history; frames count from here on.
@@ -341,18 +382,21 @@ fn measure_running(robots: &[String], window: Duration) -> Result<Live> {
         .map(|p| (cpu_time_ns(*p), context_switches(*p)))
         .collect();
     let from = Instant::now();
-    let mut live = Live::default();
+    let mut live = Live {
+        loops: vec![Vec::new(); watched.len()],
+        ..Live::default()
+    };
     let measured = window / 2;
     while from.elapsed() < measured {
         std::thread::sleep(Duration::from_secs(1).min(measured.saturating_sub(from.elapsed())));
-        for w in &mut watched {
-            w.frames.poll_each(|f| {
-                live.frames += 1;
-                if f.flags & FRAME_IDLE != 0 {
-                    live.missed += 1;
-                }
-            });
+        for (w, loops) in watched.iter_mut().zip(&mut live.loops) {
+            let drained = w.stream.drain(|_, ns| loops.push(ns as f64 / 1000.0));
+            live.frames += drained.samples;
+            live.missed += drained.idle;
         }
+    }
+    for loops in &mut live.loops {
+        loops.sort_by(f64::total_cmp);
     }
     let seconds = from.elapsed().as_secs_f64();
     let mut switched = 0u64;

@@ -78,6 +78,9 @@ pub struct BenchArgs {
     /// Seconds each fleet runs; the second half is measured.
     #[arg(long, default_value_t = 10.0, value_parser = seconds)]
     pub fleet_s: f64,
+    /// How the fleet's processes wait (default: the config's `ipc.wait`, adaptive).
+    #[arg(long, value_enum)]
+    pub fleet_wait: Option<WaitMode>,
 }
 
 /// A measuring window in seconds: above 0 and at most a day (a window becomes a deadline,
@@ -157,12 +160,8 @@ pub fn run(args: &BenchArgs, phototaxis: &Path) -> Result<()> {
     }
     if args.fleet {
         let sizes: Vec<usize> = args.fleet_sizes.iter().map(|n| usize::from(*n)).collect();
-        return fleet::measure(
-            phototaxis,
-            &out,
-            &sizes,
-            Duration::from_secs_f64(args.fleet_s),
-        );
+        let window = Duration::from_secs_f64(args.fleet_s);
+        return fleet::measure(phototaxis, &out, &sizes, window, args.fleet_wait);
     }
     if args.remote_learner {
         let window = Duration::from_secs_f64(args.realtime_s);

@@ -10,17 +10,13 @@ use phototaxis_runtime::liveness::{cpu_time_ns, rss_kib};
 use phototaxis_runtime::registry::RegisteredRobot;
 use phototaxis_runtime::tap::Tap;
 use phototaxis_types::clock::monotonic_ns;
-use phototaxis_types::payloads::{
-    MotorCommand, ProcessState, SafetyReason, SafetyState, SensorSample, SetStatus,
-};
+use phototaxis_types::payloads::{ProcessState, SafetyReason, SafetyState, SetStatus};
 use phototaxis_types::Role;
 
-use crate::watch::StatusWatch;
+use crate::watch::{LoopTap, StatusWatch};
 
 /// The rates and latencies are over this much of the recent past.
 pub const WINDOW: Duration = Duration::from_secs(2);
-/// Samples whose frame stamps are kept for the motor commands that answer them.
-const FRAMES_KEPT: usize = 4096;
 
 /// One robot as `top` shows it at one refresh.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,11 +56,8 @@ pub struct Probe {
     robot: RegisteredRobot,
     // The taps go before the node they were opened on.
     safety: Tap<SafetyState>,
-    samples: Tap<SensorSample>,
-    motors: Tap<MotorCommand>,
+    stream: LoopTap,
     watch: StatusWatch,
-    /// (sample stamp, its frame's stamp) of recent samples.
-    frames: VecDeque<(u64, u64)>,
     /// (motor command stamp, frame → command ns) over the window.
     loops: VecDeque<(u64, u64)>,
     newest_sample_ns: Option<u64>,
@@ -77,17 +70,15 @@ impl Probe {
     pub fn open(robot: RegisteredRobot) -> Result<Self> {
         let watch = StatusWatch::open(&robot.robot, &robot.prefix, "top")?;
         let ipc = watch.ipc();
-        let what = || format!("cannot read the streams of robot {:?}", robot.robot);
-        let safety = ipc.tap().with_context(what)?;
-        let samples = ipc.recording_tap().with_context(what)?;
-        let motors = ipc.recording_tap().with_context(what)?;
+        let safety = ipc
+            .tap()
+            .with_context(|| format!("cannot read the safety state of robot {:?}", robot.robot))?;
+        let stream = LoopTap::open(ipc)?;
         Ok(Self {
             robot,
             safety,
-            samples,
-            motors,
+            stream,
             watch,
-            frames: VecDeque::new(),
             loops: VecDeque::new(),
             newest_sample_ns: None,
             opened_ns: monotonic_ns(),
@@ -102,30 +93,11 @@ impl Probe {
     /// Takes in what the streams carried since the last call; called more often than the
     /// screen is drawn, so the taps' buffers never overflow.
     pub fn drain(&mut self) {
-        let frames = &mut self.frames;
-        let newest = self
-            .samples
-            .poll_each(|s| {
-                if frames.len() == FRAMES_KEPT {
-                    frames.pop_front();
-                }
-                frames.push_back((s.stamp_ns, s.frame_stamp_ns));
-            })
-            .map(|s| s.stamp_ns);
-        if newest.is_some() {
-            self.newest_sample_ns = newest;
+        let loops = &mut self.loops;
+        let drained = self.stream.drain(|at, ns| loops.push_back((at, ns)));
+        if drained.newest_sample_ns.is_some() {
+            self.newest_sample_ns = drained.newest_sample_ns;
         }
-        let (frames, loops) = (&self.frames, &mut self.loops);
-        self.motors.poll_each(|m| {
-            // A stop no action asked for answers no frame.
-            if m.action_stamp_ns == 0 {
-                return;
-            }
-            if let Some((_, frame_ns)) = frames.iter().rev().find(|(s, _)| *s == m.sample_stamp_ns)
-            {
-                loops.push_back((m.stamp_ns, m.stamp_ns.saturating_sub(*frame_ns)));
-            }
-        });
         self.safety.poll();
     }
 
