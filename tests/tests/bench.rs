@@ -208,6 +208,11 @@ fn a_small_fleet_bench_writes_every_size_and_period_and_its_plot() {
         assert!(number("frames") > 0.0, "no frame in the window: {row:?}");
         assert!(number("cpu_total_pct") > 0.0, "{row:?}");
         assert!(number("rss_per_robot_mib") > 1.0, "{row:?}");
+        assert!(number("pss_per_robot_mib") > 0.5, "{row:?}");
+        assert!(
+            number("pss_per_robot_mib") <= number("rss_per_robot_mib"),
+            "{row:?}"
+        );
         assert!(number("loop_p50_us") > 0.0, "{row:?}");
         assert!(
             number("sense_act_p99_us") >= number("sense_act_p50_us"),

@@ -368,3 +368,54 @@ fn a_bad_file_starts_nothing_and_a_robot_that_cannot_start_leaves_the_others_run
         assert_no_leftovers(robot);
     }
 }
+
+#[test]
+fn up_in_the_foreground_stops_every_robot_on_ctrl_c() {
+    let head = "[fleet]\nout = \"runs\"\n[defaults]\nrun.clock = \"realtime\"\nrun.period_ms = 50\nrun.episodes = 100000\n";
+    let fleet = FleetGuard::new(head, &[("fg-a", "run.seed = 1"), ("fg-b", "run.seed = 2")]);
+    let mut up = Command::new(bin("phototaxis"));
+    up.arg("up")
+        .arg(&fleet.file)
+        .arg("--foreground")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    let mut up = up.spawn_tied().expect("start phototaxis up --foreground");
+    let both = wait_until(Duration::from_secs(60), || {
+        launchers(&fleet.robots).len() == 2
+    });
+    assert!(both, "not both running: {:?}", launchers(&fleet.robots));
+    let pids: Vec<u32> = launchers(&fleet.robots)
+        .iter()
+        .flat_map(|(_, pid)| std::iter::once(*pid).chain(children_of(*pid)))
+        .collect();
+    // What `up` says once every robot runs tells that it stays.
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        up.try_wait().unwrap().is_none(),
+        "up --foreground did not stay"
+    );
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(up.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let output = up.wait_with_output().expect("up ends");
+    assert_eq!(output.status.code(), Some(130), "{}", said(&output));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    for robot in &fleet.robots {
+        assert!(
+            stdout.contains(&format!("robot {robot}: running")),
+            "{}",
+            said(&output)
+        );
+        assert!(
+            stdout.contains(&format!("robot {robot}: stopped")),
+            "{}",
+            said(&output)
+        );
+        assert_no_leftovers(robot);
+    }
+    assert!(launchers(&fleet.robots).is_empty());
+    let alive: Vec<u32> = pids.into_iter().filter(|p| is_alive(*p)).collect();
+    assert!(alive.is_empty(), "processes left: {alive:?}");
+}

@@ -24,7 +24,9 @@ use anyhow::{bail, Context, Result};
 use phototaxis_fleet::watch::LoopTap;
 use phototaxis_runtime::decimals::decimals;
 use phototaxis_runtime::ipc::RobotIpc;
-use phototaxis_runtime::liveness::{children_of, context_switches, cpu_time_ns, exe_name, rss_kib};
+use phototaxis_runtime::liveness::{
+    children_of, context_switches, cpu_time_ns, exe_name, pss_kib, rss_kib,
+};
 use phototaxis_runtime::measure;
 use phototaxis_runtime::registry::registered_robots;
 use phototaxis_runtime::tap::Tap;
@@ -73,6 +75,10 @@ pub(crate) struct FleetRow {
     /// Resident memory of one robot's processes (shared pages counted in each).
     #[serde(serialize_with = "decimals::<1, _>")]
     pub(crate) rss_per_robot_mib: f64,
+    /// Proportional memory of one robot's processes (shared pages divided among the
+    /// processes that map them): what a robot more costs the machine.
+    #[serde(serialize_with = "decimals::<1, _>")]
+    pub(crate) pss_per_robot_mib: f64,
     #[serde(serialize_with = "decimals::<0, _>")]
     pub(crate) wakeups_per_s: f64,
     /// Mean CPU % of one core per process of each role, e.g. `bridge=0.41 learner=0.12`.
@@ -114,7 +120,7 @@ pub(crate) fn measure(
         "cpu %",
         "%/robot",
         "%/proc",
-        "MiB/rob",
+        "PSS MiB",
         "wakeups/s"
     );
     let mut rows = Vec::new();
@@ -136,7 +142,7 @@ pub(crate) fn measure(
                 row.cpu_total_pct,
                 row.cpu_per_robot_pct,
                 row.cpu_per_process_pct,
-                row.rss_per_robot_mib,
+                row.pss_per_robot_mib,
                 row.wakeups_per_s
             );
             rows.push(row);
@@ -182,12 +188,12 @@ fn verdict(rows: &[FleetRow], sizes: &[usize]) -> String {
     };
     if let Some(biggest) = fast.iter().max_by_key(|r| r.robots) {
         text += &format!(
-            "; the largest ({} robots) used {:.0} % of one core of {cores:.0} ({:.0} % of the machine), {:.0} wake-ups/s, {:.0} MiB",
+            "; the largest ({} robots) used {:.0} % of one core of {cores:.0} ({:.0} % of the machine), {:.0} wake-ups/s, {:.0} MiB (proportional set size)",
             biggest.robots,
             biggest.cpu_total_pct,
             biggest.cpu_total_pct / cores,
             biggest.wakeups_per_s,
-            biggest.rss_per_robot_mib * biggest.robots as f64
+            biggest.pss_per_robot_mib * biggest.robots as f64
         );
     }
     text += &format!(
@@ -306,6 +312,7 @@ fn one_fleet(
         cpu_per_process_pct: total / processes.max(1) as f64,
         cpu_max_process_pct: cpu.iter().copied().fold(0.0, f64::max),
         rss_per_robot_mib: live.rss_kib as f64 / 1024.0 / n as f64,
+        pss_per_robot_mib: live.pss_kib as f64 / 1024.0 / n as f64,
         wakeups_per_s: live.wakeups_per_s,
         cpu_by_role: live
             .cpu
@@ -325,6 +332,7 @@ struct Live {
     /// CPU % of one core of each process, by role (executable name).
     cpu: BTreeMap<String, Vec<f64>>,
     rss_kib: u64,
+    pss_kib: u64,
     wakeups_per_s: f64,
     /// Per robot, its frame → motor command times in the window (sorted, us).
     loops: Vec<Vec<f64>>,
@@ -410,6 +418,7 @@ fn measure_running(robots: &[String], window: Duration) -> Result<Live> {
             switched += b.saturating_sub(a);
         }
         live.rss_kib += rss_kib(*pid).unwrap_or(0);
+        live.pss_kib += pss_kib(*pid).unwrap_or(0);
     }
     live.wakeups_per_s = switched as f64 / seconds;
     live.safe_stops = watched

@@ -91,6 +91,13 @@ pub fn rss_kib(pid: u32) -> Option<u64> {
     first_number(&status, "VmRSS:")
 }
 
+/// Proportional memory of process `pid` in kB (`Pss`: each shared page divided among the
+/// processes that map it, so the figures of many processes add up to what they use).
+pub fn pss_kib(pid: u32) -> Option<u64> {
+    let rollup = std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup")).ok()?;
+    first_number(&rollup, "Pss:")
+}
+
 /// Context switches of every thread of process `pid` so far, voluntary (it waited) and
 /// not (it was preempted): how often it was woken or put aside.
 pub fn context_switches(pid: u32) -> Option<u64> {
@@ -140,6 +147,8 @@ mod tests {
     fn this_process_has_memory_and_has_been_switched() {
         let me = std::process::id();
         assert!(rss_kib(me).expect("VmRSS") > 100);
+        let pss = pss_kib(me).expect("Pss");
+        assert!(pss > 0 && pss <= rss_kib(me).unwrap() + 1024, "{pss} kB");
         std::thread::sleep(Duration::from_millis(2));
         assert!(context_switches(me).expect("switches") > 0);
     }

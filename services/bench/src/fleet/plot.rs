@@ -1,5 +1,5 @@
 //! `fleet.png`: what one robot costs as the fleet grows, at each period (CPU per robot, and
-//! the worst sense→act p99 beside it).
+//! beside it the worst robot's loop p99 in the measured window).
 
 use std::path::Path;
 
@@ -24,9 +24,12 @@ fn draw_both(rows: &[FleetRow], path: &Path) -> DrawResult {
     panel(&left, rows, "CPU per robot (% of one core)", |r| {
         r.cpu_per_robot_pct
     })?;
-    panel(&right, rows, "sense->act p99, worst robot (ms)", |r| {
-        r.sense_act_p99_us / 1000.0
-    })?;
+    panel(
+        &right,
+        rows,
+        "frame -> motor command p99, worst robot (ms)",
+        |r| r.loop_p99_us / 1000.0,
+    )?;
     root.present()?;
     Ok(())
 }

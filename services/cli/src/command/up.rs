@@ -54,9 +54,9 @@ pub fn execute_up(args: UpArgs) -> Result<(), Failure> {
         let _ = requested_end();
     }
     println!(
-        "fleet {}: starting {} robots",
+        "fleet {}: starting {}",
         fleet.file.display(),
-        robots.len()
+        count(robots.len(), "robot")
     );
     let launched = up(&robots, &phototaxis, fleet.start_timeout, print_start);
     let failed: Vec<String> = launched
@@ -66,8 +66,8 @@ pub fn execute_up(args: UpArgs) -> Result<(), Failure> {
         .collect();
     let running = launched.iter().filter(|l| l.child.is_some()).count();
     println!(
-        "{running} of {} robots running; `phototaxis top` shows them, `phototaxis down {}` stops them",
-        launched.len(),
+        "{running} of {} running; `phototaxis top` shows them, `phototaxis down {}` stops them",
+        count(launched.len(), "robot"),
         args.fleet.display()
     );
     if args.foreground {
@@ -77,9 +77,9 @@ pub fn execute_up(args: UpArgs) -> Result<(), Failure> {
         Ok(())
     } else {
         Err(Failure::runtime(format!(
-            "{} of {} robots did not start: {}",
+            "{} of {} did not start: {}",
             failed.len(),
-            robots.len(),
+            count(robots.len(), "robot"),
             failed.join(", ")
         )))
     }
@@ -131,7 +131,7 @@ fn stay(mut launched: Vec<Launched>) -> Result<(), Failure> {
                 .filter(|l| l.child.is_some())
                 .map(|l| (l.robot.clone(), watch::running(&l.robot).ok().flatten()))
                 .collect();
-            println!("stopping {} robots", targets.len());
+            println!("stopping {}", count(targets.len(), "robot"));
             let outcomes = report_down(&targets, Duration::from_secs(30));
             for l in &mut launched {
                 if let Some(mut child) = l.child.take() {
@@ -203,7 +203,8 @@ fn report_down(
         .filter(|o| matches!(o, Stop::Stopped { .. } | Stop::Killed))
         .count();
     println!(
-        "{stopped} robots stopped in {:.1} s",
+        "{} stopped in {:.1} s",
+        count(stopped, "robot"),
         began.elapsed().as_secs_f64()
     );
     if bad.is_empty() {
@@ -213,5 +214,14 @@ fn report_down(
             "not stopped in order: {}",
             bad.join(", ")
         )))
+    }
+}
+
+/// `n` things, in the singular for one.
+fn count(n: usize, thing: &str) -> String {
+    if n == 1 {
+        format!("1 {thing}")
+    } else {
+        format!("{n} {thing}s")
     }
 }
