@@ -332,6 +332,7 @@ mod tests {
             row("alpha", 3.0, 2),
             row("gamma", 5.0, 1),
         ];
+        app.on_machine = 4;
         app
     }
 
