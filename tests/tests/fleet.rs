@@ -29,6 +29,15 @@ fn launchers(robots: &[String]) -> Vec<(String, u32)> {
         .collect()
 }
 
+/// Asserts that `text` (what `output` printed) holds `expected`.
+fn assert_says(text: &str, expected: &str, output: &std::process::Output) {
+    assert!(
+        text.contains(expected),
+        "expected {expected:?} in what it said: {}",
+        said(output)
+    );
+}
+
 fn steps_and_resets(rows: &[EpisodeRow]) -> Vec<(u32, u32, u32)> {
     rows.iter()
         .map(|e| (e.episode, e.steps, e.resets))
@@ -267,11 +276,7 @@ fn top_shows_the_running_fleet_live_and_down_stops_every_process() {
     assert!(down.status.success(), "down failed: {}", said(&down));
     let stdout = String::from_utf8_lossy(&down.stdout);
     for robot in &fleet.robots {
-        assert!(
-            stdout.contains(&format!("robot {robot}: stopped")),
-            "{}",
-            said(&down)
-        );
+        assert_says(&stdout, &format!("robot {robot}: stopped"), &down);
         assert_no_leftovers(robot);
     }
     let alive: Vec<u32> = pids.into_iter().filter(|p| is_alive(*p)).collect();
@@ -293,10 +298,7 @@ fn a_bad_file_starts_nothing_and_a_robot_that_cannot_start_leaves_the_others_run
         bad.file.display(),
         bad.robots[1]
     );
-    assert!(
-        stderr.contains(&expected),
-        "expected {expected:?} in:\n{stderr}"
-    );
+    assert_says(&stderr, &expected, &output);
     assert!(
         launchers(&bad.robots).is_empty(),
         "a robot of a bad file started"
@@ -322,22 +324,13 @@ fn a_bad_file_starts_nothing_and_a_robot_that_cannot_start_leaves_the_others_run
     let stdout = String::from_utf8_lossy(&up.stdout);
     let stderr = String::from_utf8_lossy(&up.stderr);
     let failed = &fleet.robots[1];
-    assert!(
-        stdout.contains(&format!(
-            "robot {failed}: did not start: not running within 8 s"
-        )),
-        "{}",
-        said(&up)
-    );
-    assert!(
-        stdout.contains("launcher.log"),
-        "no log named: {}",
-        said(&up)
-    );
-    assert!(
-        stderr.contains(&format!("1 of 3 robots did not start: {failed}")),
-        "{}",
-        said(&up)
+    let not_running = format!("robot {failed}: did not start: not running within 8 s");
+    assert_says(&stdout, &not_running, &up);
+    assert_says(&stdout, "launcher.log", &up);
+    assert_says(
+        &stderr,
+        &format!("1 of 3 robots did not start: {failed}"),
+        &up,
     );
     assert!(took < Duration::from_secs(30), "up took {took:?}");
     let running: Vec<String> = launchers(&fleet.robots)
@@ -403,16 +396,8 @@ fn up_in_the_foreground_stops_every_robot_on_ctrl_c() {
     assert_eq!(output.status.code(), Some(130), "{}", said(&output));
     let stdout = String::from_utf8_lossy(&output.stdout);
     for robot in &fleet.robots {
-        assert!(
-            stdout.contains(&format!("robot {robot}: running")),
-            "{}",
-            said(&output)
-        );
-        assert!(
-            stdout.contains(&format!("robot {robot}: stopped")),
-            "{}",
-            said(&output)
-        );
+        assert_says(&stdout, &format!("robot {robot}: running"), &output);
+        assert_says(&stdout, &format!("robot {robot}: stopped"), &output);
         assert_no_leftovers(robot);
     }
     assert!(launchers(&fleet.robots).is_empty());

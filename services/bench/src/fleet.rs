@@ -232,43 +232,19 @@ fn one_fleet(
     }
     std::fs::write(&file, text).with_context(|| format!("cannot write {}", file.display()))?;
 
-    let began = Instant::now();
-    let up = Command::new(phototaxis)
-        .arg("up")
-        .arg(&file)
-        .output()
-        .context("cannot run phototaxis up")?;
-    let startup_s = began.elapsed().as_secs_f64();
-    std::fs::write(
-        dir.join("up.log"),
-        [&up.stdout[..], &up.stderr[..]].concat(),
-    )?;
+    let up = timed(phototaxis, "up", &file, &dir)?;
     let result = measure_running(&robots, window);
-    let began = Instant::now();
-    let down = Command::new(phototaxis)
-        .arg("down")
-        .arg(&file)
-        .output()
-        .context("cannot run phototaxis down")?;
-    let stop_s = began.elapsed().as_secs_f64();
-    std::fs::write(
-        dir.join("down.log"),
-        [&down.stdout[..], &down.stderr[..]].concat(),
-    )?;
-    if !up.status.success() {
-        bail!(
-            "phototaxis up of {n} robots failed ({}): see {}",
-            up.status,
-            dir.join("up.log").display()
-        );
+    let down = timed(phototaxis, "down", &file, &dir)?;
+    for (verb, (output, _)) in [("up", &up), ("down", &down)] {
+        if !output.status.success() {
+            bail!(
+                "phototaxis {verb} of {n} robots failed ({}): see {}",
+                output.status,
+                dir.join(format!("{verb}.log")).display()
+            );
+        }
     }
-    if !down.status.success() {
-        bail!(
-            "phototaxis down of {n} robots failed ({}): see {}",
-            down.status,
-            dir.join("down.log").display()
-        );
-    }
+    let (startup_s, stop_s) = (up.1, down.1);
     let live = result?;
     // Each bridge wrote its loop's timings when it ended.
     let mut p50s = Vec::new();
@@ -321,6 +297,27 @@ fn one_fleet(
             .collect::<Vec<_>>()
             .join(" "),
     })
+}
+
+/// `phototaxis VERB FILE` to its end, its output kept in `<dir>/<verb>.log`; with the
+/// seconds it took.
+fn timed(
+    phototaxis: &Path,
+    verb: &str,
+    file: &Path,
+    dir: &Path,
+) -> Result<(std::process::Output, f64)> {
+    let began = Instant::now();
+    let output = Command::new(phototaxis)
+        .arg(verb)
+        .arg(file)
+        .output()
+        .with_context(|| format!("cannot run phototaxis {verb}"))?;
+    let took = began.elapsed().as_secs_f64();
+    let log = dir.join(format!("{verb}.log"));
+    std::fs::write(&log, [&output.stdout[..], &output.stderr[..]].concat())
+        .with_context(|| format!("cannot write {}", log.display()))?;
+    Ok((output, took))
 }
 
 /// What the window showed of the running fleet.
