@@ -373,15 +373,35 @@ fn up_in_the_foreground_stops_every_robot_on_ctrl_c() {
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped());
     let mut up = up.spawn_tied().expect("start phototaxis up --foreground");
-    let both = wait_until(Duration::from_secs(60), || {
-        launchers(&fleet.robots).len() == 2
+    // What `up` prints, read as it comes: it says when every robot runs.
+    let printed = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let reader = {
+        let printed = printed.clone();
+        let mut pipe = up.stdout.take().expect("stdout piped");
+        std::thread::spawn(move || {
+            use std::io::Read;
+            let mut chunk = [0u8; 512];
+            while let Ok(n @ 1..) = pipe.read(&mut chunk) {
+                printed
+                    .lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&chunk[..n]));
+            }
+        })
+    };
+    let all_up = wait_until(Duration::from_secs(60), || {
+        printed.lock().unwrap().contains("2 of 2 robots running")
     });
-    assert!(both, "not both running: {:?}", launchers(&fleet.robots));
+    assert!(
+        all_up,
+        "up did not say both run: {}",
+        printed.lock().unwrap()
+    );
     let pids: Vec<u32> = launchers(&fleet.robots)
         .iter()
         .flat_map(|(_, pid)| std::iter::once(*pid).chain(children_of(*pid)))
         .collect();
-    // What `up` says once every robot runs tells that it stays.
+    // It stays.
     std::thread::sleep(Duration::from_millis(500));
     assert!(
         up.try_wait().unwrap().is_none(),
@@ -393,14 +413,66 @@ fn up_in_the_foreground_stops_every_robot_on_ctrl_c() {
     )
     .unwrap();
     let output = up.wait_with_output().expect("up ends");
+    reader.join().expect("the reader ends with up");
     assert_eq!(output.status.code(), Some(130), "{}", said(&output));
-    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stdout = printed.lock().unwrap().clone();
     for robot in &fleet.robots {
         assert_says(&stdout, &format!("robot {robot}: running"), &output);
         assert_says(&stdout, &format!("robot {robot}: stopped"), &output);
         assert_no_leftovers(robot);
     }
     assert!(launchers(&fleet.robots).is_empty());
+    let alive: Vec<u32> = pids.into_iter().filter(|p| is_alive(*p)).collect();
+    assert!(alive.is_empty(), "processes left: {alive:?}");
+}
+
+#[test]
+fn ctrl_c_while_up_starts_the_fleet_stops_the_robots_already_started() {
+    let head = "[fleet]\nout = \"runs\"\nstart_timeout_s = 120\n[defaults]\nrun.clock = \"realtime\"\nrun.period_ms = 50\nrun.episodes = 100000\n";
+    // The second robot's bridge has no agent: the start waits for it until Ctrl-C.
+    let no_agent = format!(
+        "bridge.kind = \"hw\"\nbridge.link = \"127.0.0.1:{}\"",
+        phototaxis_system_tests::free_port()
+    );
+    let fleet = FleetGuard::new(head, &[("cc-a", "run.seed = 1"), ("cc-b", &no_agent)]);
+    let mut up = Command::new(bin("phototaxis"));
+    up.arg("up")
+        .arg(&fleet.file)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    let up = up.spawn_tied().expect("start phototaxis up");
+    let started = wait_until(Duration::from_secs(60), || {
+        launchers(&fleet.robots).len() == 2
+            && fleet
+                .run_dir(&fleet.robots[0])
+                .join("episodes.csv")
+                .exists()
+    });
+    assert!(started, "not both launched: {:?}", launchers(&fleet.robots));
+    let pids: Vec<u32> = launchers(&fleet.robots)
+        .iter()
+        .flat_map(|(_, pid)| std::iter::once(*pid).chain(children_of(*pid)))
+        .collect();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(up.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let output = up.wait_with_output().expect("up ends");
+    assert_eq!(output.status.code(), Some(130), "{}", said(&output));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert_says(
+        &stdout,
+        &format!(
+            "robot {}: did not start: its start was called off",
+            fleet.robots[1]
+        ),
+        &output,
+    );
+    assert!(launchers(&fleet.robots).is_empty(), "{}", said(&output));
+    for robot in &fleet.robots {
+        assert_no_leftovers(robot);
+    }
     let alive: Vec<u32> = pids.into_iter().filter(|p| is_alive(*p)).collect();
     assert!(alive.is_empty(), "processes left: {alive:?}");
 }

@@ -85,6 +85,14 @@ fn a_recording_over_zenoh_replays_and_a_remote_swap_loses_no_step() {
         last(&obs) - from,
         done(&obs) - joined
     );
+    // The launcher counts the episode as soon as the watchdog's summary is in; the
+    // gateway's copy still crosses Zenoh to the recorder (telemetry takes up to ~10 ms):
+    // the recorder goes on for 25 more steps (half a second) before it is stopped.
+    let ended_at = last(&obs);
+    assert!(
+        obs.wait_for(BOUND, |o| last(o) >= ended_at + 25),
+        "{robot}: the set stopped after the episode's end"
+    );
     let report = recorder.stop(stdout);
 
     // Every data stream is in the file, with the robot's resolved config and a start.

@@ -58,17 +58,23 @@ pub struct Launched {
 
 /// Starts every robot of `robots` with the `phototaxis` executable `phototaxis`, waits up
 /// to `timeout` for each to run, and calls `report` once for each robot as its start
-/// settles (in the order they settle).
+/// settles (in the order they settle). Once `called_off` says so (Ctrl-C), no robot more
+/// is started and those still starting are stopped; the running ones are left to the
+/// caller.
 pub fn up(
     robots: &[&FleetRobot],
     phototaxis: &Path,
     timeout: Duration,
+    called_off: &dyn Fn() -> bool,
     mut report: impl FnMut(&Launched),
 ) -> Vec<Launched> {
     let began = Instant::now();
     let mut pending: Vec<Pending> = Vec::new();
     let mut settled = Vec::new();
     for robot in robots {
+        if called_off() {
+            break;
+        }
         match spawn(robot, phototaxis) {
             Ok(child) => pending.push(Pending {
                 robot,
@@ -106,18 +112,23 @@ pub fn up(
                     report(&launched);
                     settled.push(launched);
                 }
-                None if Instant::now() > deadline => {
+                None if Instant::now() > deadline || called_off() => {
                     let stopped = stop_child(&mut p.child);
                     // A killed set leaves its files; a stopped one has removed them.
                     clean_up_after_dead(&p.robot.config.prefix());
-                    let launched = Launched {
-                        robot: p.robot.name().to_string(),
-                        run_dir: p.robot.run_dir.clone(),
-                        start: Start::Failed(format!(
+                    let why = if called_off() {
+                        format!("its start was called off ({stopped})")
+                    } else {
+                        format!(
                             "not running within {} s ({stopped}); {}",
                             timeout.as_secs(),
                             log_tail(&p.robot.run_dir)
-                        )),
+                        )
+                    };
+                    let launched = Launched {
+                        robot: p.robot.name().to_string(),
+                        run_dir: p.robot.run_dir.clone(),
+                        start: Start::Failed(why),
                         child: None,
                     };
                     report(&launched);

@@ -2,6 +2,7 @@
 //! file and stopped again (the work is in [`phototaxis_fleet`]; this is the command line and
 //! what it prints).
 
+use std::cell::Cell;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -48,17 +49,31 @@ pub fn execute_up(args: UpArgs) -> Result<(), Failure> {
     let robots = fleet.select(&args.robot).map_err(Failure::bad_input)?;
     let phototaxis = std::env::current_exe()
         .map_err(|e| Failure::runtime(format!("cannot find the phototaxis executable: {e}")))?;
-    if args.foreground {
-        // The handler is in place before the first robot starts: a Ctrl-C during the
-        // start stops the robots already started.
-        let _ = requested_end();
-    }
+    // Ctrl-C during the start calls it off: the handler is in place before the first
+    // robot starts, so the robots already started are stopped again.
+    let interrupted = Cell::new(false);
+    let called_off = || {
+        if requested_end().is_some() {
+            interrupted.set(true);
+        }
+        interrupted.get()
+    };
     println!(
         "fleet {}: starting {}",
         fleet.file.display(),
         count(robots.len(), "robot")
     );
-    let launched = up(&robots, &phototaxis, fleet.start_timeout, print_start);
+    let launched = up(
+        &robots,
+        &phototaxis,
+        fleet.start_timeout,
+        &called_off,
+        print_start,
+    );
+    if interrupted.get() {
+        stop_all(launched)?;
+        return Err(Failure::Interrupted);
+    }
     let failed: Vec<String> = launched
         .iter()
         .filter(|l| matches!(l.start, Start::Failed(_)))
@@ -126,25 +141,28 @@ fn stay(mut launched: Vec<Launched>) -> Result<(), Failure> {
             return Ok(());
         }
         if requested_end().is_some() {
-            let targets: Vec<(String, Option<RegisteredRobot>)> = launched
-                .iter()
-                .filter(|l| l.child.is_some())
-                .map(|l| (l.robot.clone(), watch::running(&l.robot).ok().flatten()))
-                .collect();
-            println!("stopping {}", count(targets.len(), "robot"));
-            let outcomes = report_down(&targets, Duration::from_secs(30));
-            for l in &mut launched {
-                if let Some(mut child) = l.child.take() {
-                    let _ = child.wait();
-                }
-            }
-            return match outcomes {
-                Ok(()) => Err(Failure::Interrupted),
-                Err(e) => Err(e),
-            };
+            stop_all(launched)?;
+            return Err(Failure::Interrupted);
         }
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// Stops the robots of `launched` still running (Ctrl-C), as `down` does.
+fn stop_all(mut launched: Vec<Launched>) -> Result<(), Failure> {
+    let targets: Vec<(String, Option<RegisteredRobot>)> = launched
+        .iter()
+        .filter(|l| l.child.is_some())
+        .map(|l| (l.robot.clone(), watch::running(&l.robot).ok().flatten()))
+        .collect();
+    println!("stopping {}", count(targets.len(), "robot"));
+    let outcome = report_down(&targets, Duration::from_secs(30));
+    for l in &mut launched {
+        if let Some(mut child) = l.child.take() {
+            let _ = child.wait();
+        }
+    }
+    outcome
 }
 
 pub fn execute_down(args: DownArgs) -> Result<(), Failure> {
