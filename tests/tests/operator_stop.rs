@@ -25,9 +25,13 @@ fn motor_log_of(set: &LauncherGuard) -> Vec<MotorLogEntry> {
     motor_log::read(set.out.path()).unwrap_or_else(|e| panic!("{e}"))
 }
 
+/// Drives the stop at `after_ns` should have prevented: every drive begun after it, but
+/// one begun within a control period of it on a command stamped before it (the bridge had
+/// taken that step's answer while the watchdog's stop was on its way to it).
 fn drives_after(log: &[MotorLogEntry], after_ns: u64) -> Vec<MotorLogEntry> {
     log.iter()
         .filter(|e| e.event == MotorEvent::Drive && e.time_ns > after_ns)
+        .filter(|e| e.command_stamp_ns >= after_ns || e.time_ns > after_ns + PERIOD_NS)
         .copied()
         .collect()
 }
