@@ -72,6 +72,16 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// `python3` with the repository's Python package (`python/`) on its path.
+pub fn python3() -> Command {
+    let mut command = Command::new("python3");
+    command.env(
+        "PYTHONPATH",
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../python"),
+    );
+    command
+}
+
 /// A robot name no other test (or repetition of this one) uses at the same time.
 pub fn unique_robot(tag: &str) -> String {
     static COUNTER: AtomicU32 = AtomicU32::new(0);

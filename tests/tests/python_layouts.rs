@@ -2,14 +2,12 @@
 //! layout of the Rust payloads: size, alignment, every field's name, offset and size, and
 //! the iceoryx2 type name. A layout changed on one side only fails here.
 
-use std::mem::{align_of, offset_of, size_of};
-use std::path::Path;
-use std::process::Command;
-
-use phototaxis_system_tests::TiedCommand;
+use phototaxis_system_tests::{python3, TiedCommand};
 use phototaxis_types::payloads::{
     Action, ControlCommand, EpisodeEvent, Handover, LearnerState, Lifecycle, SensorSample,
 };
+use std::mem::{align_of, offset_of, size_of};
+use std::path::Path;
 
 /// One structure as both sides describe it.
 #[derive(Debug, PartialEq)]
@@ -128,13 +126,11 @@ fn rust_type_name(name: &str) -> String {
 
 #[test]
 fn the_python_payloads_are_laid_out_as_the_rust_ones() {
-    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../python");
-    let output = Command::new("python3")
+    let output = python3()
         .args([
             "-c",
             "import json; from phototaxis import payloads; print(json.dumps(payloads.layouts()))",
         ])
-        .env("PYTHONPATH", &python)
         .output_tied()
         .expect("run python3");
     assert!(

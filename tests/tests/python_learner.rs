@@ -3,11 +3,8 @@
 //! 1e-12 over a seeded stream of samples (placements, invalid samples, repeated and
 //! skipped frames among them), starting from the Rust learner's own state.
 
-use std::path::Path;
-use std::process::Command;
-
 use phototaxis_learner::Learner;
-use phototaxis_system_tests::TiedCommand;
+use phototaxis_system_tests::{python3, TiedCommand};
 use phototaxis_types::config::LearnerConfig;
 use phototaxis_types::payloads::bridge_to_sensor::FRAME_PLACED;
 use phototaxis_types::payloads::sensor_to_services::SAMPLE_INVALID_LEFT;
@@ -99,13 +96,9 @@ fn the_python_paper_learner_answers_as_the_rust_one_step_for_step() {
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("trace.json");
     std::fs::write(&file, trace.to_string()).unwrap();
-    let output = Command::new("python3")
+    let output = python3()
         .args(["-c", REPLAY])
         .arg(&file)
-        .env(
-            "PYTHONPATH",
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../python"),
-        )
         .output_tied()
         .expect("run python3");
     assert!(
