@@ -27,7 +27,7 @@ use phototaxis_runtime::ipc::RobotIpc;
 use phototaxis_runtime::liveness::{
     children_of, context_switches, cpu_time_ns, exe_name, pss_kib, rss_kib,
 };
-use phototaxis_runtime::measure;
+use phototaxis_runtime::measure::{self, Distribution, LatencyRow};
 use phototaxis_runtime::registry::registered_robots;
 use phototaxis_runtime::tap::Tap;
 use phototaxis_types::config::WaitMode;
@@ -247,22 +247,23 @@ fn one_fleet(
     let (startup_s, stop_s) = (up.1, down.1);
     let live = result?;
     // Each bridge wrote its loop's timings when it ended.
-    let mut p50s = Vec::new();
-    let mut p99 = 0.0f64;
+    let mut sense_act = Vec::new();
     for robot in &robots {
         let path = measure::latency_path(&dir.join("runs").join(robot));
         let rows = measure::read_latency_csv(&path).map_err(anyhow::Error::msg)?;
-        if let Some(r) = rows.iter().find(|r| r.metric == "sense->act") {
-            p50s.push(r.p50_us);
-            p99 = p99.max(r.p99_us);
-        }
+        sense_act.extend(rows.into_iter().find(|r| r.metric == "sense->act"));
     }
-    p50s.sort_by(f64::total_cmp);
+    let (sense_act_p50_us, sense_act_p99_us) = median_and_worst(&sense_act);
+    let window: Vec<LatencyRow> = live
+        .loops
+        .iter()
+        .filter(|d| d.count() > 0)
+        .map(|d| d.summary("loop"))
+        .collect();
+    let (loop_p50_us, loop_p99_us) = median_and_worst(&window);
     let processes: usize = live.cpu.values().map(Vec::len).sum();
     let cpu: Vec<f64> = live.cpu.values().flatten().copied().collect();
     let total: f64 = cpu.iter().sum();
-    let mut loop_p50s: Vec<f64> = live.loops.iter().filter_map(|l| quantile(l, 0.5)).collect();
-    loop_p50s.sort_by(f64::total_cmp);
     Ok(FleetRow {
         wait: wait.map_or("adaptive".to_string(), |w| w.to_string()),
         period_ms,
@@ -272,17 +273,10 @@ fn one_fleet(
         frames: live.frames,
         missed_periods: live.missed,
         safe_stops: live.safe_stops,
-        loop_p50_us: loop_p50s
-            .get(loop_p50s.len() / 2)
-            .copied()
-            .unwrap_or(f64::NAN),
-        loop_p99_us: live
-            .loops
-            .iter()
-            .filter_map(|l| quantile(l, 0.99))
-            .fold(f64::NAN, f64::max),
-        sense_act_p50_us: p50s.get(p50s.len() / 2).copied().unwrap_or(f64::NAN),
-        sense_act_p99_us: p99,
+        loop_p50_us,
+        loop_p99_us,
+        sense_act_p50_us,
+        sense_act_p99_us,
         cpu_total_pct: total,
         cpu_per_robot_pct: total / n as f64,
         cpu_per_process_pct: total / processes.max(1) as f64,
@@ -331,14 +325,18 @@ struct Live {
     rss_kib: u64,
     pss_kib: u64,
     wakeups_per_s: f64,
-    /// Per robot, its frame → motor command times in the window (sorted, us).
-    loops: Vec<Vec<f64>>,
+    /// Per robot, its frame → motor command times in the window.
+    loops: Vec<Distribution>,
 }
 
-/// The `q` quantile of sorted values.
-fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
-    let last = sorted.len().checked_sub(1)?;
-    Some(sorted[((last as f64 * q).round() as usize).min(last)])
+/// The median robot's p50 and the worst robot's p99 of one timing per robot (NaN when no
+/// robot has it).
+fn median_and_worst(rows: &[LatencyRow]) -> (f64, f64) {
+    let mut p50s: Vec<f64> = rows.iter().map(|r| r.p50_us).collect();
+    p50s.sort_by(f64::total_cmp);
+    let median = p50s.get(p50s.len() / 2).copied().unwrap_or(f64::NAN);
+    let worst = rows.iter().map(|r| r.p99_us).fold(f64::NAN, f64::max);
+    (median, worst)
 }
 
 /// A robot's taps for the window.
@@ -388,20 +386,17 @@ fn measure_running(robots: &[String], window: Duration) -> Result<Live> {
         .collect();
     let from = Instant::now();
     let mut live = Live {
-        loops: vec![Vec::new(); watched.len()],
+        loops: watched.iter().map(|_| Distribution::default()).collect(),
         ..Live::default()
     };
     let measured = window / 2;
     while from.elapsed() < measured {
         std::thread::sleep(Duration::from_secs(1).min(measured.saturating_sub(from.elapsed())));
         for (w, loops) in watched.iter_mut().zip(&mut live.loops) {
-            let drained = w.stream.drain(|_, ns| loops.push(ns as f64 / 1000.0));
+            let drained = w.stream.drain(|_, ns| loops.record_ns(ns));
             live.frames += drained.samples;
             live.missed += drained.idle;
         }
-    }
-    for loops in &mut live.loops {
-        loops.sort_by(f64::total_cmp);
     }
     let seconds = from.elapsed().as_secs_f64();
     let mut switched = 0u64;

@@ -22,7 +22,9 @@ use nix::unistd::Pid;
 use phototaxis_runtime::ipc::clean_up_after_dead;
 
 use crate::file::FleetRobot;
-use crate::watch::{all_running, running, StatusWatch};
+use phototaxis_runtime::registry::{registered_robots, RegisteredRobot};
+
+use crate::watch::{all_running, StatusWatch};
 
 /// The name of a robot's resolved config in its run folder, as `up` wrote it.
 pub const CONFIG_FILE: &str = "fleet-config.toml";
@@ -71,11 +73,14 @@ pub fn up(
     let began = Instant::now();
     let mut pending: Vec<Pending> = Vec::new();
     let mut settled = Vec::new();
+    // Which robots already run: the registry is read once for all of them.
+    let running_before =
+        registered_robots().map_err(|e| format!("cannot read the robot registry: {e}"));
     for robot in robots {
         if called_off() {
             break;
         }
-        match spawn(robot, phototaxis) {
+        match spawn(robot, phototaxis, &running_before) {
             Ok(child) => pending.push(Pending {
                 robot,
                 child,
@@ -96,8 +101,9 @@ pub fn up(
     let deadline = Instant::now() + timeout;
     while !pending.is_empty() {
         let mut still = Vec::new();
+        let registered = registered_robots().unwrap_or_default();
         for mut p in pending {
-            match p.look(began) {
+            match p.look(began, &registered) {
                 Some(start) => {
                     let child = match start {
                         Start::Running { .. } => Some(p.child),
@@ -153,8 +159,8 @@ struct Pending<'a> {
 }
 
 impl Pending<'_> {
-    /// How the start went, once that is known.
-    fn look(&mut self, began: Instant) -> Option<Start> {
+    /// How the start went, once that is known; `registered` is the robot registry now.
+    fn look(&mut self, began: Instant, registered: &[RegisteredRobot]) -> Option<Start> {
         match self.child.try_wait() {
             Ok(Some(status)) if status.success() => {
                 return Some(Start::Finished {
@@ -179,7 +185,9 @@ impl Pending<'_> {
         }
         if self.watch.is_none() {
             // Its status can be read once its launcher is in the registry.
-            let registered = running(self.robot.name()).ok().flatten()?;
+            let registered = registered
+                .iter()
+                .find(|r| r.robot == self.robot.name() && r.alive)?;
             if registered.launcher_pid != self.child.id() {
                 return None;
             }
@@ -194,8 +202,18 @@ impl Pending<'_> {
 }
 
 /// Starts `phototaxis run` for `robot`, unless the robot already runs.
-fn spawn(robot: &FleetRobot, phototaxis: &Path) -> Result<Child> {
-    if let Some(r) = running(robot.name())? {
+fn spawn(
+    robot: &FleetRobot,
+    phototaxis: &Path,
+    running_before: &Result<Vec<RegisteredRobot>, String>,
+) -> Result<Child> {
+    let running_before = running_before
+        .as_ref()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(r) = running_before
+        .iter()
+        .find(|r| r.robot == robot.name() && r.alive)
+    {
         anyhow::bail!(
             "robot {:?} is already running (launcher pid {}); `phototaxis down --robot {}` stops it",
             robot.name(),

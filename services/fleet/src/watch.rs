@@ -12,12 +12,17 @@ use phototaxis_types::payloads::bridge_to_sensor::FRAME_IDLE;
 use phototaxis_types::payloads::{MotorCommand, ProcessState, SensorSample, SetStatus};
 use phototaxis_types::Role;
 
-/// The robot `robot` as the registry has it while its launcher is alive.
-pub fn running(robot: &str) -> Result<Option<RegisteredRobot>> {
-    Ok(registered_robots()
-        .context("cannot read the robot registry")?
-        .into_iter()
-        .find(|r| r.robot == robot && r.alive))
+/// Each robot of `names` as the registry has it while its launcher is alive (`None`: not
+/// running); the registry is read once for all of them.
+pub fn running(names: &[String]) -> Result<Vec<(String, Option<RegisteredRobot>)>> {
+    let registered = registered_robots().context("cannot read the robot registry")?;
+    Ok(names
+        .iter()
+        .map(|name| {
+            let alive = registered.iter().find(|r| &r.robot == name && r.alive);
+            (name.clone(), alive.cloned())
+        })
+        .collect())
 }
 
 /// A tool's look at one running robot's status.

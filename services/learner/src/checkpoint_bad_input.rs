@@ -48,18 +48,7 @@ fn valid_checkpoints(dir: &Path) -> Vec<Vec<u8>> {
     let short = LearnerState {
         generation: 1,
         stamp_ns: 0,
-        last_answered_seq: 9,
-        updates: 8,
-        decisions: 9,
-        explorations: 1,
-        weights: [0.5; 15],
-        pending_inputs: [50.0, 60.0, 40.0],
-        rng_seed: [1, 2, 3, 4, 5, 6, 7, 8],
-        rng_word_pos: [16, 0, 0, 0],
-        pending_action: 4,
-        flags: 0,
-        run: 0,
-        reserved: 0,
+        ..LearnerState::mid_run()
     };
     let idle = LearnerState {
         pending_inputs: [f64::NAN; 3],

@@ -41,14 +41,8 @@ fn state(seq: u64) -> LearnerState {
         updates: seq,
         decisions: seq,
         explorations: 0,
-        weights: [0.5; 15],
-        pending_inputs: [50.0, 60.0, 40.0],
-        rng_seed: [1, 2, 3, 4, 5, 6, 7, 8],
-        rng_word_pos: [16, 0, 0, 0],
         pending_action: 1,
-        flags: 0,
-        run: 0,
-        reserved: 0,
+        ..LearnerState::mid_run()
     }
 }
 

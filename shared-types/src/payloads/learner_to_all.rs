@@ -35,6 +35,27 @@ pub struct LearnerState {
 }
 
 impl LearnerState {
+    /// A learner part-way through a run: generation 2, 9 samples answered, even weights and
+    /// a pending transition (for tests that need a state any learner can continue from).
+    pub fn mid_run() -> Self {
+        Self {
+            generation: 2,
+            stamp_ns: 1,
+            last_answered_seq: 9,
+            updates: 8,
+            decisions: 9,
+            explorations: 1,
+            weights: [0.5; 15],
+            pending_inputs: [50.0, 60.0, 40.0],
+            rng_seed: [1, 2, 3, 4, 5, 6, 7, 8],
+            rng_word_pos: [16, 0, 0, 0],
+            pending_action: 4,
+            flags: 0,
+            run: 0,
+            reserved: 0,
+        }
+    }
+
     /// Why no learner can continue from this state (one read from a file or the network),
     /// naming the field; `None` when one can. Weights that are not finite would make every
     /// prediction NaN, and a pending action that is no action would index past the weights

@@ -150,11 +150,12 @@ fn stay(mut launched: Vec<Launched>) -> Result<(), Failure> {
 
 /// Stops the robots of `launched` still running (Ctrl-C), as `down` does.
 fn stop_all(mut launched: Vec<Launched>) -> Result<(), Failure> {
-    let targets: Vec<(String, Option<RegisteredRobot>)> = launched
+    let names: Vec<String> = launched
         .iter()
         .filter(|l| l.child.is_some())
-        .map(|l| (l.robot.clone(), watch::running(&l.robot).ok().flatten()))
+        .map(|l| l.robot.clone())
         .collect();
+    let targets = watch::running(&names).map_err(|e| Failure::runtime(format!("{e:#}")))?;
     println!("stopping {}", count(targets.len(), "robot"));
     let outcome = report_down(&targets, Duration::from_secs(30));
     for l in &mut launched {
@@ -170,13 +171,6 @@ pub fn execute_down(args: DownArgs) -> Result<(), Failure> {
         names::validate_robot_name(name)
             .map_err(|e| Failure::bad_input(format!("--robot: {e}")))?;
     }
-    let registered = registered_robots().map_err(|e| Failure::runtime(format!("{e}")))?;
-    let alive = |name: &str| {
-        registered
-            .iter()
-            .find(|r| r.robot == name && r.alive)
-            .cloned()
-    };
     let mut names: Vec<String> = match &args.fleet {
         Some(file) => {
             let fleet = Fleet::load(file).map_err(Failure::bad_input)?;
@@ -184,10 +178,11 @@ pub fn execute_down(args: DownArgs) -> Result<(), Failure> {
             robots.iter().map(|r| r.name().to_string()).collect()
         }
         None if !args.robot.is_empty() => args.robot.clone(),
-        None => registered
-            .iter()
+        None => registered_robots()
+            .map_err(|e| Failure::runtime(format!("{e}")))?
+            .into_iter()
             .filter(|r| r.alive)
-            .map(|r| r.robot.clone())
+            .map(|r| r.robot)
             .collect(),
     };
     if names.is_empty() {
@@ -196,8 +191,7 @@ pub fn execute_down(args: DownArgs) -> Result<(), Failure> {
     }
     // The last started goes first.
     names.reverse();
-    let targets: Vec<(String, Option<RegisteredRobot>)> =
-        names.into_iter().map(|n| (n.clone(), alive(&n))).collect();
+    let targets = watch::running(&names).map_err(|e| Failure::runtime(format!("{e:#}")))?;
     report_down(&targets, Duration::from_secs(args.grace_s))
 }
 
