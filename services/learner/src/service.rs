@@ -50,6 +50,15 @@ pub fn stay_for_successor(ports: &LearnerPorts, generation: u64) {
     std::thread::sleep(RETIRE_GRACE);
 }
 
+/// The fresh learner of `generation` for `run` of `config`'s set. Generation 1 draws
+/// exactly what the in-process path draws; successors draw anew. A learner in another
+/// language starts each run from its state (`phototaxis learner fresh`).
+pub fn fresh_learner(config: &RobotConfig, generation: u64, run: u32) -> Learner {
+    let seed = config.run.seed_for_run(SeedStream::Learner, run)
+        ^ generation.saturating_sub(1).wrapping_mul(0x9E37_79B9);
+    Learner::for_run(&config.learner, seed, run).with_frame_stride(config.run.lanes() as u64)
+}
+
 /// The learner's own options.
 #[derive(Debug, Clone, clap::Args)]
 pub struct LearnerArgs {
@@ -144,13 +153,9 @@ impl LearnerService {
         self.generation = generation;
     }
 
-    /// A fresh learner for `run`. Generation 1 draws exactly what the in-process path
-    /// draws; successors draw anew.
+    /// A fresh learner for `run`.
     fn fresh(&self, run: u32) -> Learner {
-        let seed = self.config.run.seed_for_run(SeedStream::Learner, run)
-            ^ (self.generation - 1).wrapping_mul(0x9E37_79B9);
-        Learner::for_run(&self.config.learner, seed, run)
-            .with_frame_stride(self.config.run.lanes() as u64)
+        fresh_learner(&self.config, self.generation, run)
     }
 
     /// Continues from `state` (one lane).

@@ -9,6 +9,12 @@
 //! there is something. Sizes of every stream are set here, once, so that all processes open
 //! each service with the same settings.
 //!
+//! A stock iceoryx2 client (one that publishes and notifies, as iceoryx2's own examples do)
+//! does not know the send counts. The set's publishers are named [`COUNTED_PORT`]; while a
+//! stream has a publisher of any other name, its receivers also ask the subscriber whether
+//! samples wait, and a futex-woken loop waits on the listeners instead (see
+//! [`Wakeable::uncounted`]).
+//!
 //! Hot path (per step): [`Outbox::send`] and [`Inbox::drain`] allocate nothing.
 
 use iceoryx2::config::Config;
@@ -18,7 +24,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use std::path::Path as StdPath;
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
 
 use crate::send_count::SendCount;
 use phototaxis_types::config::MAX_IN_FLIGHT;
@@ -84,6 +90,9 @@ pub fn stream_settings(stream: Stream) -> StreamSettings {
 pub const RECORDING_BUFFER: usize = 1024;
 
 const MAX_NODES: usize = 64;
+
+/// The port name of every publisher that keeps its stream's send count.
+pub const COUNTED_PORT: &str = "phototaxis.counted";
 const MAX_EVENT_PORTS: usize = 32;
 const EVENT_ID_MAX: usize = 1;
 
@@ -248,9 +257,11 @@ impl RobotIpc {
     /// The sending end of the stream of `T`.
     pub fn outbox<T: Message>(&self) -> Result<Outbox<T>, IpcError> {
         let what = || format!("{} publisher", T::STREAM.as_str());
+        let counted = PortName::new(COUNTED_PORT).map_err(|e| ipc_error(what(), e))?;
         let publisher = self
             .pubsub::<T>()?
             .publisher_builder()
+            .name(&counted)
             .create()
             .map_err(|e| ipc_error(what(), e))?;
         let notifier = self
@@ -295,7 +306,12 @@ impl RobotIpc {
 
     fn inbox_with_buffer<T: Message>(&self, buffer: usize) -> Result<Inbox<T>, IpcError> {
         let what = || format!("{} subscriber", T::STREAM.as_str());
-        let subscriber = self.subscriber_with_buffer::<T>(buffer)?;
+        let stream = self.pubsub::<T>()?;
+        let subscriber = stream
+            .subscriber_builder()
+            .buffer_size(buffer)
+            .create()
+            .map_err(|e| ipc_error(what(), e))?;
         let listener = self
             .event(T::STREAM)?
             .listener_builder()
@@ -316,6 +332,7 @@ impl RobotIpc {
             listener,
             sent,
             seen,
+            publishers: Publishers::of(stream),
         })
     }
 
@@ -363,6 +380,48 @@ pub struct Inbox<T: Message> {
     sent: SendCount,
     /// The stream's send count when this inbox last began to drain.
     seen: AtomicU32,
+    publishers: Publishers<T>,
+}
+
+/// Whether a stream has a publisher that does not keep its send count, looked at anew only
+/// when the number of its publishers changes (one load from shared memory otherwise).
+#[derive(Debug)]
+struct Publishers<T: Message> {
+    stream: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+    /// The number of publishers when last looked at (`usize::MAX`: never).
+    count: AtomicUsize,
+    uncounted: AtomicBool,
+}
+
+impl<T: Message> Publishers<T> {
+    fn of(
+        stream: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+            ipc::Service,
+            T,
+            (),
+        >,
+    ) -> Self {
+        Self {
+            stream,
+            count: AtomicUsize::new(usize::MAX),
+            uncounted: AtomicBool::new(false),
+        }
+    }
+
+    fn any_uncounted(&self) -> bool {
+        let config = self.stream.dynamic_config();
+        let count = config.number_of_publishers();
+        if count != self.count.load(Ordering::Relaxed) {
+            let mut uncounted = false;
+            config.list_publishers(|publisher| {
+                uncounted |= publisher.publisher_name.as_str() != COUNTED_PORT;
+                CallbackProgression::Continue
+            });
+            self.uncounted.store(uncounted, Ordering::Relaxed);
+            self.count.store(count, Ordering::Relaxed);
+        }
+        self.uncounted.load(Ordering::Relaxed)
+    }
 }
 
 /// What a wait loop watches: a listener or a send count to block on, and the send count to
@@ -376,6 +435,9 @@ pub trait Wakeable {
     fn listener(&self) -> &Listener<ipc::Service>;
     /// True when a sample waits (or the check failed: the next drain reports why).
     fn has_pending(&self) -> bool;
+    /// True while the stream has a publisher that does not keep the send count (a stock
+    /// iceoryx2 client): a futex wait would not see its samples, its listener does.
+    fn uncounted(&self) -> bool;
     /// Consumes the listener's wake-ups (a system call when it holds any).
     fn consume_wakeups(&self) -> Result<(), IpcError>;
     /// The stream's send count and the value this inbox read before its last drain: a
@@ -429,6 +491,9 @@ impl<T: Message> Wakeable for Lazy<T> {
     fn has_pending(&self) -> bool {
         self.inbox.has_pending()
     }
+    fn uncounted(&self) -> bool {
+        self.inbox.uncounted()
+    }
     fn consume_wakeups(&self) -> Result<(), IpcError> {
         self.inbox.consume_wakeups()
     }
@@ -450,6 +515,11 @@ impl<T: Message> Wakeable for Inbox<T> {
 
     fn has_pending(&self) -> bool {
         self.sent.read() != self.seen.load(Ordering::Relaxed)
+            || (self.uncounted() && self.subscriber.has_samples().unwrap_or(true))
+    }
+
+    fn uncounted(&self) -> bool {
+        self.publishers.any_uncounted()
     }
 
     fn consume_wakeups(&self) -> Result<(), IpcError> {

@@ -58,25 +58,27 @@ const TIMER_SLACK: Duration = Duration::from_millis(1);
 /// calls `on_wake(ticked)`. The body drains its inboxes itself; the loop consumes their
 /// wake-ups. An inbox that is not [`Wakeable::wanted`] does not wake the loop (the body
 /// still drains it whenever it runs). Ends on SIGTERM, SIGINT or when the body says so.
+///
+/// Woken by futexes, a wait while a wanted inbox has a publisher that keeps no send count
+/// ([`Wakeable::uncounted`], a stock iceoryx2 client) blocks on the listeners instead:
+/// every publisher notifies them.
 pub fn wait_loop(
     inboxes: &[&dyn Wakeable],
     ticks: Ticks,
     wait: WaitSettings,
     mut on_wake: impl FnMut(bool) -> Next,
 ) -> LoopEnd {
-    let futex = wait.wake == Wake::Futex;
+    let futex_wake = wait.wake == Wake::Futex;
     let create = || {
         WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(|e| LoopEnd::Failed(format!("cannot create WaitSet: {e:?}")))
     };
-    // Woken by events: a WaitSet, and a second one when an inbox is lazy, without the lazy
-    // ones (a listener left notified would end every wait at once).
+    // Woken by events (also in futex wake-up, for stock clients): a WaitSet, and a second
+    // one when an inbox is lazy, without the lazy ones (a listener left notified would end
+    // every wait at once).
     let any_lazy = inboxes.iter().any(|inbox| inbox.is_lazy());
-    let (every, eager) = match (
-        (!futex).then(create).transpose(),
-        (!futex && any_lazy).then(create).transpose(),
-    ) {
+    let (every, eager) = match (create(), any_lazy.then(create).transpose()) {
         (Ok(a), Ok(b)) => (a, b),
         (Err(e), _) | (_, Err(e)) => return e,
     };
@@ -94,8 +96,8 @@ pub fn wait_loop(
         }
         Ok(guards)
     };
-    let every_guards = match every.as_ref().map(|w| attach(w, true)).transpose() {
-        Ok(g) => g.unwrap_or_default(),
+    let every_guards = match attach(&every, true) {
+        Ok(g) => g,
         Err(e) => return e,
     };
     let eager_guards = match eager.as_ref().map(|w| attach(w, false)).transpose() {
@@ -120,6 +122,10 @@ pub fn wait_loop(
     let mut last_sample = Instant::now();
     loop {
         let now = Instant::now();
+        let futex = futex_wake
+            && !inboxes
+                .iter()
+                .any(|inbox| inbox.wanted() && inbox.uncounted());
         // Blocking on events: the listeners say when a sample came. Otherwise the send counts
         // are looked at, and a listener stays notified, so senders skip the notifier's
         // system call.
@@ -185,18 +191,18 @@ pub fn wait_loop(
             }
             continue;
         }
-        let every = every.as_ref().expect("a WaitSet when woken by events");
         let everything = inboxes.iter().all(|inbox| inbox.wanted());
         // Only a lazy inbox can be unwanted, so then there is the eager WaitSet.
         let (waitset, guards) = match (everything, &eager) {
             (false, Some(eager)) => (eager, &eager_guards),
-            _ => (every, &every_guards),
+            _ => (&every, &every_guards),
         };
         // Wake-ups are consumed before the last look, so a sample sent after that look finds
-        // the listener idle and notifies it. Blocking, only those that may be left over: the
-        // lazy ones (every wait consumes what woke it).
-        let stale = |inbox: &&&dyn Wakeable| match wait.mode {
-            WaitMode::Block => inbox.is_lazy() && everything,
+        // the listener idle and notifies it. Blocking on events, only those that may be left
+        // over: the lazy ones (every wait consumes what woke it). Polling, or woken by
+        // futexes until now, the listeners were left notified.
+        let stale = |inbox: &&&dyn Wakeable| match (wait.mode, futex_wake) {
+            (WaitMode::Block, false) => inbox.is_lazy() && everything,
             _ => inbox.wanted(),
         };
         let mut looked = inboxes.iter().filter(stale).peekable();
@@ -284,9 +290,9 @@ pub fn requested_end() -> Option<LoopEnd> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ipc::RobotIpc;
+    use crate::ipc::{RobotIpc, Wakeable};
     use phototaxis_types::names::Role;
-    use phototaxis_types::payloads::{ControlCommand, SensorSample};
+    use phototaxis_types::payloads::{ControlCommand, Message, SensorSample};
     use std::sync::mpsc;
 
     fn command(seq: u64) -> ControlCommand {
@@ -362,6 +368,116 @@ mod tests {
         drop((control, samples, ipc));
         crate::ipc::remove_leftover_files(prefix);
         wakes
+    }
+
+    /// A publisher as iceoryx2's examples write one: no port name, no send count; it
+    /// publishes, then notifies the stream's event service.
+    fn stock_publisher(
+        robot: &str,
+        prefix: &str,
+    ) -> (
+        iceoryx2::node::Node<ipc::Service>,
+        iceoryx2::port::publisher::Publisher<ipc::Service, SensorSample, ()>,
+        iceoryx2::port::notifier::Notifier<ipc::Service>,
+    ) {
+        let config = crate::ipc::iceoryx_config(prefix).expect("config");
+        let node = iceoryx2::prelude::NodeBuilder::new()
+            .config(&config)
+            .create::<ipc::Service>()
+            .expect("stock node");
+        let name = phototaxis_types::names::service_name(robot, SensorSample::STREAM);
+        let name = iceoryx2::prelude::ServiceName::new(&name).expect("name");
+        let publisher = node
+            .service_builder(&name)
+            .publish_subscribe::<SensorSample>()
+            .open()
+            .expect("open the sample stream")
+            .publisher_builder()
+            .create()
+            .expect("stock publisher");
+        let notifier = node
+            .service_builder(&name)
+            .event()
+            .open()
+            .expect("open the sample event")
+            .notifier_builder()
+            .create()
+            .expect("stock notifier");
+        (node, publisher, notifier)
+    }
+
+    #[test]
+    fn samples_of_a_stock_publisher_wake_every_wait_mode_and_wake_up() {
+        let robot = "stocktest";
+        for (index, (mode, wake)) in [
+            (WaitMode::Block, Wake::Event),
+            (WaitMode::Block, Wake::Futex),
+            (WaitMode::Yield, Wake::Event),
+            (WaitMode::Adaptive, Wake::Event),
+            (WaitMode::Adaptive, Wake::Futex),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let prefix = format!("px_test_stock_{}_{index}_", std::process::id());
+            let ipc = RobotIpc::open(robot, &prefix, Role::Learner).expect("node");
+            let samples = ipc.inbox::<SensorSample>().expect("sample inbox");
+            let (sent_tx, sent_rx) = mpsc::channel::<()>();
+            let stock_prefix = prefix.clone();
+            let sender = std::thread::spawn(move || {
+                let (_node, publisher, notifier) = stock_publisher(robot, &stock_prefix);
+                for seq in 0..5u64 {
+                    // One sample at a time: the next goes once the loop took this one.
+                    publisher
+                        .send_copy(SensorSample::healthy(seq, [60.0; 3]))
+                        .expect("send");
+                    notifier.notify().expect("notify");
+                    if sent_rx.recv_timeout(Duration::from_secs(5)).is_err() {
+                        return;
+                    }
+                }
+                // The samples go with their publisher: it stays until they were taken.
+                let _ = sent_rx.recv_timeout(Duration::from_secs(5));
+            });
+            let started = Instant::now();
+            let (mut seqs, mut uncounted) = (Vec::new(), false);
+            let end = wait_loop(
+                &[&samples],
+                Ticks::Every(Duration::from_secs(10)),
+                WaitSettings {
+                    mode,
+                    spin: Duration::from_micros(100),
+                    wake,
+                },
+                |ticked| {
+                    if ticked {
+                        return Next::End(LoopEnd::Failed("ticked: no sample within 10 s".into()));
+                    }
+                    uncounted |= samples.uncounted();
+                    let _ = samples.drain(|s| seqs.push(s.seq));
+                    let _ = sent_tx.send(());
+                    if seqs.len() == 5 {
+                        Next::End(LoopEnd::Finished)
+                    } else {
+                        Next::Wait
+                    }
+                },
+            );
+            let _ = sent_tx.send(());
+            sender.join().unwrap();
+            assert_eq!(
+                (end, &seqs[..]),
+                (LoopEnd::Finished, &[0, 1, 2, 3, 4][..]),
+                "{mode:?}/{wake}: after {:?}",
+                started.elapsed()
+            );
+            assert!(
+                uncounted,
+                "{mode:?}/{wake}: the stock publisher was not told apart"
+            );
+            drop((samples, ipc));
+            crate::ipc::remove_leftover_files(&prefix);
+        }
     }
 
     #[test]
