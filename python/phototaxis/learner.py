@@ -71,6 +71,7 @@ class PaperLearner(Learner):
             else self.rng.random((ACTION_COUNT, 3))
         )
         self.pending = None  # (inputs, action, seq)
+        self.last_explored = False
         self.last_answer = None  # (seq, action)
         self.updates = self.decisions = self.explorations = 0
         self.run = 0
@@ -118,11 +119,12 @@ class PaperLearner(Learner):
             self.pending = None
             if follows_action(sample) and is_valid(sample) and seq + self.frame_stride == sample.seq:
                 self.update(inputs, action, sample.readings[FORWARD])
+        self.last_explored = False
         if not is_valid(sample):
             answer = ACTION_STOP
         else:
             inputs = [sample.inputs[0], sample.inputs[1], sample.inputs[2]]
-            answer, _ = self.decide(inputs)
+            answer, self.last_explored = self.decide(inputs)
             self.pending = (inputs, answer, sample.seq)
         self.last_answer = (sample.seq, answer)
         return answer

@@ -14,7 +14,18 @@ u64 = ctypes.c_uint64
 f64 = ctypes.c_double
 
 
-class SensorSample(ctypes.Structure):
+class Payload(ctypes.Structure):
+    """A payload of one of the set's streams; iceoryx2's Python binding takes its type name
+    from `type_name()`."""
+
+    TYPE_NAME = ""
+
+    @classmethod
+    def type_name(cls):
+        return cls.TYPE_NAME
+
+
+class SensorSample(Payload):
     """sensor-service -> learner-service, watchdog-service: a validated sample."""
 
     TYPE_NAME = "phototaxis::SensorSample::v2"
@@ -31,7 +42,7 @@ class SensorSample(ctypes.Structure):
     ]
 
 
-class Action(ctypes.Structure):
+class Action(Payload):
     """learner-service -> actuator-service: the action that answers sample `seq`."""
 
     TYPE_NAME = "phototaxis::Action::v1"
@@ -45,7 +56,7 @@ class Action(ctypes.Structure):
     ]
 
 
-class LearnerState(ctypes.Structure):
+class LearnerState(Payload):
     """learner-service -> all: everything a learner hands over (weights, counters, the
     pending transition, the exploration generator's position)."""
 
@@ -68,7 +79,7 @@ class LearnerState(ctypes.Structure):
     ]
 
 
-class Handover(ctypes.Structure):
+class Handover(Payload):
     """learner -> learner: a hand-over request, the old learner's final state, the new
     learner's word that it is active."""
 
@@ -84,7 +95,7 @@ class Handover(ctypes.Structure):
     ]
 
 
-class ControlCommand(ctypes.Structure):
+class ControlCommand(Payload):
     """launcher -> every process: start, stop."""
 
     TYPE_NAME = "phototaxis::ControlCommand::v1"
@@ -98,7 +109,7 @@ class ControlCommand(ctypes.Structure):
     ]
 
 
-class Lifecycle(ctypes.Structure):
+class Lifecycle(Payload):
     """every process -> launcher: ready (with how it started), stopping."""
 
     TYPE_NAME = "phototaxis::Lifecycle::v2"
@@ -113,7 +124,7 @@ class Lifecycle(ctypes.Structure):
     ]
 
 
-class EpisodeEvent(ctypes.Structure):
+class EpisodeEvent(Payload):
     """watchdog -> bridge, learner: its verdict on each sample."""
 
     TYPE_NAME = "phototaxis::EpisodeEvent::v3"

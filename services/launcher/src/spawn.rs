@@ -81,6 +81,10 @@ pub(crate) fn spawn(
     extra: &[String],
 ) -> Result<Child> {
     let mut command = Command::new(exe);
+    // A learner in another language asks this executable for each run's fresh state.
+    if let Ok(me) = std::env::current_exe() {
+        command.env("PHOTOTAXIS_EXE", me);
+    }
     command
         .arg("--config")
         .arg(config_file)
