@@ -21,6 +21,7 @@ Rust learner's initial weights and seed, so the paper's learner here and there s
 
 import argparse
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -28,6 +29,7 @@ import time
 import tomllib
 
 import iceoryx2 as iox2
+import tomli_w
 
 from . import checkpoint
 from . import payloads as p
@@ -96,8 +98,10 @@ class LearnerSlot:
     """The learner of one set: a `Learner`, its generation, its ports and its hand-over."""
 
     def __init__(self, learner, args):
+        self.began = time.monotonic()
         self.learner = learner
         self.config_path = args.config
+        self.run_dir = os.path.dirname(os.path.abspath(args.config))
         config = load_toml(args.config, "config file")
         self.robot = config["robot"]
         learning = config.get("learner", {})
@@ -109,7 +113,7 @@ class LearnerSlot:
         self.state_every = learning.get("state_every_steps", 1)
         self.checkpoint_every = learning.get("checkpoint_every_steps", 500)
         self.handover_timeout_s = learning.get("handover_timeout_ms", 1000) / 1000
-        self.checkpoint = checkpoint.path(os.path.dirname(os.path.abspath(args.config)))
+        self.checkpoint = checkpoint.path(self.run_dir)
         self.fresh = fresh_states(args.config, self.generation)
         self.run = 0
         self.answered = 0
@@ -303,7 +307,25 @@ class LearnerSlot:
             self.states.send(state)
             self.save_checkpoint(state)
         self.report(p.Lifecycle.STOPPING)
+        self.write_usage()
         return EXIT_OK
+
+    def write_usage(self):
+        """What this process used, beside the other processes' (`usage/<role>-<pid>.toml`,
+        as `shared-types/runtime/src/measure.rs` writes it), and which program it was."""
+        used = resource.getrusage(resource.RUSAGE_SELF)
+        usage = {"role": "learner", "pid": os.getpid(),
+                 "wall_s": time.monotonic() - self.began, "user_s": used.ru_utime,
+                 "system_s": used.ru_stime, "peak_rss_kib": used.ru_maxrss,
+                 "program": os.path.realpath(sys.argv[0])}
+        folder = os.path.join(self.run_dir, "usage")
+        try:
+            os.makedirs(folder, exist_ok=True)
+            with open(os.path.join(folder, f"learner-{os.getpid()}.toml"), "w",
+                      encoding="utf-8") as f:
+                f.write(tomli_w.dumps(usage))
+        except OSError as e:
+            log(f"cannot write the usage file: {e}")
 
 
 def arguments(argv):

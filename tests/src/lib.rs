@@ -21,6 +21,7 @@ pub mod children;
 pub mod fake_robot;
 pub mod fixtures;
 pub mod fleet;
+pub mod kill;
 pub mod launcher;
 pub mod network;
 pub mod observer;
@@ -80,6 +81,26 @@ pub fn python3() -> Command {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../python"),
     );
     command
+}
+
+/// The repository's Python learner executable (the paper's learner in the learner slot).
+pub fn python_learner_exe() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../python/bin/phototaxis-python-learner")
+        .canonicalize()
+        .expect("python/bin/phototaxis-python-learner")
+}
+
+/// A robot config file in `dir` whose learner slot holds the Python learner, with `more`
+/// TOML after its `[supervisor.executables]` table.
+pub fn python_learner_config(dir: &Path, more: &str) -> PathBuf {
+    let path = dir.join("python-learner.toml");
+    let text = format!(
+        "[supervisor.executables]\nlearner = {:?}\n{more}",
+        python_learner_exe().display().to_string()
+    );
+    std::fs::write(&path, text).expect("write the config");
+    path
 }
 
 /// A robot name no other test (or repetition of this one) uses at the same time.
