@@ -238,3 +238,68 @@ fn a_small_fleet_bench_writes_every_size_and_period_and_its_plot() {
     let leftovers = ipc::leftover_files("px_fb");
     assert!(leftovers.is_empty(), "files left: {leftovers:?}");
 }
+
+#[test]
+fn a_small_python_bench_writes_both_learners_and_both_publishers_in_every_wait_mode() {
+    let out = tempfile::tempdir().unwrap();
+    // The repository's Python learner first on the PATH, as `pip install ./python` puts it.
+    let python_bin = python_learner_exe().parent().unwrap().to_path_buf();
+    let path = std::env::join_paths(
+        std::iter::once(python_bin)
+            .chain(std::env::split_paths(&std::env::var_os("PATH").unwrap())),
+    )
+    .unwrap();
+    let run = std::process::Command::new(bin("phototaxis"))
+        .args(["bench", "--python", "--runs", "1", "--out"])
+        .arg(out.path())
+        .env("PATH", path)
+        .env(
+            "PYTHONPATH",
+            python_learner_exe().parent().unwrap().join(".."),
+        )
+        .output()
+        .expect("run phototaxis bench");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let mut reader = csv::Reader::from_path(out.path().join("python.csv")).expect("python.csv");
+    let rows: Vec<(String, String, f64)> = reader
+        .records()
+        .map(|r| {
+            let r = r.unwrap();
+            (r[0].to_string(), r[1].to_string(), r[2].parse().unwrap())
+        })
+        .collect();
+    let kinds = |what: &str| -> Vec<String> {
+        rows.iter()
+            .filter(|r| r.0.starts_with(what))
+            .map(|r| format!("{} {}", r.0, r.1))
+            .collect()
+    };
+    assert_eq!(
+        kinds("decide+update"),
+        ["decide+update rust", "decide+update python"]
+    );
+    assert_eq!(kinds("lockstep").len(), 6, "{rows:?}");
+    let trips = kinds("round trip");
+    assert_eq!(trips.len(), 10, "{rows:?}");
+    for mode in [
+        "block/event",
+        "block/futex",
+        "adaptive/event",
+        "adaptive/futex",
+        "yield/futex",
+    ] {
+        for client in ["counted", "stock"] {
+            assert!(
+                trips.contains(&format!("round trip {mode} {client}")),
+                "{mode} {client}: {trips:?}"
+            );
+        }
+    }
+    assert!(rows.iter().all(|r| r.2 > 0.0), "{rows:?}");
+    assert!(stdout.contains("median steps/s: rust"), "{stdout}");
+}

@@ -45,8 +45,8 @@ config.global_cfg.prefix = iox2.FileName.new(prefix)
 node = iox2.NodeBuilder.new().config(config).create(iox2.ServiceType.Ipc)
 def service(stream):
     return iox2.ServiceName.new(f"phototaxis/{robot}/{stream}")
-publisher = node.service_builder(service("sample")).publish_subscribe(SensorSample).open() \
-    .publisher_builder().create()
+samples = node.service_builder(service("sample")).publish_subscribe(SensorSample).open()
+publisher = samples.publisher_builder().create()
 notifier = node.service_builder(service("sample")).event().open().notifier_builder().create()
 actions = node.service_builder(service("action")).publish_subscribe(Action).open() \
     .subscriber_builder().create()
@@ -54,6 +54,10 @@ listener = node.service_builder(service("action")).event().open().listener_build
 waitset = iox2.WaitSetBuilder.new().create(iox2.ServiceType.Ipc)
 guard = waitset.attach_notification(listener)
 
+# A sample sent before the learner subscribed would be lost: wait for its subscriber.
+deadline = time.monotonic() + 30
+while samples.dynamic_config().number_of_subscribers() == 0 and time.monotonic() < deadline:
+    time.sleep(0.01)
 answers, latencies_us = [], []
 for seq in range(1, count + 1):
     sample = SensorSample(seq=seq, stamp_ns=time.monotonic_ns(), episode=1)

@@ -46,7 +46,7 @@ fn library_steps_per_s(runs: u32) -> (u64, f64) {
 }
 
 /// Nanoseconds per learner step (NLMS update + decision), median and p99 over batches.
-fn learner_ns() -> (f64, f64) {
+pub(crate) fn learner_ns() -> (f64, f64) {
     use phototaxis_types::payloads::SensorSample;
     use rand::{Rng, SeedableRng};
     let config = RobotConfig::default();

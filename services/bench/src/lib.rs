@@ -16,11 +16,13 @@
 //! workspace's binaries side by side (`cargo build --workspace --bins`). `--zenoh` measures
 //! only what a robot's Zenoh gateway costs ([`zenoh`]); `--remote-learner` what a learner
 //! on another host costs the loop ([`remote_learner`]); `--fleet` what many robots on one
-//! machine cost as the fleet grows ([`fleet`]).
+//! machine cost as the fleet grows ([`fleet`]); `--python` what a learner in Python and a
+//! stock iceoryx2 client cost ([`python`]).
 
 mod fleet;
 mod inprocess;
 mod measured;
+mod python;
 mod remote_learner;
 mod report;
 mod rings;
@@ -72,6 +74,12 @@ pub struct BenchArgs {
     /// --fleet-s each (fleet.csv, fleet.png).
     #[arg(long, conflicts_with_all = ["zenoh", "remote_learner"])]
     pub fleet: bool,
+    /// Measure only what a learner in Python costs beside the Rust one (decide + update,
+    /// lockstep steps/s with each in the slot; `--runs`, at most 10) and what a stock
+    /// iceoryx2 publisher costs the set's wake-ups in each wait mode (python.csv). Needs the
+    /// Python learner installed: `python3 -m pip install ./python`.
+    #[arg(long, conflicts_with_all = ["zenoh", "remote_learner", "fleet"])]
+    pub python: bool,
     /// The fleet sizes --fleet measures.
     #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16,32", value_parser = clap::value_parser!(u16).range(1..=256))]
     pub fleet_sizes: Vec<u16>,
@@ -162,6 +170,9 @@ pub fn run(args: &BenchArgs, phototaxis: &Path) -> Result<()> {
         let sizes: Vec<usize> = args.fleet_sizes.iter().map(|n| usize::from(*n)).collect();
         let window = Duration::from_secs_f64(args.fleet_s);
         return fleet::measure(phototaxis, &out, &sizes, window, args.fleet_wait);
+    }
+    if args.python {
+        return python::measure(phototaxis, &out, args.runs.min(10));
     }
     if args.remote_learner {
         let window = Duration::from_secs_f64(args.realtime_s);
