@@ -147,7 +147,7 @@ class LearnerSlot:
             self.handover_out.send(self.message(p.Handover.REQUEST, self.state(), self.generation))
             return False
         elif not self.from_checkpoint():
-            self.learner.load_state(self.fresh[0])
+            self.learner.start_run(self.fresh[0])
         return True
 
     def parse(self, table, where):
@@ -197,7 +197,7 @@ class LearnerSlot:
         if sample.run > self.run:
             self.run = sample.run
             self.answered = 0
-            self.learner.load_state(self.fresh[min(sample.run, len(self.fresh) - 1)])
+            self.learner.start_run(self.fresh[min(sample.run, len(self.fresh) - 1)])
         action = self.learner.on_sample(sample)
         if action is None:
             return
@@ -231,7 +231,7 @@ class LearnerSlot:
             log(f"took over from generation {final.from_generation}")
         else:
             if not self.from_checkpoint():
-                self.learner.load_state(self.fresh[0])
+                self.learner.start_run(self.fresh[0])
                 self.mode = FRESH
             log(f"no hand-over within {self.handover_timeout_s * 1000:.0f} ms")
         self.waiting = None

@@ -226,3 +226,69 @@ fn a_killed_python_learner_stops_the_robot_and_comes_back_with_its_weights() {
     let config = python_learner_config(dir.path(), "").display().to_string();
     kill_and_recover(Role::Learner, Bridge::Sim, &["--config".into(), config]);
 }
+
+/// The Python code block of docs/learners.md.
+fn documented_example() -> String {
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/learners.md"))
+            .expect("docs/learners.md");
+    let start = doc
+        .find("```python\n")
+        .expect("a Python block in docs/learners.md")
+        + 10;
+    let end = start + doc[start..].find("```").expect("the block's end");
+    doc[start..end].to_string()
+}
+
+#[test]
+fn the_documented_learner_of_ones_own_runs_in_the_slot_and_learns() {
+    let _turn = turn();
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let example = root.join("examples/softmax_learner.py");
+    let code = std::fs::read_to_string(&example).expect("examples/softmax_learner.py");
+    assert_eq!(
+        documented_example(),
+        code,
+        "docs/learners.md shows the example as it is"
+    );
+    let dir = tempfile::tempdir().expect("temp dir");
+    // The repository's package, not an installed one.
+    let wrapper = dir.path().join("softmax-learner");
+    std::fs::write(
+        &wrapper,
+        format!(
+            "#!/bin/sh\nPYTHONPATH={:?} exec python3 {:?} \"$@\"\n",
+            root.join("python").display().to_string(),
+            example.display().to_string()
+        ),
+    )
+    .expect("write the wrapper");
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755))
+        .expect("make the wrapper executable");
+    let config = dir.path().join("robot.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[supervisor.executables]\nlearner = {:?}\n",
+            wrapper.display().to_string()
+        ),
+    )
+    .expect("write the config");
+    let robot = unique_robot("softmax");
+    let config = config.display().to_string();
+    let mut set = LauncherGuard::run(&robot, &["--config", &config, "--episodes", "10"]);
+    let (status, stdout, stderr) = set.wait(BOUND);
+    assert!(status.success(), "{status}\n{stdout}\n{stderr}");
+    assert_eq!(
+        learner_programs(set.out.path()),
+        vec![example.canonicalize().unwrap().display().to_string()]
+    );
+    let steps: Vec<u32> = read_episodes(&set.episodes_csv())
+        .iter()
+        .map(|e| e.steps)
+        .collect();
+    assert_eq!(steps.len(), 10, "{steps:?}");
+    let late = steps[5..].iter().sum::<u32>() as f64 / 5.0;
+    assert!(late < steps[0] as f64, "no learning: {steps:?}");
+}
