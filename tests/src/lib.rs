@@ -42,7 +42,7 @@ pub use fake_robot::{Bridge, FakeRobot};
 pub use fixtures::{fixture_starts, FixtureConfig};
 pub use launcher::LauncherGuard;
 pub use network::{Host, TwoHosts};
-pub use observer::{Observer, StreamRecorder};
+pub use observer::{handed_over, Observer, StreamRecorder};
 pub use phototaxis_launcher::EpisodeRow;
 pub use phototaxis_runtime::liveness::{children_of, exe_name, is_alive};
 pub use phototaxis_types::clock::monotonic_ns;

@@ -164,3 +164,44 @@ impl<T: phototaxis_types::payloads::Message + Send> std::fmt::Debug for StreamRe
         f.write_str("StreamRecorder")
     }
 }
+
+/// The hand-over to `generation` among recorded `handovers`: the old learner's final state
+/// and the new one's first (its `Active` message); checks that the new one took the old one's
+/// state as it was (weights, counters, pending transition) and returns both.
+pub fn handed_over(
+    handovers: &[phototaxis_types::payloads::Handover],
+    generation: u64,
+) -> (
+    phototaxis_types::payloads::LearnerState,
+    phototaxis_types::payloads::LearnerState,
+) {
+    use phototaxis_types::payloads::HandoverKind;
+    let find = |kind: HandoverKind| {
+        handovers
+            .iter()
+            .find(|h| h.kind == kind as u32 && h.to_generation == generation)
+            .map(|h| h.state)
+            .unwrap_or_else(|| panic!("no {kind:?} message for generation {generation}"))
+    };
+    let (last, first) = (find(HandoverKind::Final), find(HandoverKind::Active));
+    assert_eq!(first.weights, last.weights, "generation {generation}");
+    assert_eq!(
+        (
+            first.last_answered_seq,
+            first.updates,
+            first.decisions,
+            first.pending_action,
+            first.pending_inputs.map(f64::to_bits),
+        ),
+        (
+            last.last_answered_seq,
+            last.updates,
+            last.decisions,
+            last.pending_action,
+            last.pending_inputs.map(f64::to_bits),
+        ),
+        "generation {generation}"
+    );
+    assert_eq!(last.generation, generation - 1);
+    (last, first)
+}

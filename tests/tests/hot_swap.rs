@@ -64,33 +64,7 @@ fn fifty_swaps_during_a_lockstep_run_lose_no_step_and_keep_the_weights() {
 
     // Each new learner starts with exactly the old learner's last state.
     for generation in 2..=51u64 {
-        let find = |kind: HandoverKind| {
-            handovers
-                .iter()
-                .find(|h| h.kind == kind as u32 && h.to_generation == generation)
-                .map(|h| h.state)
-        };
-        let last: LearnerState =
-            find(HandoverKind::Final).unwrap_or_else(|| panic!("no final state for {generation}"));
-        let first: LearnerState =
-            find(HandoverKind::Active).unwrap_or_else(|| panic!("no active state of {generation}"));
-        assert_eq!(first.weights, last.weights, "generation {generation}");
-        assert_eq!(
-            (
-                first.last_answered_seq,
-                first.updates,
-                first.decisions,
-                first.pending_action
-            ),
-            (
-                last.last_answered_seq,
-                last.updates,
-                last.decisions,
-                last.pending_action
-            ),
-            "generation {generation}"
-        );
-        assert_eq!(last.generation, generation - 1);
+        handed_over(&handovers, generation);
     }
 
     // The learning curve is the one of a run without swaps (same seed, same episodes).

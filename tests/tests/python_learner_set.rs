@@ -14,7 +14,7 @@ use phototaxis_runtime::measure::Usage;
 use phototaxis_system_tests::kill::kill_and_recover;
 use phototaxis_system_tests::*;
 use phototaxis_types::config::RobotConfig;
-use phototaxis_types::payloads::{Handover, HandoverKind, LearnerState};
+use phototaxis_types::payloads::Handover;
 use phototaxis_types::Role;
 
 const BOUND: Duration = Duration::from_secs(60);
@@ -89,19 +89,6 @@ fn in_lockstep_with_exploration_off_the_python_learner_runs_the_rust_learners_ep
     }
 }
 
-/// The hand-over messages to `generation`: the old learner's last state, the new one's
-/// first.
-fn handed(handovers: &[Handover], generation: u64) -> (LearnerState, LearnerState) {
-    let find = |kind: HandoverKind| {
-        handovers
-            .iter()
-            .find(|h| h.kind == kind as u32 && h.to_generation == generation)
-            .map(|h| h.state)
-            .unwrap_or_else(|| panic!("no {kind:?} message for generation {generation}"))
-    };
-    (find(HandoverKind::Final), find(HandoverKind::Active))
-}
-
 #[test]
 fn the_python_learner_is_swapped_in_and_out_of_a_real_time_set_without_a_lost_step() {
     let _turn = turn();
@@ -167,31 +154,9 @@ fn the_python_learner_is_swapped_in_and_out_of_a_real_time_set_without_a_lost_st
         (0, 0, 0, 3),
         "{counters:?}"
     );
-    for generation in [2, 3] {
-        let (last, first) = handed(&handovers, generation);
-        assert_eq!(first.weights, last.weights, "generation {generation}");
-        assert_eq!(
-            (
-                first.last_answered_seq,
-                first.updates,
-                first.decisions,
-                first.pending_action
-            ),
-            (
-                last.last_answered_seq,
-                last.updates,
-                last.decisions,
-                last.pending_action
-            ),
-            "generation {generation}"
-        );
-        assert_eq!(
-            first.pending_inputs.map(f64::to_bits),
-            last.pending_inputs.map(f64::to_bits)
-        );
-    }
-    let (python_first, _) = handed(&handovers, 2);
-    let (python_last, _) = handed(&handovers, 3);
+    // Each new learner starts with exactly the old learner's last state.
+    let (_, python_first) = handed_over(&handovers, 2);
+    let (python_last, _) = handed_over(&handovers, 3);
     assert!(
         python_last.updates > python_first.updates + 100,
         "the Python learner learned {} updates",
