@@ -20,6 +20,8 @@ Rust learner's initial weights and seed, so the paper's learner here and there s
 """
 
 import argparse
+import importlib
+import importlib.util
 import os
 import resource
 import shutil
@@ -338,11 +340,31 @@ def arguments(argv):
     return parser.parse_args(argv)
 
 
+def named_class(spec, config_path):
+    """The class `learner.python` names: `MODULE:CLASS` or `FILE.py:CLASS`."""
+    where = f"config file {config_path}: learner.python = {spec!r}"
+    module_name, _, class_name = spec.rpartition(":")
+    try:
+        if module_name.endswith(".py"):
+            loaded = importlib.util.spec_from_file_location(
+                os.path.splitext(os.path.basename(module_name))[0], module_name)
+            module = importlib.util.module_from_spec(loaded)
+            loaded.loader.exec_module(module)
+        else:
+            module = importlib.import_module(module_name)
+        return getattr(module, class_name)
+    except Exception as e:  # whatever the module's own code raises
+        fail(EXIT_BAD_CONFIG, f"{where}: {type(e).__name__}: {e}")
+
+
 def main(learner_class=PaperLearner, argv=None):
-    """Runs `learner_class` in the learner slot of the set that started this process."""
+    """Runs `learner_class` in the learner slot of the set that started this process (the
+    class `learner.python` names, when the config names one)."""
     args = arguments(sys.argv[1:] if argv is None else argv)
     config = load_toml(args.config, "config file")
     learning = config.get("learner", {})
+    if learning.get("python"):
+        learner_class = named_class(learning["python"], args.config)
     if learner_class is PaperLearner:
         if learning.get("policy", "epsilon-greedy") != "epsilon-greedy":
             fail(EXIT_BAD_CONFIG, f"config file {args.config}: learner.policy = "

@@ -98,8 +98,36 @@ impl LauncherGuard {
         Self::run_on(None, robot, args)
     }
 
+    /// [`LauncherGuard::run`] with the repository's Python learner first on the PATH, as
+    /// `pip install ./python` puts it there (and its package first on the PYTHONPATH).
+    pub fn run_with_python(robot: &str, args: &[&str]) -> Self {
+        let bin = crate::python_learner_exe()
+            .parent()
+            .expect("python/bin")
+            .to_path_buf();
+        let path = std::env::var_os("PATH").unwrap_or_default();
+        let path =
+            std::env::join_paths(std::iter::once(bin.clone()).chain(std::env::split_paths(&path)))
+                .expect("a PATH");
+        Self::start(
+            None,
+            robot,
+            args,
+            &[("PATH", path), ("PYTHONPATH", bin.join("..").into())],
+        )
+    }
+
     /// [`LauncherGuard::run`] on `host` (a network namespace the test made), or here.
     pub fn run_on(host: Option<&crate::Host>, robot: &str, args: &[&str]) -> Self {
+        Self::start(host, robot, args, &[])
+    }
+
+    fn start(
+        host: Option<&crate::Host>,
+        robot: &str,
+        args: &[&str],
+        env: &[(&str, std::ffi::OsString)],
+    ) -> Self {
         let out = tempfile::tempdir().expect("temp dir");
         let mut command = match host {
             Some(host) => host.command(&bin("phototaxis")),
@@ -112,6 +140,7 @@ impl LauncherGuard {
             .arg("--out")
             .arg(out.path())
             .args(args)
+            .envs(env.iter().map(|(k, v)| (k, v)))
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         // SIGTERM: a launcher left by a dying test stops its set in order and removes the

@@ -216,39 +216,18 @@ fn the_documented_learner_of_ones_own_runs_in_the_slot_and_learns() {
         code,
         "docs/learners.md shows the example as it is"
     );
-    let dir = tempfile::tempdir().expect("temp dir");
-    // The repository's package, not an installed one.
-    let wrapper = dir.path().join("softmax-learner");
-    std::fs::write(
-        &wrapper,
-        format!(
-            "#!/bin/sh\nPYTHONPATH={:?} exec python3 {:?} \"$@\"\n",
-            root.join("python").display().to_string(),
-            example.display().to_string()
-        ),
-    )
-    .expect("write the wrapper");
-    use std::os::unix::fs::PermissionsExt;
-    std::fs::set_permissions(&wrapper, std::fs::Permissions::from_mode(0o755))
-        .expect("make the wrapper executable");
-    let config = dir.path().join("robot.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "[supervisor.executables]\nlearner = {:?}\n",
-            wrapper.display().to_string()
-        ),
-    )
-    .expect("write the config");
+    // `--python` as a user gives it, from the repository's folder.
+    let class = format!("{}:SoftmaxLearner", example.display());
     let robot = unique_robot("softmax");
-    let config = config.display().to_string();
-    let mut set = LauncherGuard::run(&robot, &["--config", &config, "--episodes", "10"]);
+    let mut set = LauncherGuard::run_with_python(&robot, &["--python", &class, "--episodes", "10"]);
     let (status, stdout, stderr) = set.wait(BOUND);
     assert!(status.success(), "{status}\n{stdout}\n{stderr}");
     assert_eq!(
         learner_programs(set.out.path()),
-        vec![example.canonicalize().unwrap().display().to_string()]
+        vec![python_learner_exe().display().to_string()]
     );
+    let config = std::fs::read_to_string(set.out.path().join("config.toml")).expect("config");
+    assert!(config.contains("SoftmaxLearner"), "{config}");
     let steps: Vec<u32> = read_episodes(&set.episodes_csv())
         .iter()
         .map(|e| e.steps)

@@ -56,7 +56,7 @@ guard = waitset.attach_notification(listener)
 
 # A sample sent before the learner subscribed would be lost: wait for its subscriber.
 deadline = time.monotonic() + 30
-while samples.dynamic_config().number_of_subscribers() == 0 and time.monotonic() < deadline:
+while samples.dynamic_config.number_of_subscribers == 0 and time.monotonic() < deadline:
     time.sleep(0.01)
 answers, latencies_us = [], []
 for seq in range(1, count + 1):

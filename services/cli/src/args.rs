@@ -62,6 +62,21 @@ pub struct LearnerArgs {
     /// NLMS step size (default: the config's `learner.alpha`, 0.5).
     #[arg(long)]
     pub alpha: Option<f64>,
+    /// A learner class in Python in the slot: `MODULE:CLASS` or `FILE.py:CLASS` (the
+    /// config's `learner.python`; needs `python3 -m pip install ./python`).
+    #[arg(long, value_name = "MODULE:CLASS", value_parser = python_class)]
+    pub python: Option<String>,
+}
+
+/// `FILE.py:CLASS` with the file's absolute path (a running set's launcher may have
+/// another working folder); `MODULE:CLASS` as it is.
+fn python_class(text: &str) -> Result<String, String> {
+    match text.rsplit_once(':') {
+        Some((file, class)) if file.ends_with(".py") => std::fs::canonicalize(file)
+            .map(|path| format!("{}:{class}", path.display()))
+            .map_err(|e| format!("{file}: {e}")),
+        _ => Ok(text.to_string()),
+    }
 }
 
 impl LearnerArgs {
@@ -78,6 +93,9 @@ impl LearnerArgs {
         }
         if let Some(v) = self.alpha {
             learner.alpha = v;
+        }
+        if let Some(class) = &self.python {
+            learner.python = Some(class.clone());
         }
     }
 
@@ -100,6 +118,9 @@ impl LearnerArgs {
                 table.insert(key.into(), v.into());
             }
         }
+        if let Some(class) = &self.python {
+            table.insert("python".into(), class.clone().into());
+        }
         table
     }
 }
@@ -115,6 +136,7 @@ mod tests {
             epsilon: None,
             tau: Some(0.5),
             alpha: Some(0.25),
+            python: Some("mylearners:Tabular".into()),
         };
         let mut expected = LearnerConfig::default();
         args.apply(&mut expected);

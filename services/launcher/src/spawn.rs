@@ -36,8 +36,21 @@ pub fn executable_name(role: Role, bridge: BridgeKind) -> &'static str {
 /// What holds the learner's slot when `learner.placement` is `remote`.
 pub const PROXY_EXECUTABLE: &str = "learner-proxy";
 
+/// What holds the learner's slot when `learner.python` names a class, from the PATH.
+pub const PYTHON_LEARNER: &str = "phototaxis-python-learner";
+
+/// `program` on the PATH.
+fn on_path(program: &str) -> Option<PathBuf> {
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|dir| dir.join(program))
+            .find(|path| path.is_file())
+    })
+}
+
 /// What `role` runs: the executable `supervisor.executables` names for it, else its own
-/// beside the launcher's (for a remote learner, its proxy).
+/// beside the launcher's (for a remote learner, its proxy; for a class `learner.python`
+/// names, the Python learner on the PATH).
 pub(crate) fn executable(role: Role, config: &RobotConfig) -> Result<PathBuf> {
     let remote = role == Role::Learner && config.learner.placement == Placement::Remote;
     if let Some(path) = config
@@ -53,6 +66,13 @@ pub(crate) fn executable(role: Role, config: &RobotConfig) -> Result<PathBuf> {
             );
         }
         return Ok(path.clone());
+    }
+    if let (Role::Learner, false, Some(class)) = (role, remote, &config.learner.python) {
+        return on_path(PYTHON_LEARNER).with_context(|| {
+            format!(
+                "learner.python = {class:?}: {PYTHON_LEARNER} is not on the PATH (install it: python3 -m pip install ./python)"
+            )
+        });
     }
     let me = std::env::current_exe().context("cannot find the launcher's own executable")?;
     let name = if remote {

@@ -384,14 +384,22 @@ pub struct Inbox<T: Message> {
 }
 
 /// Whether a stream has a publisher that does not keep its send count, looked at anew only
-/// when the number of its publishers changes (one load from shared memory otherwise).
+/// when the number of its publishers changes.
 #[derive(Debug)]
 struct Publishers<T: Message> {
     stream: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     /// The number of publishers when last looked at (`usize::MAX`: never).
     count: AtomicUsize,
     uncounted: AtomicBool,
+    /// Polls since the number was last read.
+    polls: AtomicU32,
 }
+
+/// A polling receiver reads the number of publishers on every this many looks: reading it
+/// costs about 8 ns, a look at the send count 2 ns. A stock publisher that joins is noticed
+/// within as many looks (microseconds while polling); a receiver about to block reads it
+/// every time.
+const PUBLISHERS_EVERY_POLLS: u32 = 64;
 
 impl<T: Message> Publishers<T> {
     fn of(
@@ -405,7 +413,20 @@ impl<T: Message> Publishers<T> {
             stream,
             count: AtomicUsize::new(usize::MAX),
             uncounted: AtomicBool::new(false),
+            polls: AtomicU32::new(0),
         }
+    }
+
+    /// [`Publishers::any_uncounted`] on every [`PUBLISHERS_EVERY_POLLS`]th call, else as
+    /// it was last (one receiving thread: no read-modify-write needed).
+    fn any_uncounted_when_polled(&self) -> bool {
+        let polls = self.polls.load(Ordering::Relaxed);
+        if polls + 1 >= PUBLISHERS_EVERY_POLLS {
+            self.polls.store(0, Ordering::Relaxed);
+            return self.any_uncounted();
+        }
+        self.polls.store(polls + 1, Ordering::Relaxed);
+        self.uncounted.load(Ordering::Relaxed)
     }
 
     fn any_uncounted(&self) -> bool {
@@ -515,7 +536,8 @@ impl<T: Message> Wakeable for Inbox<T> {
 
     fn has_pending(&self) -> bool {
         self.sent.read() != self.seen.load(Ordering::Relaxed)
-            || (self.uncounted() && self.subscriber.has_samples().unwrap_or(true))
+            || (self.publishers.any_uncounted_when_polled()
+                && self.subscriber.has_samples().unwrap_or(true))
     }
 
     fn uncounted(&self) -> bool {

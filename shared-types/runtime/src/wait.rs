@@ -122,14 +122,10 @@ pub fn wait_loop(
     let mut last_sample = Instant::now();
     loop {
         let now = Instant::now();
-        let futex = futex_wake
-            && !inboxes
-                .iter()
-                .any(|inbox| inbox.wanted() && inbox.uncounted());
         // Blocking on events: the listeners say when a sample came. Otherwise the send counts
         // are looked at, and a listener stays notified, so senders skip the notifier's
         // system call.
-        let pending = (wait.mode != WaitMode::Block || futex)
+        let pending = (wait.mode != WaitMode::Block || futex_wake)
             && inboxes
                 .iter()
                 .any(|inbox| inbox.wanted() && inbox.has_pending());
@@ -158,6 +154,12 @@ pub fn wait_loop(
             std::thread::yield_now();
             continue;
         }
+        // Read anew before each sleep (a stock publisher may have come or gone), and so
+        // before the last looks below, which then ask its subscriber.
+        let uncounted = inboxes
+            .iter()
+            .any(|inbox| inbox.wanted() && inbox.uncounted());
+        let futex = futex_wake && !uncounted;
         let timeout = match until_tick {
             None => None,
             // Polling, wake early enough to poll up to the tick.

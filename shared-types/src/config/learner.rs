@@ -77,6 +77,11 @@ pub struct LearnerConfig {
     /// robot stays stopped while the remote is silent, and the launcher restarts the proxy
     /// as hung after its hang timeout).
     pub remote_fallback_ms: u64,
+    /// A learner class in Python holds the slot: `MODULE:CLASS` (a module Python can
+    /// import) or `FILE.py:CLASS`. The launcher runs it with `phototaxis-python-learner`
+    /// from the PATH (`python3 -m pip install ./python`); see docs/learners.md.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub python: Option<String>,
 }
 
 impl Default for LearnerConfig {
@@ -93,6 +98,7 @@ impl Default for LearnerConfig {
             handover_timeout_ms: 1000,
             placement: Placement::Local,
             remote_fallback_ms: 500,
+            python: None,
         }
     }
 }

@@ -433,4 +433,44 @@ mod tests {
             }]
         );
     }
+
+    #[test]
+    fn a_python_learner_class_is_module_and_class_or_an_existing_file_and_class() {
+        let parse = |spec: &str| {
+            RobotConfig::parse(
+                &format!("[learner]\npython = {spec:?}\n"),
+                Path::new("p.toml"),
+            )
+        };
+        let config = parse("mylearners.tabular:Tabular").unwrap();
+        assert_eq!(
+            config.learner.python.as_deref(),
+            Some("mylearners.tabular:Tabular")
+        );
+        let file = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../examples/softmax_learner.py"
+        );
+        assert!(parse(&format!("{file}:SoftmaxLearner")).is_ok());
+        let back = RobotConfig::parse(&config.to_toml(), Path::new("p.toml")).unwrap();
+        assert_eq!(back, config);
+        for (spec, names) in [
+            ("Tabular", "MODULE:CLASS"),
+            ("mylearners:", "MODULE:CLASS"),
+            (":Tabular", "MODULE:CLASS"),
+            ("mylearners:9lives", "MODULE:CLASS"),
+            (
+                "/no/such/learner.py:Tabular",
+                "no such file /no/such/learner.py",
+            ),
+        ] {
+            let message = parse(spec).unwrap_err().to_string();
+            assert!(
+                message.contains("p.toml")
+                    && message.contains("learner.python")
+                    && message.contains(names),
+                "{spec}: {message}"
+            );
+        }
+    }
 }

@@ -345,7 +345,30 @@ fn validate_learner(l: &LearnerConfig) -> Result<(), FieldError> {
         "learner.state_every_steps",
         l.state_every_steps,
         "must be at least 1",
-    )
+    )?;
+    if let Some(spec) = &l.python {
+        let value = format!("{spec:?}");
+        let (module, class) = spec.rsplit_once(':').unwrap_or(("", ""));
+        let identifier = |s: &str| {
+            s.chars()
+                .next()
+                .is_some_and(|c| c.is_alphabetic() || c == '_')
+                && s.chars().all(|c| c.is_alphanumeric() || c == '_')
+        };
+        check(
+            !module.is_empty() && identifier(class),
+            "learner.python",
+            &value,
+            "must be MODULE:CLASS or FILE.py:CLASS",
+        )?;
+        check(
+            !module.ends_with(".py") || std::path::Path::new(module).is_file(),
+            "learner.python",
+            &value,
+            &format!("no such file {module}"),
+        )?;
+    }
+    Ok(())
 }
 
 fn validate_actuator(a: &ActuatorConfig) -> Result<(), FieldError> {
