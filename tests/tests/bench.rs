@@ -1,12 +1,22 @@
 //! `phototaxis bench` end to end, small: every measurement runs and is written, consistent
-//! with what was asked (the figures themselves are judged by the bench, not by tests).
+//! with what was asked (the figures themselves are judged by the bench, not by tests). The
+//! benches take turns: each checks that its robots' files are gone, and they share names.
+
+use std::sync::{Mutex, MutexGuard};
 
 use phototaxis_runtime::ipc;
 use phototaxis_runtime::measure::read_latency_csv;
 use phototaxis_system_tests::*;
 
+static TURN: Mutex<()> = Mutex::new(());
+
+fn turn() -> MutexGuard<'static, ()> {
+    TURN.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 #[test]
 fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() {
+    let _turn = turn();
     let out = tempfile::tempdir().unwrap();
     let dir = out.path().to_string_lossy().into_owned();
     let loops = 300;
@@ -164,6 +174,7 @@ fn a_small_bench_measures_every_ring_set_and_period_and_leaves_nothing_behind() 
 
 #[test]
 fn a_small_fleet_bench_writes_every_size_and_period_and_its_plot() {
+    let _turn = turn();
     let out = tempfile::tempdir().unwrap();
     let dir = out.path().to_string_lossy().into_owned();
     let stdout = phototaxis_ok(&[
@@ -241,6 +252,7 @@ fn a_small_fleet_bench_writes_every_size_and_period_and_its_plot() {
 
 #[test]
 fn a_small_python_bench_writes_both_learners_and_both_publishers_in_every_wait_mode() {
+    let _turn = turn();
     let out = tempfile::tempdir().unwrap();
     // The repository's Python learner first on the PATH, as `pip install ./python` puts it.
     let python_bin = python_learner_exe().parent().unwrap().to_path_buf();
@@ -302,4 +314,7 @@ fn a_small_python_bench_writes_both_learners_and_both_publishers_in_every_wait_m
     }
     assert!(rows.iter().all(|r| r.2 > 0.0), "{rows:?}");
     assert!(stdout.contains("median steps/s: rust"), "{stdout}");
+    // Its sets' and its learner-services' files are gone (their names carry the bench's pid).
+    let left = ipc::leftover_files("px_bench");
+    assert!(left.is_empty(), "left behind: {left:?}");
 }

@@ -10,12 +10,13 @@
 //!   from a stock one (no port name, no send count: publish, then notify). The client spins
 //!   on the answer in both, so what differs is how the learner is woken.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use iceoryx2::prelude::*;
+use phototaxis_launcher::{on_path, PYTHON_LEARNER};
 use phototaxis_runtime::ipc::{iceoryx_config, remove_leftover_files, RobotIpc};
 use phototaxis_runtime::measure::{Distribution, LatencyRow};
 use phototaxis_types::config::{WaitMode, Wake};
@@ -25,9 +26,6 @@ use phototaxis_types::payloads::{Action, Lifecycle, LifecycleState, Message, Sen
 use crate::measured::Waiting;
 use crate::report::{fmt_row, header};
 use crate::sets::set_run;
-
-/// The Python learner's executable, as `pip install ./python` installs it.
-pub const PYTHON_LEARNER: &str = "phototaxis-python-learner";
 
 /// Times `PaperLearner.on_sample` in batches of 1,000 (the Rust learner's measure); prints
 /// the median and p99 of the nanoseconds per sample as JSON.
@@ -59,15 +57,6 @@ print(json.dumps({"p50_ns": per_sample[len(per_sample) // 2],
 const ROUNDS: usize = 3;
 /// Round trips per client and wait mode.
 const ROUND_TRIPS: u64 = 3000;
-
-/// `program` on the `PATH`.
-fn on_path(program: &str) -> Option<PathBuf> {
-    std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|dir| dir.join(program))
-            .find(|path| path.is_file())
-    })
-}
 
 /// Runs every measurement, prints it and writes `python.csv` to `out`.
 pub(crate) fn measure(phototaxis: &Path, out: &Path, runs: u32) -> Result<()> {

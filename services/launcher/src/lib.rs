@@ -43,7 +43,7 @@ use phototaxis_types::payloads::EpisodeSummary;
 use phototaxis_types::{exit, Role};
 
 pub use run_folder::{config_path, episodes_path, read_episodes, EpisodeRow, EARLIER_RUNS};
-pub use spawn::{describe_status, executable_name};
+pub use spawn::{describe_status, executable_name, on_path, PYTHON_LEARNER};
 pub use supervision::ServiceSet;
 
 use crate::ports::Reports;

@@ -40,7 +40,7 @@ pub const PROXY_EXECUTABLE: &str = "learner-proxy";
 pub const PYTHON_LEARNER: &str = "phototaxis-python-learner";
 
 /// `program` on the PATH.
-fn on_path(program: &str) -> Option<PathBuf> {
+pub fn on_path(program: &str) -> Option<PathBuf> {
     std::env::var_os("PATH").and_then(|paths| {
         std::env::split_paths(&paths)
             .map(|dir| dir.join(program))
