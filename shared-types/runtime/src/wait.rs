@@ -372,6 +372,14 @@ mod tests {
         wakes
     }
 
+    /// Removes the files of a test's prefix when dropped.
+    struct Leftovers(String);
+    impl Drop for Leftovers {
+        fn drop(&mut self) {
+            crate::ipc::remove_leftover_files(&self.0);
+        }
+    }
+
     /// A publisher as iceoryx2's examples write one: no port name, no send count; it
     /// publishes, then notifies the stream's event service.
     fn stock_publisher(
@@ -422,6 +430,8 @@ mod tests {
         .enumerate()
         {
             let prefix = format!("px_test_stock_{}_{index}_", std::process::id());
+            // Declared first, dropped last: the files go also when an assertion fails.
+            let _files = Leftovers(prefix.clone());
             let ipc = RobotIpc::open(robot, &prefix, Role::Learner).expect("node");
             let samples = ipc.inbox::<SensorSample>().expect("sample inbox");
             let (sent_tx, sent_rx) = mpsc::channel::<()>();
@@ -477,8 +487,6 @@ mod tests {
                 uncounted,
                 "{mode:?}/{wake}: the stock publisher was not told apart"
             );
-            drop((samples, ipc));
-            crate::ipc::remove_leftover_files(&prefix);
         }
     }
 
