@@ -163,23 +163,36 @@ fn the_python_learner_is_swapped_in_and_out_of_a_real_time_set_without_a_lost_st
         python_last.updates - python_first.updates
     );
 
-    // Learning goes on: the steps per episode are those of a run without swaps, within the
-    // spread of seeds.
+    // Learning goes on: the mean steps per episode (the first left out) are no more than the
+    // Rust learner's with any of 30 seeds, for as many episodes (a learner that stopped
+    // learning takes more; fewer is the spread of one real-time run).
     let episodes = read_episodes(&set.episodes_csv());
     let mean = |steps: &[u32]| steps.iter().map(|&s| s as f64).sum::<f64>() / steps.len() as f64;
     let swapped: Vec<u32> = episodes[1..].iter().map(|e| e.steps).collect();
-    let mut config = RobotConfig::default();
-    config.run.seed = 3;
-    config.run.episodes = episodes.len() as u32;
-    let reference: Vec<u32> = inprocess::run(&config).0[1..]
-        .iter()
-        .map(|s| s.steps)
+    let mut spread: Vec<f64> = (1..=30u64)
+        .map(|seed| {
+            let mut config = RobotConfig::default();
+            config.run.seed = seed;
+            config.run.episodes = episodes.len() as u32;
+            let steps: Vec<u32> = inprocess::run(&config).0[1..]
+                .iter()
+                .map(|s| s.steps)
+                .collect();
+            mean(&steps)
+        })
         .collect();
-    let (swapped_mean, reference_mean) = (mean(&swapped), mean(&reference));
+    spread.sort_by(f64::total_cmp);
+    let (lowest, highest) = (spread[0], spread[spread.len() - 1]);
+    let swapped_mean = mean(&swapped);
+    eprintln!(
+        "mean steps of episodes 2..{}: {swapped_mean:.1} with the swaps; the Rust learner's \
+         over 30 seeds {lowest:.1} to {highest:.1}",
+        episodes.len()
+    );
     assert!(
-        (swapped_mean - reference_mean).abs() < 0.35 * reference_mean,
-        "mean steps of episodes 2..{}: {swapped_mean:.1} with the swaps, {reference_mean:.1} \
-         without ({swapped:?} against {reference:?})",
+        swapped_mean <= highest,
+        "mean steps of episodes 2..{}: {swapped_mean:.1} with the swaps ({swapped:?}); \
+         the Rust learner's over 30 seeds: {lowest:.1} to {highest:.1}",
         episodes.len()
     );
 }
