@@ -27,6 +27,21 @@ def table(state):
     return out
 
 
+def state_from_table(table, where):
+    """A `LearnerState` from its TOML table (a checkpoint's, a resume file, a fresh state);
+    a ValueError names the field missing from `where`."""
+    state = p.LearnerState()
+    for name, _ in p.LearnerState._fields_:
+        if name not in table:
+            raise ValueError(f"{where}: field `{name}` is missing")
+        value = table[name]
+        if isinstance(value, list):
+            getattr(state, name)[:] = value
+        else:
+            setattr(state, name, value)
+    return state
+
+
 def save(file, robot, state):
     os.makedirs(os.path.dirname(file), exist_ok=True)
     text = tomli_w.dumps({"format": FORMAT, "robot": robot, "state": table(state)})
@@ -54,16 +69,10 @@ def load(file, robot):
     if doc.get("robot") != robot:
         raise ValueError(f"checkpoint {file}: belongs to robot {doc.get('robot')!r}, "
                          f"not {robot!r}")
-    state = p.LearnerState()
     try:
-        for name, _ in p.LearnerState._fields_:
-            value = doc["state"][name]
-            if isinstance(value, list):
-                getattr(state, name)[:] = value
-            else:
-                setattr(state, name, value)
+        state = state_from_table(doc["state"], f"checkpoint {file}: state")
     except (KeyError, TypeError, ValueError, OverflowError) as e:
-        raise ValueError(f"checkpoint {file}: field `state.{e}` is missing or wrong") from e
+        raise ValueError(f"checkpoint {file}: {e}") from e
     bad = [i for i, w in enumerate(state.weights) if not math.isfinite(w)]
     if bad:
         raise ValueError(f"checkpoint {file}: weights[{bad[0]}] = {state.weights[bad[0]]} "

@@ -68,20 +68,6 @@ def load_toml(path, what):
         fail(EXIT_BAD_CONFIG, f"{what} {path}: {e}")
 
 
-def state_from_table(table, where):
-    """A `LearnerState` from its TOML table (a resume file, a checkpoint, a fresh state)."""
-    state = p.LearnerState()
-    for name, _ in p.LearnerState._fields_:
-        if name not in table:
-            raise ValueError(f"{where}: field `{name}` is missing")
-        value = table[name]
-        if isinstance(value, list):
-            getattr(state, name)[:] = value
-        else:
-            setattr(state, name, value)
-    return state
-
-
 def fresh_states(config_path, generation):
     """The state each run starts from, from the Rust learner (`phototaxis learner fresh`)."""
     exe = os.environ.get("PHOTOTAXIS_EXE") or shutil.which("phototaxis")
@@ -93,18 +79,17 @@ def fresh_states(config_path, generation):
     if done.returncode != 0:
         fail(EXIT_BAD_CONFIG, f"phototaxis learner fresh: {done.stderr.strip()}")
     tables = tomllib.loads(done.stdout)["state"]
-    return [state_from_table(t, f"fresh state of run {i}") for i, t in enumerate(tables)]
+    return [checkpoint.state_from_table(t, f"fresh state of run {i}") for i, t in enumerate(tables)]
 
 
 class LearnerSlot:
     """The learner of one set: a `Learner`, its generation, its ports and its hand-over."""
 
-    def __init__(self, learner, args):
+    def __init__(self, learner, args, config):
         self.began = time.monotonic()
         self.learner = learner
         self.config_path = args.config
         self.run_dir = os.path.dirname(os.path.abspath(args.config))
-        config = load_toml(args.config, "config file")
         self.robot = config["robot"]
         learning = config.get("learner", {})
         run = config.get("run", {})
@@ -154,7 +139,7 @@ class LearnerSlot:
 
     def parse(self, table, where):
         try:
-            return state_from_table(table, where)
+            return checkpoint.state_from_table(table, where)
         except (ValueError, TypeError, OverflowError) as e:
             fail(EXIT_BAD_CONFIG, str(e))
 
@@ -375,7 +360,7 @@ def main(learner_class=PaperLearner, argv=None):
         learner = learner_class(config)
     if not isinstance(learner, Learner):
         fail(EXIT_BAD_CONFIG, f"{learner_class!r} is not a phototaxis.learner.Learner")
-    sys.exit(LearnerSlot(learner, args).serve())
+    sys.exit(LearnerSlot(learner, args, config).serve())
 
 
 if __name__ == "__main__":
