@@ -188,11 +188,12 @@ class Bridge:
         now = time.monotonic_ns()
         self.world.forward()
         light = self.world.readings()
-        flags |= self.world.contact_flags()
+        pose = self.world.pose()
+        flags |= self.world.contact_flags(pose)
         frame = p.RawFrame(seq=self.seq, stamp_ns=now, episode=self.episode, flags=flags,
                            run=self.run)
         frame.light[:] = light
-        frame.pose[:] = self.world.pose()
+        frame.pose[:] = pose
         self.send(frame)
 
     def send(self, frame):

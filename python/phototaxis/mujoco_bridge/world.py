@@ -78,6 +78,7 @@ class World:
                           if m.geom_margin[g] > 0 and g not in self.robot_geoms}
         self.obstacles.add(self.lamp_geom)
         self.geomid = np.zeros(1, dtype=np.int32)
+        self.ray = np.zeros(3)
         self.reseed(seed)
         self.set_lamp(world["lamp_position"])
 
@@ -130,10 +131,9 @@ class World:
 
     def pose(self):
         """x cm, y cm, heading degrees in (-180, 180]."""
-        q = self.data.qpos[self.qpos0:self.qpos0 + 7]
-        w, qx, qy, qz = q[3:7]
+        x, y, _, w, qx, qy, qz = self.data.qpos[self.qpos0:self.qpos0 + 7].tolist()
         heading = math.degrees(math.atan2(2 * (w * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
-        return [float(q[0]) * 100.0, float(q[1]) * 100.0, heading]
+        return [x * 100.0, y * 100.0, heading]
 
     # --- wheels and physics ---------------------------------------------------------------
 
@@ -170,47 +170,55 @@ class World:
         mujoco.mj_forward(self.model, self.data)
 
     def readings(self):
-        """Left, forward, right readings."""
+        """Left, forward, right readings (Python floats: three 3-vectors cost less so than as
+        NumPy arrays, and the arithmetic is the same)."""
         d, light = self.data, self.light
-        bulb = d.site_xpos[self.bulb]
+        bx, by, bz = d.site_xpos[self.bulb].tolist()
+        positions, axes = d.site_xpos.tolist(), d.site_xmat.tolist()
+        noise_sd = light["noise_sd"]
+        noises = self.rng.normal(0, noise_sd, 3).tolist() if noise_sd else (0.0, 0.0, 0.0)
         out = []
-        for site in self.sensors:
-            at = d.site_xpos[site]
-            to_lamp = bulb - at
-            dist_m = float(np.linalg.norm(to_lamp))
-            direction = to_lamp / dist_m
-            axis = d.site_xmat[site].reshape(3, 3)[:, 0]
-            cos = float(axis @ direction)
+        for site, noise in zip(self.sensors, noises):
+            x, y, z = positions[site]
+            dx, dy, dz = bx - x, by - y, bz - z
+            dist_m = math.sqrt(dx * dx + dy * dy + dz * dz)
+            ux, uy, uz = dx / dist_m, dy / dist_m, dz / dist_m
+            axis = axes[site]  # the site's x axis: the first column of its frame
+            cos = axis[0] * ux + axis[3] * uy + axis[6] * uz
             irradiance = 0.0
-            if cos > 0 and self.visible(at, direction, dist_m):
+            if cos > 0 and self.visible(site, (ux, uy, uz), dist_m):
                 d_cm = dist_m * 100.0
                 irradiance = (light["power"] * cos ** light["directivity"]
                               / (d_cm * d_cm + light["softening_cm"] ** 2))
             mean = light["ambient"] + light["gain"] * math.log1p(irradiance)
-            noisy = mean + (self.rng.normal(0, light["noise_sd"]) if light["noise_sd"] else 0.0)
-            out.append(float(min(max(round(noisy), 0.0), light["max_reading"])))
+            out.append(float(min(max(round(mean + noise), 0.0), light["max_reading"])))
         return out
 
-    def visible(self, at, direction, dist_m):
+    def visible(self, site, direction, dist_m):
         """Nothing of the scene but the lamp itself between the sensor and the bulb."""
-        hit = mujoco.mj_ray(self.model, self.data, at, direction, SCENE_GROUPS, 1, self.robot,
-                            self.geomid)
+        self.ray[:] = direction
+        hit = mujoco.mj_ray(self.model, self.data, self.data.site_xpos[site], self.ray,
+                            SCENE_GROUPS, 1, self.robot, self.geomid)
         return hit < 0 or hit >= dist_m or int(self.geomid[0]) == self.lamp_geom
 
-    def contact_flags(self):
-        """FRAME_TOUCH_* from the contacts, FRAME_OUT_OF_BOUNDS behind the lamp."""
+    def contact_flags(self, pose=None):
+        """FRAME_TOUCH_* from the contacts, FRAME_OUT_OF_BOUNDS behind the lamp, for the
+        robot at `pose` (default `pose()`). The contacts are read as arrays: a Python object per
+        contact costs more than the rest of a step's sensing."""
         d = self.data
-        x, y, heading = self.pose()
-        h = math.radians(heading)
+        x, y, heading = self.pose() if pose is None else pose
         flags = 0
-        for c in d.contact[:d.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if not ((g1 in self.robot_geoms and g2 in self.obstacles)
-                    or (g2 in self.robot_geoms and g1 in self.obstacles)):
-                continue
-            px, py = c.pos[0] * 100.0 - x, c.pos[1] * 100.0 - y
-            ahead = px * math.cos(h) + py * math.sin(h) >= 0
-            flags |= FRAME_TOUCH_FRONT if ahead else FRAME_TOUCH_REAR
+        if d.ncon:
+            h = math.radians(heading)
+            contacts = d.contact
+            for i, (g1, g2) in enumerate(contacts.geom.tolist()):
+                if not ((g1 in self.robot_geoms and g2 in self.obstacles)
+                        or (g2 in self.robot_geoms and g1 in self.obstacles)):
+                    continue
+                cx, cy, _ = contacts.pos[i].tolist()
+                px, py = cx * 100.0 - x, cy * 100.0 - y
+                ahead = px * math.cos(h) + py * math.sin(h) >= 0
+                flags |= FRAME_TOUCH_FRONT if ahead else FRAME_TOUCH_REAR
         if x > self.world["behind_lamp_x"]:
             flags |= FRAME_OUT_OF_BOUNDS
         return flags
