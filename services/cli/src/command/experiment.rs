@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use clap::{Args, Subcommand};
 use phototaxis_experiment::{self as experiment, Case, Episode, Results};
 use phototaxis_launcher as launcher;
-use phototaxis_types::config::{Algorithm, RobotConfig, WaitMode, WeightInit};
+use phototaxis_types::config::{Algorithm, BridgeKind, RobotConfig, WaitMode, WeightInit};
 
 use crate::args::LearnerArgs;
 use crate::error::Failure;
@@ -66,6 +66,10 @@ pub struct PaperArgs {
     /// adaptive).
     #[arg(long, value_enum)]
     pub wait: Option<WaitMode>,
+    /// The world the cases run in: `sim` (the reference world) or `mujoco` (the robot in
+    /// MuJoCo, one run at a time per set) (default: the config's `bridge.kind`, sim).
+    #[arg(long, value_enum)]
+    pub bridge: Option<BridgeKind>,
 }
 
 pub fn execute(args: ExperimentArgs) -> Result<(), Failure> {
@@ -141,9 +145,20 @@ pub(crate) fn base_config(args: &PaperArgs) -> Result<RobotConfig, Failure> {
     if let Some(wait) = args.wait {
         base.ipc.wait = wait;
     }
+    if let Some(bridge) = args.bridge {
+        base.bridge.kind = bridge;
+    }
+    if !matches!(base.bridge.kind, BridgeKind::Sim | BridgeKind::Mujoco) {
+        return Err(Failure::bad_input(format!(
+            "bridge.kind = \"{}\": an experiment runs in a simulated world (sim or mujoco)",
+            base.bridge.kind
+        )));
+    }
     base.run.in_flight = match (args.in_flight, &args.config) {
         (Some(n), _) => n,
         (None, Some(_)) => base.run.in_flight,
+        // A MuJoCo bridge has one robot: its set takes the runs one at a time.
+        (None, None) if base.bridge.kind == BridgeKind::Mujoco => 1,
         (None, None) => phototaxis_types::config::MAX_IN_FLIGHT,
     };
     base.validate()
