@@ -130,6 +130,9 @@ pub enum Stream {
     Handover,
     /// tool → launcher: administrative requests.
     AdminRequest,
+    /// learner ↔ the learners of its fleet: one round's weights (`[learner.share]`); its
+    /// "robot" is the fleet.
+    FleetLearning,
     /// launcher → tool: their replies.
     AdminReply,
 }
@@ -151,6 +154,7 @@ impl Stream {
             Stream::Handover => "handover",
             Stream::AdminRequest => "admin-request",
             Stream::AdminReply => "admin-reply",
+            Stream::FleetLearning => "fleet-learning",
         }
     }
 }

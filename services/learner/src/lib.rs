@@ -8,6 +8,7 @@
 
 pub mod checkpoint;
 pub mod delayed;
+pub mod fleet;
 pub mod handover;
 pub mod service;
 

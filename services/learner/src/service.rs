@@ -6,6 +6,11 @@
 //! in_flight`); it then writes no checkpoint and cannot be resumed or take over: one state
 //! cannot hold them all.
 //!
+//! With `[learner.share]` it learns with its fleet ([`crate::fleet`]): it publishes its
+//! weights every round on the fleet's stream and merges its peers' before it answers the
+//! sample that ends the round; a lockstep round holds that sample (and only that lane) until
+//! the peers' weights have come or their wait is over.
+//!
 //! Start: from `--resume` (its predecessor's last published state, after a crash), from the
 //! running learner's hand-over (`--takeover`, see [`crate::handover`]), else from the run's
 //! checkpoint if there is one, else fresh. A checkpoint that cannot be read is moved aside,
@@ -23,11 +28,13 @@ use phototaxis_types::config::{RobotConfig, SeedStream};
 use phototaxis_types::payloads::learner_to_actuator::ACTION_EXPLORED;
 use phototaxis_types::payloads::learner_to_all::LEARNER_HANDED_OVER;
 use phototaxis_types::payloads::{
-    Action, ControlCommand, Handover, HandoverKind, LearnerState, SensorSample, StartMode,
+    Action, ControlCommand, FleetWeights, Handover, HandoverKind, LearnerState, SensorSample,
+    StartMode,
 };
 use phototaxis_types::{exit, Role};
 
 use crate::checkpoint;
+use crate::fleet::{FleetShare, Gate};
 use crate::handover::{Successor, TakeOver};
 use crate::Learner;
 
@@ -116,6 +123,58 @@ pub struct LearnerService {
     checkpoint_path: PathBuf,
     /// The generation of a successor that asked for the hand-over.
     successor: Option<u64>,
+    /// Fleet learning, when `[learner.share]` turns it on.
+    fleet: Option<FleetLink>,
+}
+
+/// A learner's way to its fleet: the fleet's stream under the fleet's prefix, and the
+/// rounds ([`FleetShare`]).
+#[derive(Debug)]
+struct FleetLink {
+    share: FleetShare,
+    inbox: Inbox<FleetWeights>,
+    outbox: Outbox<FleetWeights>,
+    /// Last: its node goes after its ports.
+    _node: RobotIpc,
+    prefix: String,
+}
+
+impl FleetLink {
+    fn open(config: &RobotConfig) -> Option<Self> {
+        let share = FleetShare::from_config(config)?;
+        let fleet = share.config().fleet.clone();
+        let prefix = share.config().fleet_prefix();
+        let opened = RobotIpc::open_helper(&fleet, &prefix, Role::Learner, &config.robot)
+            .and_then(|ipc| Ok((ipc.inbox()?, ipc.outbox()?, ipc)));
+        match opened {
+            Ok((inbox, outbox, ipc)) => {
+                tracing::info!(
+                    fleet,
+                    index = share.config().index,
+                    robots = share.config().robots,
+                    "fleet learning on"
+                );
+                Some(Self {
+                    share,
+                    inbox,
+                    outbox,
+                    _node: ipc,
+                    prefix,
+                })
+            }
+            Err(e) => {
+                // Sharing is not on the loop's path: the robot learns alone.
+                tracing::error!("cannot open fleet {fleet:?}: {e}; learning alone");
+                None
+            }
+        }
+    }
+
+    fn publish(&self, message: FleetWeights) {
+        if let Err(e) = self.outbox.send(message) {
+            tracing::warn!("cannot publish to the fleet: {e}");
+        }
+    }
 }
 
 impl LearnerService {
@@ -130,6 +189,7 @@ impl LearnerService {
             phase: Phase::Active,
             checkpoint_path: PathBuf::new(),
             successor: None,
+            fleet: None,
         };
         service.learners = (0..lanes as u32).map(|run| service.fresh(run)).collect();
         service
@@ -279,9 +339,18 @@ impl LearnerService {
 
     /// Answers `sample` on `ports`: its state when due, the action, the checkpoint when due.
     pub fn send(&mut self, ports: &LearnerPorts, sample: &SensorSample) -> Result<(), String> {
+        if self.fleet.is_some() && self.fleet_gate(sample) == Gate::Hold {
+            return Ok(());
+        }
         let Some(answer) = self.answer(sample, monotonic_ns()) else {
             return Ok(());
         };
+        if let Some(link) = &mut self.fleet {
+            let lane = self.config.run.lane_of(sample.run);
+            if let Some(done) = link.share.answered(lane, sample) {
+                link.publish(done);
+            }
+        }
         if let Some(state) = answer.state {
             ports.states.send(state).map_err(|e| e.to_string())?;
         }
@@ -293,6 +362,60 @@ impl LearnerService {
             self.save_checkpoint(&state);
         }
         Ok(())
+    }
+
+    /// Fleet learning before `sample` is answered: a fresh learner for a new run (so a
+    /// run that joins the fleet starts from its weights), and the round the sample ends.
+    fn fleet_gate(&mut self, sample: &SensorSample) -> Gate {
+        let lane = self.config.run.lane_of(sample.run);
+        if sample.run > self.learners[lane].run() {
+            self.learners[lane] = self.fresh(sample.run);
+            self.answered[lane] = 0;
+        }
+        let Some(link) = &mut self.fleet else {
+            return Gate::Go;
+        };
+        let (gate, message) = link.share.gate(lane, sample, &mut self.learners[lane]);
+        if let Some(message) = message {
+            link.publish(message);
+        }
+        gate
+    }
+
+    /// Takes what the fleet sent, and answers the held samples whose rounds are complete.
+    fn fleet_rounds(&mut self, ports: &LearnerPorts) -> Result<(), String> {
+        let Some(link) = &mut self.fleet else {
+            return Ok(());
+        };
+        let share = &mut link.share;
+        link.inbox
+            .drain(|m| share.receive(m))
+            .map_err(|e| e.to_string())?;
+        let now = monotonic_ns();
+        let lanes: Vec<usize> = share.lanes_holding().collect();
+        for lane in lanes {
+            let Some(link) = &mut self.fleet else { break };
+            if let Some(sample) = link.share.complete(lane, &mut self.learners[lane], now) {
+                self.send(ports, &sample)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Says to the fleet that every run of this learner is over, and leaves the fleet's
+    /// stream (the last of the host's learners to go removes its files).
+    fn leave_fleet(&mut self) {
+        let Some(link) = self.fleet.take() else {
+            return;
+        };
+        for message in link.share.farewell() {
+            link.publish(message);
+        }
+        let (merged, joined) = link.share.counts();
+        tracing::info!(merged, joined, "left the fleet");
+        let prefix = link.prefix.clone();
+        drop(link);
+        phototaxis_runtime::ipc::clean_up_after_dead(&prefix);
     }
 
     /// A waiting successor whose wait is over becomes active: it reports ready and answers
@@ -383,6 +506,7 @@ impl Service for LearnerService {
         process.set_generation(generation);
         let mut learner =
             Self::from_config(&process.config, generation).with_checkpoints_in(&args.run_dir());
+        learner.fleet = FleetLink::open(&process.config);
         let resumed = process.resume_state::<LearnerState>(args);
         if !learner.one_lane() && extra.takeover {
             fail(
@@ -415,6 +539,10 @@ impl Service for LearnerService {
                 let timeout_ms = self.config.learner.handover_timeout_ms;
                 Ticks::Every(Duration::from_millis((timeout_ms / 4).clamp(5, 100)))
             }
+            // A held round looks for its peers' weights (they wake no one).
+            _ if self.fleet.as_ref().is_some_and(|f| f.share.waits()) => {
+                Ticks::Every(Duration::from_millis(1))
+            }
             _ => Ticks::Never,
         }
     }
@@ -443,6 +571,9 @@ impl Service for LearnerService {
         if let Err(e) = self.take_over(process, ports, &received) {
             return Next::End(LoopEnd::Failed(e));
         }
+        if let Err(e) = self.fleet_rounds(ports) {
+            return Next::End(LoopEnd::Failed(e));
+        }
         let mut result = Ok(());
         let drained = ports.samples.drain(|sample| match &mut self.phase {
             Phase::Waiting(successor) => successor.hold(sample),
@@ -452,7 +583,7 @@ impl Service for LearnerService {
         if let Err(e) = drained {
             return Next::End(LoopEnd::Failed(e.to_string()));
         }
-        if let Err(e) = result {
+        if let Err(e) = result.and_then(|_| self.fleet_rounds(ports)) {
             return Next::End(LoopEnd::Failed(e));
         }
         // Everything received is answered: hand over and end.
@@ -474,6 +605,7 @@ impl Service for LearnerService {
     }
 
     fn finish(&mut self, _: &ServiceProcess, ports: &LearnerPorts, _: &LoopEnd) {
+        self.leave_fleet();
         if matches!(self.phase, Phase::Retired) {
             stay_for_successor(ports, self.generation);
             return;

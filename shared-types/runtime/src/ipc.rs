@@ -80,10 +80,18 @@ pub fn stream_settings(stream: Stream) -> StreamSettings {
         Stream::Summary => (4, 256, 0),
         Stream::Control => (4, 16, 1),
         Stream::Lifecycle => (32, 64, 0),
+        // Every learner of a fleet on the host and its gateways publish; a burst is one
+        // round of every lane of every robot. History 1: a joining learner hears each
+        // peer's newest weights at once.
+        Stream::FleetLearning => (32, 512, 1),
     };
     StreamSettings {
         max_publishers,
-        max_subscribers: 16,
+        max_subscribers: if stream == Stream::FleetLearning {
+            32
+        } else {
+            16
+        },
         buffer_size,
         history_size,
     }

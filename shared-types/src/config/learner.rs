@@ -144,6 +144,8 @@ pub struct LearnerConfig {
     pub python: Option<String>,
     /// The delayed-reward learner's parameters.
     pub sarsa: SarsaConfig,
+    /// Fleet learning: what it shares with the learners of its fleet (off by default).
+    pub share: super::ShareConfig,
 }
 
 impl Default for LearnerConfig {
@@ -163,6 +165,7 @@ impl Default for LearnerConfig {
             remote_fallback_ms: 500,
             python: None,
             sarsa: SarsaConfig::default(),
+            share: super::ShareConfig::default(),
         }
     }
 }

@@ -106,6 +106,10 @@ impl RobotConfig {
         validate_world(&self.world)?;
         validate_sensor(&self.sensor)?;
         validate_learner(&self.learner)?;
+        self.learner.share.validate(
+            self.run.clock,
+            self.learner.placement == super::Placement::Local && self.learner.python.is_none(),
+        )?;
         super::learner::validate_named(&self.learners)?;
         validate_actuator(&self.actuator)?;
         validate_watchdog(&self.watchdog, &self.run)?;

@@ -11,6 +11,7 @@ pub mod bridge_to_sensor;
 pub mod launcher_to_all;
 pub mod learner_to_actuator;
 pub mod learner_to_all;
+pub mod learner_to_fleet;
 pub mod learner_to_learner;
 pub mod sensor_to_services;
 pub mod services_to_launcher;
@@ -24,6 +25,7 @@ pub use launcher_to_all::{
 };
 pub use learner_to_actuator::Action;
 pub use learner_to_all::LearnerState;
+pub use learner_to_fleet::FleetWeights;
 pub use learner_to_learner::{Handover, HandoverKind};
 pub use sensor_to_services::SensorSample;
 pub use services_to_launcher::{Lifecycle, LifecycleState, StartMode, Wait, WAITING_EVERY};
@@ -64,6 +66,7 @@ bind_stream! {
     Handover => Stream::Handover,
     AdminRequest => Stream::AdminRequest,
     AdminReply => Stream::AdminReply,
+    FleetWeights => Stream::FleetLearning,
 }
 
 #[cfg(test)]
@@ -100,6 +103,7 @@ mod layout_tests {
             Handover => 408,
             AdminRequest => 800,
             AdminReply => 320,
+            FleetWeights => 152,
         }
     }
 
@@ -125,6 +129,7 @@ mod layout_tests {
                 Handover::type_name(),
                 AdminRequest::type_name(),
                 AdminReply::type_name(),
+                FleetWeights::type_name(),
             ]
         };
         for name in names {
