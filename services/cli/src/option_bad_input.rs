@@ -170,14 +170,16 @@ fn checked(command: Command) -> Result<(), String> {
             chaos::fit_to_kills(&mut config, args.kills, args.run.episodes.is_some());
             Ok(())
         }
-        Command::Experiment(args) => {
-            let (experiment::ExperimentKind::Paper(args)
+        Command::Experiment(args) => match args.which {
+            experiment::ExperimentKind::Paper(args)
             | experiment::ExperimentKind::MovingLamp(args)
-            | experiment::ExperimentKind::DelayedReward(args)) = args.which;
-            experiment::base_config(&args)
+            | experiment::ExperimentKind::DelayedReward(args) => experiment::base_config(&args)
                 .map(|_| ())
-                .map_err(|e| format!("{e:?}"))
-        }
+                .map_err(|e| format!("{e:?}")),
+            experiment::ExperimentKind::Fleet(args) => experiment::fleet::base_config(&args)
+                .map(|_| ())
+                .map_err(|e| format!("{e:?}")),
+        },
         Command::SwapLearner(args) => {
             let request = SwapRequest {
                 name: None,

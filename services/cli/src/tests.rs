@@ -137,6 +137,7 @@ fn run_experiment_and_swap_learner_take_the_same_learner_options() {
                 super::experiment::ExperimentKind::Paper(a)
                 | super::experiment::ExperimentKind::MovingLamp(a)
                 | super::experiment::ExperimentKind::DelayedReward(a) => a.learner,
+                other => panic!("{other:?}"),
             },
             Command::SwapLearner(args) => args.learner,
             other => panic!("{other:?}"),

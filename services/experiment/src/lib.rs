@@ -7,6 +7,7 @@
 //! (`phototaxis experiment paper`) or, for fast statistics in tests, the in-process path.
 
 pub mod delayed;
+pub mod fleet;
 pub mod inprocess;
 pub mod plots;
 

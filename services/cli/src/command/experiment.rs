@@ -12,6 +12,8 @@ use phototaxis_types::config::{Algorithm, BridgeKind, RobotConfig, WaitMode, Wei
 use crate::args::LearnerArgs;
 use crate::error::Failure;
 
+pub mod fleet;
+
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
     #[command(subcommand)]
@@ -29,6 +31,10 @@ pub enum ExperimentKind {
     /// reward only at the goal or a reset) beside the paper's learner on the same seeds,
     /// with a verdict per case (default 200 runs per case).
     DelayedReward(PaperArgs),
+    /// Beyond the paper: fleets of 1, 2, 4 and 8 robots learning alone or sharing their
+    /// weights (`[learner.share]`), healthy and with one robot's left sensor faulty from
+    /// episode 4 (default 200 runs per robot).
+    Fleet(fleet::FleetArgs),
 }
 
 #[derive(Debug, Args)]
@@ -77,6 +83,7 @@ pub fn execute(args: ExperimentArgs) -> Result<(), Failure> {
         ExperimentKind::Paper(args) => run_experiment(args, &PAPER),
         ExperimentKind::MovingLamp(args) => run_experiment(args, &MOVING_LAMP),
         ExperimentKind::DelayedReward(args) => run_experiment(args, &DELAYED_REWARD),
+        ExperimentKind::Fleet(args) => fleet::execute(args),
     }
 }
 
