@@ -18,10 +18,11 @@
 //! on another host costs the loop ([`remote_learner`]); `--fleet` what many robots on one
 //! machine cost as the fleet grows ([`fleet`]); `--python` what a learner in Python and a
 //! stock iceoryx2 client cost ([`python`]); `--stop` how fast the operator's stop takes
-//! effect ([`stop`]).
+//! effect ([`stop`]); `--bridges` what each simulated world's bridge costs ([`bridges`]).
 
 #[cfg(test)]
 mod args_bad_input;
+mod bridges;
 mod fleet;
 mod inprocess;
 mod measured;
@@ -89,6 +90,12 @@ pub struct BenchArgs {
     /// stops each (stop.csv).
     #[arg(long, conflicts_with_all = ["zenoh", "remote_learner", "fleet", "python"])]
     pub stop: bool,
+    /// Measure only what each simulated world's bridge costs: lockstep steps/s and the step
+    /// (`--runs` runs, at most 10) and the real-time period's deviation at 20 ms
+    /// (`--realtime-s`), `sim-bridge` beside `mujoco-bridge` (bridges.csv). Needs
+    /// mujoco-bridge installed: `python3 -m pip install ./python mujoco`.
+    #[arg(long, conflicts_with_all = ["zenoh", "remote_learner", "fleet", "python", "stop"])]
+    pub bridges: bool,
     /// The stops --stop gives each way at each period.
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=10_000))]
     pub stops: u32,
@@ -188,6 +195,10 @@ pub fn run(args: &BenchArgs, phototaxis: &Path) -> Result<()> {
     }
     if args.stop {
         return stop::measure(phototaxis, &out, args.stops as usize);
+    }
+    if args.bridges {
+        let window = Duration::from_secs_f64(args.realtime_s);
+        return bridges::measure(phototaxis, &out, args.runs.min(10), window);
     }
     if args.remote_learner {
         let window = Duration::from_secs_f64(args.realtime_s);

@@ -197,7 +197,7 @@ pub(crate) fn idle(
 
 /// `phototaxis run` options for a real-time set at `period_ms` that runs until the bench
 /// interrupts it.
-fn realtime_args(period_ms: f64) -> Vec<String> {
+pub(crate) fn realtime_args(period_ms: f64) -> Vec<String> {
     ["--clock", "realtime", "--period-ms"]
         .map(String::from)
         .into_iter()
