@@ -8,7 +8,10 @@
 //! - A publisher per topic on its data key `<domain>/<namespace>/<topic>/<dds type>/<hash>`;
 //!   each sample is CDR with its encapsulation header and carries the 33-byte attachment
 //!   (the publisher's sequence number from 1, the send time, the publisher's GID). Samples
-//!   go out when the stream's JSON sample does, so at the JSON key's rate.
+//!   go out when the stream's JSON sample does, so at the JSON key's rate, and only while a
+//!   subscriber matches the topic: each topic follows its publisher's matching status, so a
+//!   robot that nobody watches over ROS 2 spends nothing encoding CDR it would throw away.
+//!   A topic's sequence numbers count the samples it sent.
 //! - `<namespace>/stop` and `<namespace>/resume`: queryables declared complete on the
 //!   services' data keys (rmw_zenoh's clients ask complete queryables only). Each carries
 //!   out the same stop or resume as `cmd/stop` and `cmd/resume`, and replies with
@@ -16,6 +19,8 @@
 //!   the attachment. Who may call them is the access-control policy's business, as for
 //!   `cmd/**` ([`crate::fleet`]: operators only).
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 
 use anyhow::{anyhow, Result};
@@ -133,7 +138,28 @@ impl Node {
                 .congestion_control(congestion)
                 .wait()
                 .map_err(|e| anyhow!("zenoh publisher for ROS topic {name}: {e}"))?;
-            topics.push((topic, publisher, Sequencer::new(gid)));
+            let matched = Arc::new(AtomicBool::new(false));
+            let on_change = matched.clone();
+            publisher
+                .matching_listener()
+                .callback(move |status| on_change.store(status.matching(), Ordering::Relaxed))
+                .background()
+                .wait()
+                .map_err(|e| anyhow!("zenoh matching listener for ROS topic {name}: {e}"))?;
+            // The listener reports changes; a subscriber that came before it is read here.
+            if publisher
+                .matching_status()
+                .wait()
+                .is_ok_and(|s| s.matching())
+            {
+                matched.store(true, Ordering::Relaxed);
+            }
+            topics.push(RosTopic {
+                topic,
+                publisher,
+                sequencer: Sequencer::new(gid),
+                matched,
+            });
         }
         Ok(Publishers {
             topics,
@@ -227,25 +253,40 @@ fn answer(query: &Query, verb: &str, key: &str, robot: &str, prefix: &str) {
     }
 }
 
-/// The ROS topics of one stream, each with its publisher and sequence numbers.
+/// One ROS topic of a stream: its publisher, its sequence numbers, and whether any
+/// subscriber matches it now (kept by the publisher's matching listener).
+#[derive(Debug)]
+struct RosTopic {
+    topic: &'static Topic,
+    publisher: Publisher<'static>,
+    sequencer: Sequencer,
+    matched: Arc<AtomicBool>,
+}
+
+/// The ROS topics of one stream.
 #[derive(Debug)]
 pub struct Publishers {
-    topics: Vec<(&'static Topic, Publisher<'static>, Sequencer)>,
+    topics: Vec<RosTopic>,
     context: Context,
 }
 
 impl Publishers {
-    /// Sends `sample` on each of its topics.
+    /// Sends `sample` on each of its topics that a subscriber matches.
     pub fn send<T: RosPayload>(&mut self, sample: &T) {
         let topics = &mut self.topics;
+        if !topics.iter().any(|t| t.matched.load(Ordering::Relaxed)) {
+            return;
+        }
         sample.to_ros(&self.context, Time::now(), &mut |topic, bytes| {
-            if let Some((_, publisher, sequencer)) =
-                topics.iter_mut().find(|(t, _, _)| t.name == topic.name)
-            {
-                let attachment = sequencer.next_attachment().to_bytes().to_vec();
-                if let Err(e) = publisher.put(bytes).attachment(attachment).wait() {
-                    tracing::debug!(topic = topic.name, "not sent: {e}");
-                }
+            let Some(out) = topics
+                .iter_mut()
+                .find(|t| t.topic.name == topic.name && t.matched.load(Ordering::Relaxed))
+            else {
+                return;
+            };
+            let attachment = out.sequencer.next_attachment().to_bytes().to_vec();
+            if let Err(e) = out.publisher.put(bytes).attachment(attachment).wait() {
+                tracing::debug!(topic = topic.name, "not sent: {e}");
             }
         });
     }
