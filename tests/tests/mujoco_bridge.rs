@@ -6,6 +6,9 @@
 //! simulated robot then stands still until the resume. The model's sensors read as
 //! calibrated, a screen between sensor and lamp hides it (the ray cast), and the walls
 //! and the lamp press the bumpers. Its config section is refused by field and value before anything starts.
+//! `experiment paper --bridge mujoco` runs the paper's cases through MuJoCo sets and writes
+//! what it writes for the reference world, the same CSV for the same seed however the runs
+//! are split into sets.
 //! Needs `python3 -m pip install mujoco==4.2.0 ./python` (the README's test command). The
 //! sets take turns: one at a time on two shared cores.
 
@@ -329,4 +332,69 @@ fn a_bad_mujoco_section_is_refused_by_field_and_value_before_anything_starts() {
         "{stderr}"
     );
     assert!(!out.exists(), "nothing is written for a refused config");
+}
+
+#[test]
+fn the_papers_cases_run_through_mujoco_sets_and_give_the_same_csv_however_split() {
+    let _turn = turn();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let config = dir.path().join("mujoco.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[supervisor.executables]\nbridge = {:?}\n",
+            bridge_exe().display().to_string()
+        ),
+    )
+    .expect("write the config");
+    let experiment = |jobs: &str| {
+        let out = dir.path().join(format!("jobs-{jobs}"));
+        let (config, out_arg) = (config.display().to_string(), out.display().to_string());
+        phototaxis_ok(&[
+            "experiment",
+            "paper",
+            "--bridge",
+            "mujoco",
+            "--config",
+            &config,
+            "--runs",
+            "2",
+            "--episodes",
+            "2",
+            "--seed",
+            "4",
+            "--jobs",
+            jobs,
+            "--out",
+            &out_arg,
+        ]);
+        out
+    };
+    let (one, two) = (experiment("1"), experiment("2"));
+    let csv = std::fs::read_to_string(one.join("paper.csv")).expect("paper.csv");
+    assert_eq!(
+        csv.lines().count(),
+        1 + 3 * 2,
+        "3 cases x 2 episodes: {csv}"
+    );
+    assert_eq!(
+        csv,
+        std::fs::read_to_string(two.join("paper.csv")).expect("paper.csv"),
+        "the same seed split into two sets"
+    );
+    for png in ["fig3.png", "fig4.png"] {
+        let bytes = std::fs::read(one.join(png)).expect("a figure");
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{png}");
+    }
+    assert!(one.join("criteria.txt").exists());
+    for case in ["no-fault", "fault-from-start", "fault-from-episode-4"] {
+        let config = std::fs::read_to_string(one.join(format!("{case}.toml"))).expect("case");
+        assert!(config.contains("kind = \"mujoco\""), "{case}: {config}");
+        let run = one.join("runs").join(format!("{case}-0"));
+        assert!(
+            bridge_program(&run).ends_with("mujoco-bridge"),
+            "{case}: the bridge that ran: {}",
+            bridge_program(&run)
+        );
+    }
 }
