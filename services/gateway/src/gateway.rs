@@ -126,6 +126,7 @@ pub fn run(prepared: Prepared) -> Result<()> {
             None,
         )?,
     ];
+    let mut relay = crate::learning::FleetRelay::open(&session, &config)?;
     let mut status_tap = ipc.tap::<SetStatus>()?;
     let mut safety_tap = ipc.tap::<SafetyState>()?;
     let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
@@ -160,6 +161,9 @@ pub fn run(prepared: Prepared) -> Result<()> {
             if let Some(episode) = lane.episode() {
                 last_episode = episode;
             }
+        }
+        if let Some(relay) = &mut relay {
+            relay.forward();
         }
         while let Ok(Some(query)) = status_queries.try_recv() {
             let safety = safety_tap.poll().copied();
@@ -208,6 +212,9 @@ pub fn run(prepared: Prepared) -> Result<()> {
         std::thread::sleep(POLL);
     }
     commands.stop();
+    if let Some(relay) = relay {
+        relay.close();
+    }
     if let Some(services) = ros_services {
         services.stop();
     }

@@ -4,7 +4,8 @@
 //! side, the verbs of `phototaxis --zenoh ENDPOINT` on another host. [`session`] opens
 //! both kinds of session and refuses an endpoint off loopback without TLS or
 //! user/password; [`keys`] names every key; [`fleet`] makes a fleet's keys and configs;
-//! [`ros2`] is the robot as a ROS 2 node (`[zenoh.ros2]`).
+//! [`ros2`] is the robot as a ROS 2 node (`[zenoh.ros2]`); [`learning`] carries the rounds
+//! of fleet learning between hosts (`[learner.share]`).
 
 pub mod commands;
 #[cfg(test)]
@@ -12,6 +13,7 @@ mod commands_bad_input;
 pub mod fleet;
 pub mod gateway;
 pub mod keys;
+pub mod learning;
 pub mod remote;
 #[cfg(test)]
 mod remote_bad_input;

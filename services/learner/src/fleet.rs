@@ -2,11 +2,13 @@
 //! their weights, without IPC (the service sends what [`FleetShare`] gives it and hands it
 //! what arrives).
 //!
-//! The scheme, per lane (a run in flight): every `every_steps` distinct samples of the run
-//! a round `r` ends. At the sample that ends it, before answering it, the learner publishes
+//! The scheme, per lane (a run in flight): every `every_steps` actions the learner chose
+//! in the run (its decisions, which a resumed learner goes on counting) a round `r` ends. At the sample that ends it, before answering it, the learner publishes
 //! its weights for `(run, r)` and holds the sample until every peer of the fleet has
 //! published its own `(run, r)`, has said its run is over ([`FLEET_RUN_DONE`]) or has been
-//! silent for `wait_ms`. Then it moves its weights towards the mean of all the round's
+//! silent for `wait_ms` (a peer never heard yet: for [`FIRST_CONTACT_SHARE`] of the
+//! watchdog's lockstep deadline, since the sets of a fleet start one after the other).
+//! Both stay inside that deadline, so a held round never looks like a stalled learner. Then it moves its weights towards the mean of all the round's
 //! weights, its own included, summed in robot-index order: `w += weight * (mean - w)`, and
 //! answers the sample. Each learner's weights at a round depend only on earlier rounds and
 //! its own samples, so a lockstep fleet is deterministic for its seeds. With `wait_ms = 0`
@@ -17,7 +19,7 @@
 //!
 //! The run ends where the watchdog's judge says so (a goal or a capped episode in the
 //! run's last episode): the learner follows the same tests on the samples it answers, so
-//! that it can say [`FLEET_RUN_DONE`] at once.
+//! that it can say [`FLEET_RUN_DONE`] at once, and says it for every lane when it ends.
 //!
 //! Per step it allocates nothing: received rounds go into a list reserved at start, and a
 //! round's work (a scan of that list) happens once every `every_steps` samples.
@@ -32,11 +34,15 @@ use crate::{Learner, Weights};
 /// Rounds kept before the oldest are dropped (a peer far ahead, or one that never merges).
 const MAX_RECEIVED: usize = 4096;
 
+/// A lockstep round waits for a peer it has never heard this share of the watchdog's
+/// lockstep deadline (at least `wait_ms`): the sets of a fleet start one after the other.
+pub const FIRST_CONTACT_SHARE: f64 = 0.8;
+
 /// A sample held until its round is complete.
 #[derive(Debug, Clone, Copy)]
 struct Held {
     sample: SensorSample,
-    deadline_ns: u64,
+    since_ns: u64,
 }
 
 /// One lane's place in its run's rounds.
@@ -45,15 +51,14 @@ struct LaneRounds {
     /// A sample of its run has come.
     started: bool,
     run: u32,
-    /// Distinct samples answered in the run (a resent one counts once).
-    samples: u64,
+    /// The newest sample answered in the run.
     last_seq: Option<u64>,
     /// The round whose weights were published last (0: none yet).
     opened: u64,
     held: Option<Held>,
-    /// The judge's tests, followed: steps of the current episode, episodes ended.
+    /// The judge's tests, followed: the episode and its steps so far.
+    episode: u32,
     episode_steps: u32,
-    episodes_ended: u32,
     done: bool,
 }
 
@@ -71,6 +76,7 @@ pub enum Gate {
 pub struct FleetShare {
     config: ShareConfig,
     wait_ns: u64,
+    first_contact_ns: u64,
     goal_reading: f64,
     max_steps: u32,
     episodes: u32,
@@ -79,6 +85,8 @@ pub struct FleetShare {
     received: Vec<FleetWeights>,
     /// Per robot index: left out after a whole wait without a word.
     silent: Vec<bool>,
+    /// Per robot index: heard at least once.
+    heard: Vec<bool>,
     /// Per robot index: the newest weights it published (for a run that joins).
     newest: Vec<Option<[f64; 15]>>,
     joined_runs: u64,
@@ -96,12 +104,16 @@ impl FleetShare {
         Some(Self {
             config: share.clone(),
             wait_ns: share.wait_ms(config.run.clock).saturating_mul(1_000_000),
+            first_contact_ns: ((config.watchdog.lockstep_stale_ms as f64 * FIRST_CONTACT_SHARE)
+                as u64)
+                .saturating_mul(1_000_000),
             goal_reading: config.watchdog.goal_reading,
             max_steps: config.run.max_steps_per_episode,
             episodes: config.run.episodes,
             lanes: vec![LaneRounds::default(); config.run.lanes()],
             received: Vec::with_capacity(MAX_RECEIVED),
             silent: vec![false; robots],
+            heard: vec![false; robots],
             newest: vec![None; robots],
             joined_runs: 0,
             merged_rounds: 0,
@@ -133,6 +145,7 @@ impl FleetShare {
             tracing::warn!(peer = index, "fleet weights dropped: {why}");
             return;
         }
+        self.heard[index] = true;
         if std::mem::replace(&mut self.silent[index], false) {
             tracing::info!(peer = index, "fleet peer heard again: merging it again");
         }
@@ -202,10 +215,11 @@ impl FleetShare {
         }
         let l = &mut self.lanes[lane];
         let new = l.last_seq.is_none_or(|seq| sample.seq > seq);
-        if !new || l.done || l.samples == 0 || !l.samples.is_multiple_of(every) {
+        let decisions = learner.decisions();
+        if !new || l.done || decisions == 0 || !decisions.is_multiple_of(every) {
             return (Gate::Go, None);
         }
-        let round = l.samples / every;
+        let round = decisions / every;
         if round <= l.opened {
             return (Gate::Go, None);
         }
@@ -221,7 +235,7 @@ impl FleetShare {
         };
         l.held = Some(Held {
             sample: *sample,
-            deadline_ns: monotonic_ns().saturating_add(self.wait_ns),
+            since_ns: monotonic_ns(),
         });
         match self.complete(lane, learner, monotonic_ns()) {
             Some(_) => (Gate::Go, Some(message)),
@@ -249,9 +263,15 @@ impl FleetShare {
             };
             let peers = (0..self.silent.len()).filter(|j| *j != self.config.index as usize);
             let mut waiting = false;
+            let first_contact = self.wait_ns.max(self.first_contact_ns);
             for j in peers {
                 if !self.silent[j] && missing(j, &self.received) {
-                    if now_ns < held.deadline_ns {
+                    let wait = if self.heard[j] {
+                        self.wait_ns
+                    } else {
+                        first_contact
+                    };
+                    if now_ns < held.since_ns.saturating_add(wait) {
                         waiting = true;
                     } else {
                         self.silent[j] = true;
@@ -259,7 +279,7 @@ impl FleetShare {
                             peer = j,
                             run,
                             round,
-                            wait_ms = self.wait_ns / 1_000_000,
+                            wait_ms = wait / 1_000_000,
                             "fleet peer silent: learning on without it until it is heard again"
                         );
                     }
@@ -342,21 +362,18 @@ impl FleetShare {
             return None;
         }
         l.last_seq = Some(sample.seq);
-        l.samples += 1;
+        if sample.episode != l.episode {
+            (l.episode, l.episode_steps) = (sample.episode, 0);
+        }
         if l.done || !sample.follows_action() {
             return None;
         }
         // As the watchdog's EpisodeJudge: a goal ends the episode, a collision is a reset
-        // within it, and the cap ends it.
+        // within it, and the cap ends it; the bridge numbers the sample's episode.
         l.episode_steps += 1;
         let ends = sample.reaches_goal(self.goal_reading)
             || (!sample.collided() && l.episode_steps >= self.max_steps);
-        if !ends {
-            return None;
-        }
-        l.episode_steps = 0;
-        l.episodes_ended += 1;
-        if l.episodes_ended < self.episodes {
+        if !ends || sample.episode < self.episodes {
             return None;
         }
         l.done = true;
@@ -441,22 +458,36 @@ mod tests {
         }
     }
 
+    /// Gates `sample`; when it may go, the learner answers it and the share counts it.
+    fn step(
+        share: &mut FleetShare,
+        learner: &mut Learner,
+        seq: u64,
+    ) -> (Gate, Option<FleetWeights>) {
+        let s = sample(seq);
+        let out = share.gate(0, &s, learner);
+        if out.0 == Gate::Go {
+            learner.on_sample(&s).expect("answered");
+            share.answered(0, &s);
+        }
+        out
+    }
+
     #[test]
     fn a_round_holds_until_every_peer_has_sent_it_then_moves_to_the_mean() {
         let c = config(1, 3, Clock::Lockstep);
         let mut share = FleetShare::from_config(&c).expect("on");
         let mut learner = Learner::new(&c.learner, 1);
-        learner.set_weights(Weights::from_element(3.0));
         for seq in 0..2 {
-            assert_eq!(share.gate(0, &sample(seq), &mut learner), (Gate::Go, None));
-            assert!(share.answered(0, &sample(seq)).is_none());
+            assert_eq!(step(&mut share, &mut learner, seq), (Gate::Go, None));
         }
-        let (gate, sent) = share.gate(0, &sample(2), &mut learner);
+        learner.set_weights(Weights::from_element(3.0));
+        let (gate, sent) = step(&mut share, &mut learner, 2);
         assert_eq!(gate, Gate::Hold);
         let sent = sent.expect("its round's weights");
         assert_eq!((sent.round, sent.index, sent.weights[0]), (1, 1, 3.0));
         // A resend of the held sample is held, and publishes nothing again.
-        assert_eq!(share.gate(0, &sample(2), &mut learner), (Gate::Hold, None));
+        assert_eq!(step(&mut share, &mut learner, 2), (Gate::Hold, None));
         share.receive(&peer(0, 1, 0.0));
         assert!(
             share.complete(0, &mut learner, 0).is_none(),
@@ -470,6 +501,8 @@ mod tests {
             "mean of 0, 3, 6"
         );
         assert_eq!(share.counts().0, 1);
+        // The released sample is answered as any other, and opens no round again.
+        assert_eq!(step(&mut share, &mut learner, 2), (Gate::Go, None));
     }
 
     #[test]
@@ -477,16 +510,21 @@ mod tests {
         let c = config(0, 3, Clock::Lockstep);
         let mut share = FleetShare::from_config(&c).expect("on");
         let mut learner = Learner::new(&c.learner, 1);
-        learner.set_weights(Weights::from_element(2.0));
         for seq in 0..2 {
-            share.gate(0, &sample(seq), &mut learner);
-            share.answered(0, &sample(seq));
+            step(&mut share, &mut learner, seq);
         }
         share.receive(&FleetWeights {
             flags: FLEET_RUN_DONE,
             ..peer(1, 0, 0.0)
         });
-        assert_eq!(share.gate(0, &sample(2), &mut learner).0, Gate::Hold);
+        share.receive(&peer(2, 7, 0.0)); // heard once: its wait is wait_ms
+        learner.set_weights(Weights::from_element(2.0));
+        assert_eq!(step(&mut share, &mut learner, 2).0, Gate::Hold);
+        let soon = monotonic_ns() + 1_000_000_000;
+        assert!(
+            share.complete(0, &mut learner, soon).is_none(),
+            "within 2 s"
+        );
         let late = monotonic_ns() + 3_000_000_000;
         assert_eq!(
             share.complete(0, &mut learner, late).map(|s| s.seq),
@@ -494,10 +532,27 @@ mod tests {
         );
         assert_eq!(*learner.weights(), Weights::from_element(2.0), "alone");
         // Robot 2 is not waited for again until it is heard.
-        share.answered(0, &sample(2));
-        share.gate(0, &sample(3), &mut learner);
-        share.answered(0, &sample(3));
-        assert_eq!(share.gate(0, &sample(4), &mut learner).0, Gate::Go);
+        step(&mut share, &mut learner, 2);
+        step(&mut share, &mut learner, 3);
+        assert_eq!(step(&mut share, &mut learner, 4).0, Gate::Go);
+    }
+
+    #[test]
+    fn a_peer_never_heard_is_waited_for_longer() {
+        let c = config(0, 2, Clock::Lockstep);
+        let mut share = FleetShare::from_config(&c).expect("on");
+        let mut learner = Learner::new(&c.learner, 1);
+        for seq in 0..2 {
+            step(&mut share, &mut learner, seq);
+        }
+        assert_eq!(step(&mut share, &mut learner, 2).0, Gate::Hold);
+        let later = monotonic_ns() + 3_000_000_000;
+        assert!(
+            share.complete(0, &mut learner, later).is_none(),
+            "3 s: still waits"
+        );
+        let much_later = monotonic_ns() + 5_000_000_000;
+        assert!(share.complete(0, &mut learner, much_later).is_some());
     }
 
     #[test]
@@ -507,9 +562,20 @@ mod tests {
         let mut share = FleetShare::from_config(&c).expect("on");
         let goal = SensorSample::healthy(1, [60.0, 85.0, 60.0]);
         assert!(share.answered(0, &goal).is_none(), "episode 1 ends");
-        assert!(share.answered(0, &sample(2)).is_none());
+        let second = SensorSample {
+            episode: 2,
+            ..sample(2)
+        };
+        assert!(share.answered(0, &second).is_none());
         let done = share
-            .answered(0, &SensorSample { seq: 3, ..goal })
+            .answered(
+                0,
+                &SensorSample {
+                    seq: 3,
+                    episode: 2,
+                    ..goal
+                },
+            )
             .expect("run over");
         assert_eq!(done.flags, FLEET_RUN_DONE);
     }
@@ -525,18 +591,18 @@ mod tests {
         assert_eq!(share.gate(0, &sample(0), &mut learner).0, Gate::Go);
         assert_eq!(*learner.weights(), Weights::from_element(2.0));
         assert_eq!(share.counts().1, 1);
-        // Real time never holds: the round merges the newest of each peer.
+        learner.on_sample(&sample(0)).expect("answered");
         share.answered(0, &sample(0));
-        share.gate(0, &sample(1), &mut learner);
-        share.answered(0, &sample(1));
+        step(&mut share, &mut learner, 1);
+        // Real time never holds: the round merges the newest of each peer.
         learner.set_weights(Weights::from_element(5.0));
-        let (gate, sent) = share.gate(0, &sample(2), &mut learner);
+        let (gate, sent) = step(&mut share, &mut learner, 2);
         assert_eq!(gate, Gate::Go);
         assert!(sent.is_some());
-        assert_eq!(
-            *learner.weights(),
-            Weights::from_element(3.0),
-            "mean of 1, 3, 5"
+        let w = learner.weights()[(0, 0)];
+        assert!(
+            (w - 3.0).abs() < 1.0,
+            "mean of 1, 3, 5 moved by one update: {w}"
         );
     }
 }

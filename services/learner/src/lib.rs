@@ -150,6 +150,11 @@ impl Learner {
         self.pending
     }
 
+    /// Actions chosen so far in its run (a resumed learner goes on counting).
+    pub fn decisions(&self) -> u64 {
+        self.decisions
+    }
+
     /// Predicted forward reading after each action.
     pub fn values(&self, inputs: &Vector3<f64>) -> Values {
         self.weights * inputs

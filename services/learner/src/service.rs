@@ -393,6 +393,11 @@ impl LearnerService {
             .map_err(|e| e.to_string())?;
         let now = monotonic_ns();
         let lanes: Vec<usize> = share.lanes_holding().collect();
+        if !lanes.is_empty() {
+            // A peer that subscribed since the last round gets the rounds it missed now,
+            // not at the next one: it may be the one this learner waits for.
+            link.outbox.connect_new_receivers();
+        }
         for lane in lanes {
             let Some(link) = &mut self.fleet else { break };
             if let Some(sample) = link.share.complete(lane, &mut self.learners[lane], now) {

@@ -81,9 +81,10 @@ pub fn stream_settings(stream: Stream) -> StreamSettings {
         Stream::Control => (4, 16, 1),
         Stream::Lifecycle => (32, 64, 0),
         // Every learner of a fleet on the host and its gateways publish; a burst is one
-        // round of every lane of every robot. History 1: a joining learner hears each
-        // peer's newest weights at once.
-        Stream::FleetLearning => (32, 512, 1),
+        // round of every lane of every robot. A history of many rounds: a learner whose
+        // set starts late still gets the rounds its peers sent before it subscribed (and a
+        // joining one each peer's newest weights).
+        Stream::FleetLearning => (32, 512, 256),
     };
     StreamSettings {
         max_publishers,

@@ -82,8 +82,14 @@ impl ShareConfig {
     }
 
     /// Each field in its range, checked only when sharing is on.
-    /// `own_learner`: the slot holds the robot's own learner-service (the one that shares).
-    pub(super) fn validate(&self, clock: Clock, own_learner: bool) -> Result<(), FieldError> {
+    /// `own_learner`: the slot holds the robot's own learner-service (the one that shares);
+    /// `stale_ms`: the watchdog's lockstep deadline, which a held round must stay inside.
+    pub(super) fn validate(
+        &self,
+        clock: Clock,
+        own_learner: bool,
+        stale_ms: u64,
+    ) -> Result<(), FieldError> {
         if !self.enabled() {
             return Ok(());
         }
@@ -139,6 +145,15 @@ impl ShareConfig {
                 "learner.share.wait_ms",
                 wait,
                 "must be 0 under run.clock = \"realtime\": a round never holds a real-time loop",
+            )?;
+            check(
+                clock != Clock::Lockstep || wait < stale_ms,
+                "learner.share.wait_ms",
+                wait,
+                &format!(
+                    "must be below watchdog.lockstep_stale_ms ({stale_ms}): a held round must \
+                     not look like a stalled learner"
+                ),
             )?;
         }
         if let Some(prefix) = &self.prefix {
@@ -221,6 +236,11 @@ mod tests {
         );
         assert!(
             bad.contains("`learner.share.wait_ms` = 100:") && bad.contains("realtime"),
+            "{bad}"
+        );
+        let bad = refusal("[learner.share]\nfleet = \"lab\"\nwait_ms = 5000\n");
+        assert!(
+            bad.contains("`learner.share.wait_ms` = 5000:") && bad.contains("lockstep_stale_ms"),
             "{bad}"
         );
         let bad = refusal("[learner.share]\nfleet = \"lab\"\nevery = 3\n");

@@ -109,6 +109,7 @@ impl RobotConfig {
         self.learner.share.validate(
             self.run.clock,
             self.learner.placement == super::Placement::Local && self.learner.python.is_none(),
+            self.watchdog.lockstep_stale_ms,
         )?;
         super::learner::validate_named(&self.learners)?;
         validate_actuator(&self.actuator)?;

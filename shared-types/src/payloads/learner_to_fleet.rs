@@ -8,7 +8,8 @@
 
 use iceoryx2::prelude::*;
 
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+/// Across hosts the gateways carry it as JSON of these fields (serde).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize)]
 #[type_name("phototaxis::FleetWeights::v1")]
 #[repr(C)]
 pub struct FleetWeights {

@@ -54,6 +54,10 @@ pub struct FleetArgs {
     pub config: Option<PathBuf>,
 }
 
+/// How long a round of the experiment waits for a peer (`learner.share.wait_ms`): nearly
+/// the watchdog's lockstep deadline (5 s), which it must stay below.
+const EXPERIMENT_WAIT_MS: u64 = 4_000;
+
 /// One fleet of the experiment: robots that run at once.
 struct Group {
     case: usize,
@@ -140,10 +144,13 @@ pub fn execute(args: FleetArgs) -> Result<(), Failure> {
                 if sharing { "sharing" } else { "alone" }
             );
             let name = format!("{tag}g{}", groups.len());
+            // A fleet of the experiment waits for each round as long as the deadlines allow
+            // on a loaded machine: a peer left out by a wait makes the run depend on timing.
             let share = sharing.then(|| ShareConfig {
                 fleet: name.clone(),
                 every_steps: args.every_steps,
                 weight: args.weight,
+                wait_ms: Some(EXPERIMENT_WAIT_MS),
                 ..ShareConfig::default()
             });
             let dir = out.join("runs").join(&label);
