@@ -215,6 +215,7 @@ fn ros2_row(phototaxis: &Path, out: &Path, runs: u32, window: Duration) -> Resul
     let ros2 = "[zenoh.ros2]\nenabled = true\n";
     let every = "[zenoh.rates]\nframe = 0.0\nsample = 0.0\naction = 0.0\nmotor = 0.0\nepisode = 0.0\nsafety = 0.0\nlearner-state = 0.0\n";
     let default_rates = [None, Some(write("zenoh-ros2.toml", ros2)?)];
+    let default_rates_watched = default_rates.clone();
     let every_sample = [
         Some(write("zenoh-every.toml", every)?),
         Some(write("zenoh-every-ros2.toml", &format!("{every}{ros2}"))?),
@@ -227,6 +228,7 @@ fn ros2_row(phototaxis: &Path, out: &Path, runs: u32, window: Duration) -> Resul
         tag: "lockstep",
         args: &["--runs", &runs],
         configs: &default_rates,
+        watched: false,
     };
     let (mut json, mut ros) = (Vec::new(), Vec::new());
     for pair in 0..PAIRS {
@@ -262,6 +264,17 @@ fn ros2_row(phototaxis: &Path, out: &Path, runs: u32, window: Duration) -> Resul
                 tag: "cpu-20ms",
                 args: &realtime("20"),
                 configs: &default_rates,
+                watched: false,
+            },
+        ),
+        (
+            "20ms_watched",
+            "real time 20 ms, default rates, a subscriber of every key",
+            Variant {
+                tag: "cpu-20ms-watched",
+                args: &realtime("20"),
+                configs: &default_rates_watched,
+                watched: true,
             },
         ),
         (
@@ -271,6 +284,7 @@ fn ros2_row(phototaxis: &Path, out: &Path, runs: u32, window: Duration) -> Resul
                 tag: "cpu-2ms-every",
                 args: &realtime("2"),
                 configs: &every_sample,
+                watched: false,
             },
         ),
     ];
@@ -326,11 +340,15 @@ fn label(ros2: bool) -> &'static str {
 }
 
 /// One kind of set of the ROS 2 rows: its `phototaxis run` arguments, and the config of
-/// its JSON-alone and its ROS-2-on halves (None: the defaults).
+/// its JSON-alone and its ROS-2-on halves (None: the defaults). A watched set has a Zenoh
+/// client subscribed to every key of its gateway (JSON and ROS 2 alike) while it runs, as
+/// a ROS 2 tool would be: the gateway publishes a ROS 2 topic only while something
+/// subscribes to it, so an unwatched set measures what ROS 2 on costs when nobody looks.
 struct Variant<'a> {
     tag: &'a str,
     args: &'a [&'a str],
     configs: &'a [Option<String>; 2],
+    watched: bool,
 }
 
 impl Variant<'_> {
@@ -345,9 +363,10 @@ impl Variant<'_> {
         window: Option<Duration>,
     ) -> Result<crate::measured::Measured> {
         let mut args: Vec<String> = self.args.iter().map(|a| a.to_string()).collect();
+        let port = free_port()?;
         args.extend([
             "--zenoh-listen".into(),
-            format!("tcp/127.0.0.1:{}", free_port()?),
+            format!("tcp/127.0.0.1:{port}"),
             "--insecure".into(),
         ]);
         if let Some(config) = &self.configs[usize::from(on)] {
@@ -358,8 +377,60 @@ impl Variant<'_> {
             self.tag,
             if on { "on" } else { "off" }
         );
-        set_run(phototaxis, out, &name, &args, window)
+        if !self.watched {
+            return set_run(phototaxis, out, &name, &args, window);
+        }
+        let done = Arc::new(AtomicBool::new(false));
+        let watcher = {
+            let done = done.clone();
+            std::thread::spawn(move || watch(port, &done))
+        };
+        let measured = set_run(phototaxis, out, &name, &args, window);
+        done.store(true, Ordering::Relaxed);
+        let (json, ros) = watcher
+            .join()
+            .map_err(|_| anyhow::anyhow!("the watcher panicked"))??;
+        println!("    watched: {json} JSON samples, {ros} ROS 2 samples received");
+        if on && ros == 0 {
+            bail!("{name}: the watcher received no ROS 2 sample");
+        }
+        measured
     }
+}
+
+/// Subscribes to every key of the gateway on `port` until `done`; the JSON and the ROS 2
+/// samples received (ROS 2 keys begin with the domain id, JSON keys with `phototaxis/`).
+fn watch(port: u16, done: &AtomicBool) -> Result<(u64, u64)> {
+    let endpoints = Endpoints {
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        insecure: true,
+        ..Endpoints::default()
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let session = loop {
+        match session::open(&endpoints, zenoh::config::WhatAmI::Client) {
+            Ok(session) => break session,
+            Err(_) if Instant::now() < deadline && !done.load(Ordering::Relaxed) => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(e) => return Err(e.context("the gateway never listened")),
+        }
+    };
+    let subscriber = session
+        .declare_subscriber("**")
+        .wait()
+        .map_err(|e| anyhow::anyhow!("zenoh subscriber: {e}"))?;
+    let (mut json, mut ros) = (0, 0);
+    while !done.load(Ordering::Relaxed) {
+        if let Ok(Some(sample)) = subscriber.recv_timeout(Duration::from_millis(100)) {
+            if sample.key_expr().as_str().starts_with("phototaxis/") {
+                json += 1;
+            } else {
+                ros += 1;
+            }
+        }
+    }
+    Ok((json, ros))
 }
 
 /// Round trips of the ping-pong (after as many to warm up).
