@@ -170,8 +170,8 @@ class World:
         mujoco.mj_forward(self.model, self.data)
 
     def readings(self):
-        """Left, forward, right readings (Python floats: three 3-vectors cost less so than as
-        NumPy arrays, and the arithmetic is the same)."""
+        """Left, forward, right readings. On Python floats: for three 3-vectors NumPy's cost
+        per call is more than the arithmetic, which is the same."""
         d, light = self.data, self.light
         bx, by, bz = d.site_xpos[self.bulb].tolist()
         positions, axes = d.site_xpos.tolist(), d.site_xmat.tolist()
