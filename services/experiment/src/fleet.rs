@@ -296,10 +296,6 @@ pub fn verdict(results: &[FleetStats], sizes: &[u32], runs: u32, episodes: u32) 
         }
         out.push('\n');
     }
-    let _ = writeln!(
-        out,
-        "\nrobot 0 with the left sensor x 0.1 from episode {FAULT_FROM}:"
-    );
     let back = |s: &[EpisodeStats]| {
         let limit = BACK_RATIO * steps(s, FAULT_FROM - 1);
         s.iter()
@@ -312,6 +308,10 @@ pub fn verdict(results: &[FleetStats], sizes: &[u32], runs: u32, episodes: u32) 
         .iter()
         .find_map(|n| find(results, FleetCase::OneFaulty, *n, false, Who::Faulty));
     if let Some(alone) = alone {
+        let _ = writeln!(
+            out,
+            "\nrobot 0 with the left sensor x 0.1 from episode {FAULT_FROM}:"
+        );
         let _ = writeln!(
             out,
             "- the faulty robot alone: episode {} {:.1} steps, episode {FAULT_FROM} {:.1}, \
