@@ -330,18 +330,30 @@ fn group_label(group: &Group, cases: &[FleetCase]) -> String {
     )
 }
 
-/// Ends every running set (and `extra`): a fleet whose robot failed cannot be used.
+/// How long a set stopped as Ctrl-C stops it may take before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(10);
+
+/// Ends every running set (and `extra`): a fleet whose robot failed cannot be used. Each is
+/// stopped as Ctrl-C stops a run (its launcher removes the robot's files), and killed only
+/// when it has not ended within [`STOP_GRACE`].
 fn stop_all(
     running: &mut Vec<(Vec<std::process::Child>, &Group, Instant)>,
     mut extra: Vec<std::process::Child>,
 ) {
+    use nix::sys::signal::{kill, Signal};
+    use nix::unistd::Pid;
     for (children, _, _) in running.drain(..) {
         extra.extend(children);
     }
-    for child in &mut extra {
-        let _ = child.kill();
+    for child in &extra {
+        let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGINT);
     }
+    let deadline = Instant::now() + STOP_GRACE;
     for child in &mut extra {
+        while matches!(child.try_wait(), Ok(None)) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = child.kill();
         let _ = child.wait();
     }
 }
