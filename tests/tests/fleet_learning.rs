@@ -269,11 +269,14 @@ fn robots_on_two_hosts_share_through_their_gateways_and_learn_on_when_one_is_cut
         40,
         "robot 1's episodes"
     );
-    // A round sent while the gateway was down is lost: whoever waited for it went on alone
-    // (which of the two depends on when the launcher's new gateway came up).
+    // A round sent while the gateway was down is lost: whoever waited for it went on
+    // without it, after a wait (silent) or at the peer's next round (out of step); which
+    // of the two depends on when the launcher's new gateway came up.
+    let noticed =
+        |log: &str| log.contains("fleet peer silent") || log.contains("fleet peer out of step");
     assert!(
-        stderr.contains("fleet peer silent") || b_stderr.contains("fleet peer silent"),
-        "neither robot went on without its peer after the cut:\n{stderr}\n{b_stderr}"
+        noticed(&stderr) || noticed(&b_stderr),
+        "neither robot went on without its peer's lost round:\n{stderr}\n{b_stderr}"
     );
     for prefix in [prefix_a, format!("pxf_{fleet}_h1_")] {
         let left = ipc::leftover_files(&prefix);

@@ -14,8 +14,11 @@
 //! its own samples, so a lockstep fleet is deterministic for its seeds. With `wait_ms = 0`
 //! (real time) nothing is held: a round merges the newest weights each peer sent in the
 //! run. A peer silent for a whole wait is left out (and not waited for) until it is heard
-//! again: a robot whose peers vanish learns on alone. With `join`, a fresh run starts from
-//! the mean of the newest weights each peer has published, when any has.
+//! again: a robot whose peers vanish learns on alone. A peer out of step (its newest round
+//! of the run more than one from this learner's: it joined late, or its round was lost) is
+//! not waited for either; its newest weights of the run are merged, as in real time. With
+//! `join`, a fresh run starts from the mean of the newest weights each peer has published,
+//! when any has.
 //!
 //! The run ends where the watchdog's judge says so (a goal or a capped episode in the
 //! run's last episode): the learner follows the same tests on the samples it answers, so
@@ -56,6 +59,8 @@ struct LaneRounds {
     /// The round whose weights were published last (0: none yet).
     opened: u64,
     held: Option<Held>,
+    /// Per robot index: the newest round of this run it was heard to publish (0: none).
+    peer_rounds: Vec<u64>,
     /// The judge's tests, followed: the episode and its steps so far.
     episode: u32,
     episode_steps: u32,
@@ -87,6 +92,8 @@ pub struct FleetShare {
     silent: Vec<bool>,
     /// Per robot index: heard at least once.
     heard: Vec<bool>,
+    /// Per robot index: found out of step (said once, until it is in step again).
+    astray: Vec<bool>,
     /// Per robot index: the newest weights it published (for a run that joins).
     newest: Vec<Option<[f64; 15]>>,
     joined_runs: u64,
@@ -114,6 +121,7 @@ impl FleetShare {
             received: Vec::with_capacity(MAX_RECEIVED),
             silent: vec![false; robots],
             heard: vec![false; robots],
+            astray: vec![false; robots],
             newest: vec![None; robots],
             joined_runs: 0,
             merged_rounds: 0,
@@ -151,6 +159,13 @@ impl FleetShare {
         }
         if message.flags & FLEET_RUN_DONE == 0 {
             self.newest[index] = Some(message.weights);
+            for l in self
+                .lanes
+                .iter_mut()
+                .filter(|l| l.started && l.run == message.run)
+            {
+                l.peer_rounds[index] = l.peer_rounds[index].max(message.round);
+            }
         }
         // Two gateways may bring the same message: it is kept once.
         let same = |m: &FleetWeights| {
@@ -202,9 +217,15 @@ impl FleetShare {
             return (Gate::Go, None); // left over from an earlier run: not answered
         }
         if !l.started || sample.run > l.run {
+            let mut peer_rounds = vec![0; self.newest.len()];
+            for m in self.received.iter().filter(|m| m.run == sample.run) {
+                let j = m.index as usize;
+                peer_rounds[j] = peer_rounds[j].max(m.round);
+            }
             *l = LaneRounds {
                 run: sample.run,
                 started: true,
+                peer_rounds,
                 ..LaneRounds::default()
             };
             let oldest = self.lanes.iter().map(|l| l.run).min().unwrap_or(0);
@@ -265,7 +286,18 @@ impl FleetShare {
             let mut waiting = false;
             let first_contact = self.wait_ns.max(self.first_contact_ns);
             for j in peers {
-                if !self.silent[j] && missing(j, &self.received) {
+                let missing = missing(j, &self.received);
+                let astray = missing && self.out_of_step(lane, j);
+                if astray && !std::mem::replace(&mut self.astray[j], true) {
+                    tracing::warn!(
+                        peer = j,
+                        run,
+                        round,
+                        newest = self.lanes[lane].peer_rounds[j],
+                        "fleet peer out of step: merging its newest weights, not waiting for it"
+                    );
+                }
+                if !self.silent[j] && missing && !astray {
                     let wait = if self.heard[j] {
                         self.wait_ns
                     } else {
@@ -294,6 +326,14 @@ impl FleetShare {
         Some(held.sample)
     }
 
+    /// Whether peer `j` is more than one round from `lane`'s round in its run: it will not
+    /// send this round in step (it joined late, or the round was lost on the way).
+    fn out_of_step(&self, lane: usize, j: usize) -> bool {
+        let l = &self.lanes[lane];
+        let newest = l.peer_rounds.get(j).copied().unwrap_or(0);
+        newest > l.opened || newest + 1 < l.opened
+    }
+
     /// Lanes whose held sample may be answered now.
     pub fn lanes_holding(&self) -> impl Iterator<Item = usize> + '_ {
         (0..self.lanes.len()).filter(|l| self.lanes[*l].held.is_some())
@@ -312,18 +352,28 @@ impl FleetShare {
                 count += 1;
                 continue;
             }
-            let of_round = |m: &&FleetWeights| {
-                m.index as usize == j
-                    && m.run == run
-                    && m.flags & FLEET_RUN_DONE == 0
-                    && (m.round == round || !self.waits())
+            // Lockstep: the round itself when it has come (a peer may already have sent the
+            // next one); else, from a peer out of step, and in real time, its newest.
+            let any_round = !self.waits() || self.out_of_step(lane, j);
+            let of_peer = |m: &&FleetWeights| {
+                m.index as usize == j && m.run == run && m.flags & FLEET_RUN_DONE == 0
             };
-            if let Some(m) = self
+            let exact = self
                 .received
                 .iter()
-                .filter(of_round)
-                .max_by_key(|m| m.round)
-            {
+                .filter(of_peer)
+                .find(|m| m.round == round && self.waits());
+            let newest = || {
+                self.received
+                    .iter()
+                    .filter(of_peer)
+                    .filter(|_| any_round)
+                    .max_by_key(|m| m.round)
+            };
+            if exact.is_some() {
+                self.astray[j] = false;
+            }
+            if let Some(m) = exact.or_else(newest) {
                 sum += unflat(&m.weights);
                 count += 1;
             }
@@ -517,7 +567,11 @@ mod tests {
             flags: FLEET_RUN_DONE,
             ..peer(1, 0, 0.0)
         });
-        share.receive(&peer(2, 7, 0.0)); // heard once: its wait is wait_ms
+        // Heard once (in another run): its wait is wait_ms.
+        share.receive(&FleetWeights {
+            run: 1,
+            ..peer(2, 1, 0.0)
+        });
         learner.set_weights(Weights::from_element(2.0));
         assert_eq!(step(&mut share, &mut learner, 2).0, Gate::Hold);
         let soon = monotonic_ns() + 1_000_000_000;
@@ -535,6 +589,26 @@ mod tests {
         step(&mut share, &mut learner, 2);
         step(&mut share, &mut learner, 3);
         assert_eq!(step(&mut share, &mut learner, 4).0, Gate::Go);
+    }
+
+    #[test]
+    fn a_peer_out_of_step_is_not_waited_for_and_its_newest_weights_are_merged() {
+        let c = config(0, 2, Clock::Lockstep);
+        let mut share = FleetShare::from_config(&c).expect("on");
+        let mut learner = Learner::new(&c.learner, 1);
+        for seq in 0..2 {
+            step(&mut share, &mut learner, seq);
+        }
+        // A peer far ahead in the run (it joined earlier): round 1 will never come from it.
+        share.receive(&peer(1, 40, 4.0));
+        share.receive(&peer(1, 41, 6.0));
+        learner.set_weights(Weights::from_element(2.0));
+        let (gate, sent) = step(&mut share, &mut learner, 2);
+        assert!(sent.is_some());
+        assert_eq!(gate, Gate::Go, "not held for a peer out of step");
+        // Onto the mean of 2 and 6; the answer's update then moved one action's row.
+        let at_mean = learner.weights().iter().filter(|w| **w == 4.0).count();
+        assert!(at_mean >= 12, "{}", learner.weights());
     }
 
     #[test]
