@@ -1,9 +1,9 @@
 //! actuator-service as a [`Service`]: actions in, motor commands out. Obeys only the
 //! highest learner generation, stops on the watchdog's safe stop and when no fresh action
-//! arrives in time (the no-action timeout). Waits as `ipc.wait` says, with a timer for the
-//! no-action check; allocates nothing per action.
+//! arrives in time (the no-action timeout). Waits as `ipc.wait` says, and at most until the
+//! no-action timeout's deadline; allocates nothing per action.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use phototaxis_runtime::ipc::{Inbox, IpcError, Outbox, RobotIpc, Wakeable};
 use phototaxis_runtime::process::{ServiceArgs, ServiceProcess};
@@ -16,6 +16,10 @@ use phototaxis_types::payloads::{Action, ControlCommand, MotorCommand, SafetyRea
 use phototaxis_types::Role;
 
 use crate::Actuator;
+
+/// How far past the no-action timeout its deadline lies, so the stop's strict "older than
+/// the timeout" holds when the loop wakes on time.
+const DEADLINE_MARGIN_NS: u64 = 200_000;
 
 /// What the actuator receives and sends.
 #[derive(Debug)]
@@ -57,9 +61,17 @@ impl ActuatorService {
         }
     }
 
-    /// How often the no-action timeout is looked at.
-    pub fn check_every(&self) -> Duration {
-        Duration::from_millis((self.timeout_ms / 4).max(1))
+    /// When the no-action stop is due if no action comes first: just past the timeout after
+    /// the last action's arrival (none while stopped for no action, or before any action).
+    /// The loop sleeps until then instead of ticking, so actions arriving every period
+    /// cost the actuator one wake-up each and nothing more.
+    pub fn no_action_deadline(&self, now_ns: u64) -> Option<Instant> {
+        let (_, arrived) = self.last_action?;
+        if self.stopped_for_no_action {
+            return None;
+        }
+        let due_ns = arrived + self.timeout_ms * 1_000_000 + DEADLINE_MARGIN_NS;
+        Some(Instant::now() + Duration::from_nanos(due_ns.saturating_sub(now_ns)))
     }
 
     fn last_seq(&self) -> u64 {
@@ -148,7 +160,7 @@ impl Service for ActuatorService {
     }
 
     fn ticks(&self) -> Ticks {
-        Ticks::Every(self.check_every())
+        Ticks::Never
     }
 
     fn on_wake(&mut self, _: &mut ServiceProcess, ports: &ActuatorPorts, _ticked: bool) -> Next {
@@ -178,7 +190,12 @@ impl Service for ActuatorService {
                 sent = ports.motors.send(command);
             }
         }
-        next_after(drained.err().or(sent.err()), stop)
+        match next_after(drained.err().or(sent.err()), stop) {
+            Next::Wait => self
+                .no_action_deadline(monotonic_ns())
+                .map_or(Next::Wait, Next::WaitUntil),
+            next => next,
+        }
     }
 
     fn finish(&mut self, process: &ServiceProcess, ports: &ActuatorPorts, _: &LoopEnd) {

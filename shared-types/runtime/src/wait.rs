@@ -27,6 +27,10 @@ pub enum LoopEnd {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Next {
     Wait,
+    /// Wait, and wake by this instant at the latest (as a tick) if nothing came before: a
+    /// deadline only the body knows, e.g. the actuator's no-action timeout, which costs no
+    /// wake-up while actions keep coming.
+    WaitUntil(Instant),
     End(LoopEnd),
 }
 
@@ -54,8 +58,8 @@ impl Ticks {
 /// How far early a sleep may end, at worst.
 const TIMER_SLACK: Duration = Duration::from_millis(1);
 
-/// Waits on `inboxes` the way `wait` says until a sample arrives or a tick is due, then
-/// calls `on_wake(ticked)`. The body drains its inboxes itself; the loop consumes their
+/// Waits on `inboxes` the way `wait` says until a sample arrives or a tick (or the
+/// deadline of the body's last [`Next::WaitUntil`]) is due, then calls `on_wake(ticked)`. The body drains its inboxes itself; the loop consumes their
 /// wake-ups. An inbox that is not [`Wakeable::wanted`] does not wake the loop (the body
 /// still drains it whenever it runs). Ends on SIGTERM, SIGINT or when the body says so.
 ///
@@ -120,6 +124,28 @@ pub fn wait_loop(
         ticked
     };
     let mut last_sample = Instant::now();
+    // The body's own deadline, from its last `Next::WaitUntil`.
+    let deadline = std::cell::Cell::new(None::<Instant>);
+    let mut on_wake = |ticked: bool| match on_wake(ticked) {
+        Next::Wait => {
+            deadline.set(None);
+            None
+        }
+        Next::WaitUntil(t) => {
+            deadline.set(Some(t));
+            None
+        }
+        Next::End(end) => Some(end),
+    };
+    // A tick is due, or the body's deadline (taken: the body sets it anew).
+    let due = |next_tick: &mut Option<Instant>, now: Instant| {
+        let ticked = take_tick(next_tick, now);
+        let late = deadline.get().is_some_and(|t| now >= t);
+        if late {
+            deadline.set(None);
+        }
+        ticked || late
+    };
     loop {
         let now = Instant::now();
         // Blocking on events: the listeners say when a sample came. Otherwise the send counts
@@ -129,14 +155,18 @@ pub fn wait_loop(
             && inboxes
                 .iter()
                 .any(|inbox| inbox.wanted() && inbox.has_pending());
-        let until_tick = next_tick.map(|t| t.saturating_duration_since(now));
+        let until_tick = match (next_tick, deadline.get()) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+        .map(|t| t.saturating_duration_since(now));
         if pending || until_tick == Some(Duration::ZERO) {
-            let ticked = take_tick(&mut next_tick, now);
+            let ticked = due(&mut next_tick, now);
             // Only samples make the next one likely soon; a tick does not.
             if pending {
                 last_sample = now;
             }
-            if let Next::End(end) = on_wake(ticked) {
+            if let Some(end) = on_wake(ticked) {
                 return end;
             }
             continue;
@@ -219,8 +249,8 @@ pub fn wait_loop(
             if looked.any(|inbox| inbox.has_pending()) {
                 // Polling, the next look takes it.
                 if wait.mode == WaitMode::Block {
-                    let ticked = take_tick(&mut next_tick, Instant::now());
-                    if let Next::End(end) = on_wake(ticked) {
+                    let ticked = due(&mut next_tick, Instant::now());
+                    if let Some(end) = on_wake(ticked) {
                         return end;
                     }
                 }
@@ -255,8 +285,8 @@ pub fn wait_loop(
             return LoopEnd::Failed(e.to_string());
         }
         if wait.mode == WaitMode::Block {
-            let ticked = take_tick(&mut next_tick, Instant::now());
-            if let Next::End(end) = on_wake(ticked) {
+            let ticked = due(&mut next_tick, Instant::now());
+            if let Some(end) = on_wake(ticked) {
                 return end;
             }
         }
@@ -532,6 +562,62 @@ mod tests {
             assert!(
                 wakes.contains(&(0, 1)),
                 "{wake}: not woken by the first sample: {wakes:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_body_s_deadline_wakes_the_loop_once_and_no_earlier() {
+        for (index, (mode, wake)) in [
+            (WaitMode::Block, Wake::Event),
+            (WaitMode::Block, Wake::Futex),
+            (WaitMode::Yield, Wake::Event),
+            (WaitMode::Adaptive, Wake::Futex),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let prefix = format!("px_test_deadline_{}_{index}_", std::process::id());
+            let _files = Leftovers(prefix.clone());
+            let ipc = RobotIpc::open("deadlinetest", &prefix, Role::Actuator).expect("node");
+            let samples = ipc.inbox::<SensorSample>().expect("sample inbox");
+            let out = ipc.outbox::<SensorSample>().expect("sample outbox");
+            out.send(SensorSample::healthy(0, [60.0; 3])).expect("send");
+            let after = Duration::from_millis(30);
+            let mut deadline = None;
+            let mut wakes = Vec::new();
+            let end = wait_loop(
+                &[&samples],
+                Ticks::Never,
+                WaitSettings {
+                    mode,
+                    spin: Duration::from_micros(100),
+                    wake,
+                },
+                |ticked| {
+                    let taken = samples.drain(|_| {}).unwrap_or(0);
+                    wakes.push((ticked, taken));
+                    match deadline {
+                        // The sample's wake sets the deadline ...
+                        None => {
+                            let t = Instant::now() + after;
+                            deadline = Some(t);
+                            Next::WaitUntil(t)
+                        }
+                        // ... which comes as a tick, not before it.
+                        Some(t) if ticked && Instant::now() >= t => Next::End(LoopEnd::Finished),
+                        Some(t) if Instant::now() > t + Duration::from_secs(10) => {
+                            Next::End(LoopEnd::Failed("no tick by the deadline".into()))
+                        }
+                        Some(t) => Next::WaitUntil(t),
+                    }
+                },
+            );
+            assert_eq!(end, LoopEnd::Finished, "{mode:?}/{wake}: wakes {wakes:?}");
+            assert_eq!(
+                wakes,
+                [(false, 1), (true, 0)],
+                "{mode:?}/{wake}: one wake for the sample, one at the deadline"
             );
         }
     }
