@@ -83,6 +83,13 @@ impl LauncherWatch {
         })
     }
 
+    /// When the launcher is hung if no status comes before (monotonic ns): none before its
+    /// first status or while it is hung.
+    pub fn hung_from_ns(&self) -> Option<u64> {
+        let (stamp_ns, _) = self.last?;
+        (!self.hung).then_some(stamp_ns + self.bound_ns + 1)
+    }
+
     /// The pid of the launcher when it is hung at `now_ns`; nothing is judged before its
     /// first status.
     pub fn hung(&mut self, now_ns: u64) -> Option<u32> {

@@ -62,10 +62,19 @@ impl Liveness {
         Self::new(Box::new(lister), check_every)
     }
 
+    /// When the next check is due (now, before the first).
+    pub fn next_check(&self) -> Instant {
+        self.checked
+            .map_or_else(Instant::now, |t| t + self.check_every)
+    }
+
     /// The first process of the set (other than the watchdog) that was not alive at the
-    /// last check; checks again when `check_every` has passed.
+    /// last check; checks again when `check_every` has passed, or three quarters of it: a
+    /// sample that wakes the watchdog a little before the check is due takes it along, so
+    /// samples at about the check interval do not each bring a wake-up of their own.
     pub fn first_dead(&mut self) -> Option<Role> {
-        if self.checked.is_none_or(|t| t.elapsed() >= self.check_every) {
+        let early = self.check_every - self.check_every / 4;
+        if self.checked.is_none_or(|t| t.elapsed() >= early) {
             self.checked = Some(Instant::now());
             self.dead = self.check();
         }

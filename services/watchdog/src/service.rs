@@ -2,8 +2,9 @@
 //! and the safe stop when a process of the set is dead or missing (iceoryx2 node states,
 //! [`Liveness`]), the sample stream goes stale, or the learner leaves samples unanswered
 //! ([`Safety`]; its actions are read whenever a sample wakes the watchdog, they never wake
-//! it themselves). Waits as `ipc.wait` says,
-//! with a check timer; allocates nothing per sample. The first sample of the set's next run
+//! it themselves). Waits as `ipc.wait` says, and at most until the next thing it must
+//! look at falls due ([`WatchdogService::next_deadline`]): samples that keep coming are all
+//! that wake it. Allocates nothing per sample. The first sample of the set's next run
 //! starts its episodes afresh; with several runs in flight (`run.in_flight`) each lane (run
 //! `i` in lane `i % in_flight`) has its own episodes, and the watchdog cannot be resumed.
 //! The operator's stop and resume come straight from the tool (`phototaxis stop`, a
@@ -14,7 +15,7 @@
 //! publishing it for its hang timeout makes a safe stop.
 
 use std::collections::VecDeque;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use phototaxis_runtime::ipc::{Inbox, IpcError, Outbox, RobotIpc, Wakeable};
 use phototaxis_runtime::process::{ServiceArgs, ServiceProcess};
@@ -196,17 +197,43 @@ impl WatchdogService {
         }
     }
 
-    /// Looks at the set's liveness (on a tick) and the sample stream: the safety state to
-    /// send when a safe stop begins or is lifted. Nothing is judged before the first sample
-    /// or after the last episode.
-    pub fn check(&mut self, ticked: bool, now_ns: u64) -> Option<SafetyState> {
+    /// When the watchdog must look again if no sample wakes it before: the next liveness
+    /// check, the instant the newest sample goes stale, the oldest unanswered one's learner
+    /// deadline, the launcher's hang deadline; while the robot is stopped, at least every
+    /// check interval (a stop is lifted by what it sees then). None before the first sample
+    /// and after the last episode, as [`WatchdogService::check`] judges nothing then.
+    pub fn next_deadline(&self, now_ns: u64) -> Option<Instant> {
         let last = self.last_sample?;
         if self.judges.iter().all(EpisodeJudge::is_complete) {
             return None;
         }
-        if ticked {
-            self.dead = self.liveness.first_dead();
+        let now = Instant::now();
+        let mut due = self.liveness.next_check().max(now);
+        // Just past each bound: `check` takes a wait longer than the bound as stale.
+        let stale = |since_ns: u64| since_ns + self.stale_ns + 1;
+        let at = [
+            Some(stale(last.arrived_ns)),
+            last.unanswered_since_ns.map(stale),
+            self.launcher.hung_from_ns(),
+        ];
+        for at_ns in at.into_iter().flatten() {
+            due = due.min(now + Duration::from_nanos(at_ns.saturating_sub(now_ns)));
         }
+        if self.safety.stopped() || self.launcher.hung_from_ns().is_none() {
+            due = due.min(now + self.check_every);
+        }
+        Some(due)
+    }
+
+    /// Looks at the set's liveness (once its interval has passed) and the sample stream: the
+    /// safety state to send when a safe stop begins or is lifted. Nothing is judged before
+    /// the first sample or after the last episode.
+    pub fn check(&mut self, now_ns: u64) -> Option<SafetyState> {
+        let last = self.last_sample?;
+        if self.judges.iter().all(EpisodeJudge::is_complete) {
+            return None;
+        }
+        self.dead = self.liveness.first_dead();
         self.safety.set_launcher_hung(self.launcher.hung(now_ns));
         let stops = self.safety.safe_stops();
         let state = self.safety.decide(self.dead, last, now_ns, self.stale_ns)?;
@@ -309,10 +336,10 @@ impl Service for WatchdogService {
     }
 
     fn ticks(&self) -> Ticks {
-        Ticks::Every(self.check_every)
+        Ticks::Never
     }
 
-    fn on_wake(&mut self, _: &mut ServiceProcess, ports: &WatchdogPorts, ticked: bool) -> Next {
+    fn on_wake(&mut self, _: &mut ServiceProcess, ports: &WatchdogPorts, _: bool) -> Next {
         let mut stop = false;
         let mut sent = Ok(());
         let control = ports
@@ -391,21 +418,95 @@ impl Service for WatchdogService {
         // `phototaxis status` and other taps see the robot's safety at once.
         ports.safety.connect_new_receivers();
         if sent.is_ok() {
-            if let Some(state) = self.check(ticked, monotonic_ns()) {
+            // Liveness is looked at on any wake once its interval has passed.
+            if let Some(state) = self.check(monotonic_ns()) {
                 sent = ports.safety.send(state);
             }
         }
-        next_after(
+        let next = next_after(
             drained
                 .err()
                 .or(answered.err())
                 .or(heard.err())
                 .or(sent.err()),
             stop,
-        )
+        );
+        match next {
+            Next::Wait => self
+                .next_deadline(monotonic_ns())
+                .map_or(Next::Wait, Next::WaitUntil),
+            next => next,
+        }
     }
 
     fn finish(&mut self, _: &ServiceProcess, ports: &WatchdogPorts, _: &LoopEnd) {
         let _ = ports.safety.send(self.final_state());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use phototaxis_types::config::Clock;
+
+    /// A watchdog at a 20 ms real-time period (samples stale after 60 ms) whose set is all
+    /// alive, looked at every `liveness`.
+    fn watchdog(liveness: Duration) -> WatchdogService {
+        let mut config = RobotConfig::default();
+        config.run.clock = Clock::Realtime;
+        config.run.period_ms = 20.0;
+        let me = std::process::id();
+        let lister = move || Ok(Role::SERVICE_SET.into_iter().map(|r| (r, me)).collect());
+        WatchdogService::from_config(&config, Liveness::new(Box::new(lister), liveness), None)
+    }
+
+    /// Milliseconds from now to the watchdog's next deadline, its clock at `now_ns` (the
+    /// samples' deadlines are then the same however late the test runs).
+    fn due_in_ms(w: &WatchdogService, now_ns: u64) -> f64 {
+        let from = Instant::now();
+        let due = w.next_deadline(now_ns).expect("a deadline");
+        due.saturating_duration_since(from).as_secs_f64() * 1e3
+    }
+
+    #[test]
+    fn the_watchdog_sleeps_until_the_first_thing_it_must_look_at() {
+        let mut w = watchdog(Duration::from_secs(10));
+        assert_eq!(
+            w.next_deadline(monotonic_ns()),
+            None,
+            "no sample, nothing to judge"
+        );
+        let now = monotonic_ns();
+        w.launcher.on_status(1, now, 0, now);
+        w.on_sample(&SensorSample::healthy(1, [60.0; 3]), now);
+        // Never looked at the processes: at once.
+        let due = due_in_ms(&w, now);
+        assert!(due < 1.0, "due in {due} ms");
+        assert_eq!(w.check(now), None, "all alive, samples fresh");
+        // The sample unanswered: the learner's deadline, when the stream goes stale too.
+        let due = due_in_ms(&w, now);
+        assert!(
+            (59.0..=60.1).contains(&due),
+            "stale in 60 ms, due in {due} ms"
+        );
+        w.on_action(1);
+        let due = due_in_ms(&w, now);
+        assert!((59.0..=60.1).contains(&due), "answered: {due} ms");
+        // Processes looked at every 20 ms: that comes first.
+        let mut w = watchdog(Duration::from_millis(20));
+        w.launcher.on_status(1, now, 0, now);
+        w.on_sample(&SensorSample::healthy(1, [60.0; 3]), now);
+        w.check(now);
+        let due = due_in_ms(&w, now);
+        assert!(due <= 20.1, "liveness every 20 ms, due in {due} ms");
+        // Stopped, it looks at least every check interval (15 ms: a quarter of the stale
+        // bound), to see what lifts the stop.
+        let mut w = watchdog(Duration::from_secs(10));
+        w.launcher.on_status(1, now, 0, now);
+        w.on_sample(&SensorSample::healthy(1, [60.0; 3]), now);
+        w.check(now);
+        w.on_operator(true, now);
+        let due = due_in_ms(&w, now);
+        assert!(due <= 15.1, "held: due in {due} ms");
     }
 }
