@@ -49,20 +49,21 @@ pub use supervision::ServiceSet;
 use crate::ports::Reports;
 use crate::run_folder::{EpisodeLog, RunFolder};
 
-/// How often the supervisor looks at its children and publishes the set's status: a tenth
-/// of a real-time period, between these bounds. A dead child is found within a tick, so a
-/// fast loop gets its respawn as soon as a tick allows; a robot at the paper's 450 ms
-/// period, idle between its steps, wakes its launcher 22 times a second instead of 100
-/// (each tick costs about 100 us: at 10 ms that alone was 1 % of a core per robot).
-const SUPERVISOR_TICK_MIN: Duration = Duration::from_millis(10);
-const SUPERVISOR_TICK_MAX: Duration = Duration::from_millis(45);
+/// How often the supervisor looks at its children and publishes the set's status. In real
+/// time, 45 ms whatever the period: a tick costs tens of microseconds, and at a tenth of a
+/// 20 ms period the launcher alone woke 100 times a second, the busiest process of a robot
+/// of a fleet. Nothing on the per-step path waits for a tick: the watchdog stops the robot
+/// when a process dies (its own liveness checks), lifecycle reports, summaries and operator
+/// requests wake the loop at once, and a tick only sets how soon a dead child's respawn
+/// begins. In lockstep a dead child stalls the whole set until it is back, so the supervisor
+/// looks every 10 ms there.
+const SUPERVISOR_TICK_LOCKSTEP: Duration = Duration::from_millis(10);
+const SUPERVISOR_TICK_REALTIME: Duration = Duration::from_millis(45);
 
 fn supervisor_tick(config: &RobotConfig) -> Duration {
     match config.run.clock {
-        phototaxis_types::config::Clock::Lockstep => SUPERVISOR_TICK_MIN,
-        phototaxis_types::config::Clock::Realtime => {
-            (config.run.period() / 10).clamp(SUPERVISOR_TICK_MIN, SUPERVISOR_TICK_MAX)
-        }
+        phototaxis_types::config::Clock::Lockstep => SUPERVISOR_TICK_LOCKSTEP,
+        phototaxis_types::config::Clock::Realtime => SUPERVISOR_TICK_REALTIME,
     }
 }
 
@@ -323,7 +324,7 @@ mod tests {
     use phototaxis_types::config::Clock;
 
     #[test]
-    fn the_supervisor_ticks_a_tenth_of_the_period_within_its_bounds() {
+    fn the_supervisor_ticks_by_the_clock_not_the_period() {
         let tick = |clock, period_ms| {
             let mut config = RobotConfig::default();
             config.run.clock = clock;
@@ -331,8 +332,8 @@ mod tests {
             supervisor_tick(&config).as_millis()
         };
         assert_eq!(tick(Clock::Lockstep, 450.0), 10);
-        assert_eq!(tick(Clock::Realtime, 20.0), 10);
-        assert_eq!(tick(Clock::Realtime, 200.0), 20);
+        assert_eq!(tick(Clock::Realtime, 2.0), 45);
+        assert_eq!(tick(Clock::Realtime, 20.0), 45);
         assert_eq!(tick(Clock::Realtime, 450.0), 45);
         assert_eq!(tick(Clock::Realtime, 5000.0), 45);
     }
