@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use phototaxis_fleet::watch::LoopTap;
+use phototaxis_fleet::FLEET_WAIT;
 use phototaxis_runtime::decimals::decimals;
 use phototaxis_runtime::ipc::RobotIpc;
 use phototaxis_runtime::liveness::{
@@ -103,7 +104,8 @@ pub(crate) fn measure(
             .join(", "),
         PERIODS_MS,
         window.as_secs_f64(),
-        wait.map_or("adaptive (the default)".to_string(), |w| w.to_string())
+        wait.map_or(format!("{FLEET_WAIT} (a fleet's default)"), |w| w
+            .to_string())
     );
     println!(
         "{:>6} {:>6} {:>8} {:>7} {:>6} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>9} {:>9} {:>8} {:>9}",
@@ -265,7 +267,7 @@ fn one_fleet(
     let cpu: Vec<f64> = live.cpu.values().flatten().copied().collect();
     let total: f64 = cpu.iter().sum();
     Ok(FleetRow {
-        wait: wait.map_or("adaptive".to_string(), |w| w.to_string()),
+        wait: wait.unwrap_or(FLEET_WAIT).to_string(),
         period_ms,
         robots: n,
         startup_s,

@@ -105,7 +105,7 @@ pub struct BenchArgs {
     /// Seconds each fleet runs; the second half is measured.
     #[arg(long, default_value_t = 10.0, value_parser = seconds)]
     pub fleet_s: f64,
-    /// How the fleet's processes wait (default: the config's `ipc.wait`, adaptive).
+    /// How the fleet's processes wait (default: a fleet file's, block).
     #[arg(long, value_enum)]
     pub fleet_wait: Option<WaitMode>,
 }

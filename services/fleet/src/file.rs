@@ -14,16 +14,24 @@
 //! ```
 //!
 //! Tables merge field by field, everything else (a list of faults, the CPUs) replaces the
-//! default. Every robot's config is checked as `phototaxis run` checks one, and each error
-//! names the file, the robot, the field and the value.
+//! default. Under both lies what a fleet needs that a lone robot does not: its robots block
+//! on their samples ([`FLEET_WAIT`]) unless the file says otherwise. Every robot's config is
+//! checked as `phototaxis run` checks one, and each error names the file, the robot, the
+//! field and the value.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use phototaxis_types::config::{RobotConfig, MAX_WAIT_S};
+use phototaxis_types::config::{RobotConfig, WaitMode, MAX_WAIT_S};
 use phototaxis_types::names;
 use serde::Deserialize;
+
+/// How a fleet's robots wait for their samples when the file does not say. A lone robot
+/// spins briefly after each sample before it blocks (`adaptive`), which buys microseconds
+/// of latency with a tenth of a core; many robots on one host would spend the host's CPUs
+/// on it, and at a fleet's periods of milliseconds the latency is not worth it.
+pub const FLEET_WAIT: WaitMode = WaitMode::Block;
 
 /// How long `up` waits for a robot to run when the file does not say.
 pub const DEFAULT_START_TIMEOUT_S: u64 = 60;
@@ -161,7 +169,8 @@ impl Fleet {
             own.remove("name");
             // The robot's own fields are checked alone first, so an error names them.
             deserialize(&own).map_err(|e| failed(format!("{which}: {e}")))?;
-            let mut merged = doc.defaults.clone();
+            let mut merged = fleet_base();
+            merge(&mut merged, doc.defaults.clone());
             merge(&mut merged, own);
             merged.insert("robot".into(), toml::Value::String(name.clone()));
             let mut config = deserialize(&merged).map_err(|e| failed(format!("{which}: {e}")))?;
@@ -225,6 +234,13 @@ fn deserialize(table: &toml::Table) -> Result<RobotConfig, String> {
 }
 
 /// `over` on top of `base`: tables merge key by key, any other value replaces.
+/// What every robot of a fleet starts from, below the file's `[defaults]`.
+fn fleet_base() -> toml::Table {
+    let mut ipc = toml::Table::new();
+    ipc.insert("wait".into(), toml::Value::String(FLEET_WAIT.to_string()));
+    toml::Table::from_iter([("ipc".to_string(), toml::Value::Table(ipc))])
+}
+
 fn merge(base: &mut toml::Table, over: toml::Table) {
     for (key, value) in over {
         match (base.get_mut(&key), value) {
@@ -270,7 +286,7 @@ mod tests {
             [[robot]]
             name = "b"
             run.seed = 2
-            ipc.wait = "block"
+            ipc.wait = "adaptive"
             [[robot.sensor.faults]]
             channel = "left"
             gain = 0.1
@@ -287,8 +303,10 @@ mod tests {
         assert_eq!(b.config.run.period_ms, 20.0);
         assert!(a.config.sensor.faults.is_empty());
         assert_eq!(b.config.sensor.faults.len(), 1);
-        assert_eq!(b.config.ipc.wait, phototaxis_types::config::WaitMode::Block);
-        assert_eq!(a.config.ipc.wait, RobotConfig::default().ipc.wait);
+        // A fleet's robots block unless they say otherwise.
+        assert_eq!(a.config.ipc.wait, FLEET_WAIT);
+        assert_eq!(b.config.ipc.wait, WaitMode::Adaptive);
+        assert_ne!(RobotConfig::default().ipc.wait, FLEET_WAIT);
     }
 
     #[test]

@@ -12,4 +12,4 @@ pub mod top;
 pub mod up;
 pub mod watch;
 
-pub use file::{Fleet, FleetError, FleetRobot};
+pub use file::{Fleet, FleetError, FleetRobot, FLEET_WAIT};
