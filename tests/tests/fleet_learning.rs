@@ -1,8 +1,9 @@
 //! Fleet learning (`[learner.share]`) through the process sets: a fleet of four that shares
 //! its weights converges faster than four robots alone, over 30 seeds per robot; a robot
 //! whose peer falls silent (its set frozen) goes on learning alone; two robots on two
-//! "hosts" share through their Zenoh gateways, and learn on when one gateway is killed; and
-//! the fleet experiment's CSV is the same file for the same seed.
+//! "hosts" share through their Zenoh gateways, and learn on when one gateway is killed; a
+//! robot that joins a running fleet starts from its weights; and the fleet experiment's CSV
+//! is the same file for the same seed.
 
 use std::time::{Duration, Instant};
 
@@ -283,4 +284,62 @@ fn robots_on_two_hosts_share_through_their_gateways_and_learn_on_when_one_is_cut
         ipc::remove_leftover_files(&prefix);
         assert!(left.is_empty(), "the fleet's files were left: {left:?}");
     }
+}
+
+#[test]
+fn a_robot_that_joins_a_running_fleet_starts_from_its_weights() {
+    use phototaxis_experiment::inprocess;
+    use phototaxis_types::config::RobotConfig;
+    // Robot 1's seed: one whose first episode alone is long, so that starting from the
+    // fleet's learned weights shows (the library path gives the same episodes as a set).
+    let alone_first = |seed: u64| {
+        let mut config = RobotConfig::default();
+        config.run.seed = seed;
+        config.run.episodes = 1;
+        inprocess::run(&config).0[0].steps
+    };
+    let seed = (100..200)
+        .find(|s| alone_first(*s) >= 150)
+        .expect("a seed whose first episode takes 150 steps or more");
+    let alone = alone_first(seed);
+    let configs = tempfile::tempdir().unwrap();
+    let fleet = unique_robot("jfl");
+    // Robot 1 holds no round within its episode: what it knows at once is what it joined with.
+    let member = |index: u32, seed: u64, episodes: u32, join: bool, every: u32| {
+        let path = configs.path().join(format!("robot{index}.toml"));
+        let text = format!(
+            "[run]\nepisodes = {episodes}\nseed = {seed}\n\
+             [learner.share]\nfleet = {fleet:?}\nindex = {index}\nrobots = 2\njoin = {join}\n\
+             every_steps = {every}\n"
+        );
+        std::fs::write(&path, text).expect("write the config");
+        path
+    };
+    let (a_name, b_name) = (unique_robot("jfa"), unique_robot("jfb"));
+    let a_config = member(0, 1, 100_000, false, 10);
+    let b_config = member(1, seed, 1, true, 100_000);
+    let a = LauncherGuard::run(&a_name, &["--config", a_config.to_str().unwrap()]);
+    let learned = wait_until(BOUND, || {
+        std::fs::read_to_string(a.episodes_csv()).is_ok_and(|t| t.lines().count() > 10)
+    });
+    assert!(
+        learned,
+        "robot 0 did not finish 10 episodes within {BOUND:?}"
+    );
+    let mut b = LauncherGuard::run(&b_name, &["--config", b_config.to_str().unwrap()]);
+    let (status, stdout, stderr) = b.wait(BOUND);
+    assert!(status.success(), "robot 1: {status}\n{stdout}\n{stderr}");
+    let joined = read_episodes(&b.episodes_csv())[0].steps;
+    eprintln!("robot 1 (seed {seed}): first episode {joined} steps joined, {alone} alone");
+    assert!(
+        f64::from(joined) <= 0.6 * f64::from(alone),
+        "robot 1 (seed {seed}) took {joined} steps in its first episode from the fleet's \
+         weights, {alone} alone: not at most 0.6 x\n{stderr}"
+    );
+    drop(a);
+    let fleet_prefix = format!("pxf_{fleet}_");
+    ipc::clean_up_after_dead(&fleet_prefix);
+    let left = ipc::leftover_files(&fleet_prefix);
+    ipc::remove_leftover_files(&fleet_prefix);
+    assert!(left.is_empty(), "the fleet's files were left: {left:?}");
 }
