@@ -394,7 +394,9 @@ pub fn criteria(results: &Results) -> Vec<Criterion> {
         11,
         "fault from episode 4: episode-4 resets between 6 and 30 per 10 runs",
         (6.0..=30.0).contains(&(10.0 * resets(f4, 4))),
-        format!("{:.1} per 10 runs", 10.0 * resets(f4, 4)),
+        // Two decimals: at 200 runs a reset is 0.05 per 10 runs, so a figure past its
+        // bound never prints as the bound.
+        format!("{:.2} per 10 runs", 10.0 * resets(f4, 4)),
     );
     let worst = (6..=10)
         .map(|e| 10.0 * resets(nf, e))
@@ -403,7 +405,7 @@ pub fn criteria(results: &Results) -> Vec<Criterion> {
         12,
         "no fault: episodes 6-10 each at most 2 resets per 10 runs",
         worst <= 2.0,
-        format!("at most {worst:.1} per 10 runs"),
+        format!("at most {worst:.2} per 10 runs"),
     );
     if !complete {
         for c in &mut out {
