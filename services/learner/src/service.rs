@@ -28,15 +28,17 @@ use phototaxis_types::config::{RobotConfig, SeedStream};
 use phototaxis_types::payloads::learner_to_actuator::ACTION_EXPLORED;
 use phototaxis_types::payloads::learner_to_all::LEARNER_HANDED_OVER;
 use phototaxis_types::payloads::{
-    Action, ControlCommand, FleetWeights, Handover, HandoverKind, LearnerState, SensorSample,
-    StartMode,
+    Action, ControlCommand, Handover, HandoverKind, LearnerState, SensorSample, StartMode,
 };
 use phototaxis_types::{exit, Role};
 
+mod fleet_link;
+
 use crate::checkpoint;
-use crate::fleet::{FleetShare, Gate};
+use crate::fleet::Gate;
 use crate::handover::{Successor, TakeOver};
 use crate::Learner;
+use fleet_link::FleetLink;
 
 /// How long a learner that handed over keeps its ports after its successor is active.
 const RETIRE_GRACE: Duration = Duration::from_millis(50);
@@ -125,56 +127,6 @@ pub struct LearnerService {
     successor: Option<u64>,
     /// Fleet learning, when `[learner.share]` turns it on.
     fleet: Option<FleetLink>,
-}
-
-/// A learner's way to its fleet: the fleet's stream under the fleet's prefix, and the
-/// rounds ([`FleetShare`]).
-#[derive(Debug)]
-struct FleetLink {
-    share: FleetShare,
-    inbox: Inbox<FleetWeights>,
-    outbox: Outbox<FleetWeights>,
-    /// Last: its node goes after its ports.
-    _node: RobotIpc,
-    prefix: String,
-}
-
-impl FleetLink {
-    fn open(config: &RobotConfig) -> Option<Self> {
-        let share = FleetShare::from_config(config)?;
-        let fleet = share.config().fleet.clone();
-        let prefix = share.config().fleet_prefix();
-        let opened = RobotIpc::open_helper(&fleet, &prefix, Role::Learner, &config.robot)
-            .and_then(|ipc| Ok((ipc.inbox()?, ipc.outbox()?, ipc)));
-        match opened {
-            Ok((inbox, outbox, ipc)) => {
-                tracing::info!(
-                    fleet,
-                    index = share.config().index,
-                    robots = share.config().robots,
-                    "fleet learning on"
-                );
-                Some(Self {
-                    share,
-                    inbox,
-                    outbox,
-                    _node: ipc,
-                    prefix,
-                })
-            }
-            Err(e) => {
-                // Sharing is not on the loop's path: the robot learns alone.
-                tracing::error!("cannot open fleet {fleet:?}: {e}; learning alone");
-                None
-            }
-        }
-    }
-
-    fn publish(&self, message: FleetWeights) {
-        if let Err(e) = self.outbox.send(message) {
-            tracing::warn!("cannot publish to the fleet: {e}");
-        }
-    }
 }
 
 impl LearnerService {
@@ -345,12 +297,7 @@ impl LearnerService {
         let Some(answer) = self.answer(sample, monotonic_ns()) else {
             return Ok(());
         };
-        if let Some(link) = &mut self.fleet {
-            let lane = self.config.run.lane_of(sample.run);
-            if let Some(done) = link.share.answered(lane, sample) {
-                link.publish(done);
-            }
-        }
+        self.fleet_answered(sample);
         if let Some(state) = answer.state {
             ports.states.send(state).map_err(|e| e.to_string())?;
         }
@@ -362,65 +309,6 @@ impl LearnerService {
             self.save_checkpoint(&state);
         }
         Ok(())
-    }
-
-    /// Fleet learning before `sample` is answered: a fresh learner for a new run (so a
-    /// run that joins the fleet starts from its weights), and the round the sample ends.
-    fn fleet_gate(&mut self, sample: &SensorSample) -> Gate {
-        let lane = self.config.run.lane_of(sample.run);
-        if sample.run > self.learners[lane].run() {
-            self.learners[lane] = self.fresh(sample.run);
-            self.answered[lane] = 0;
-        }
-        let Some(link) = &mut self.fleet else {
-            return Gate::Go;
-        };
-        let (gate, message) = link.share.gate(lane, sample, &mut self.learners[lane]);
-        if let Some(message) = message {
-            link.publish(message);
-        }
-        gate
-    }
-
-    /// Takes what the fleet sent, and answers the held samples whose rounds are complete.
-    fn fleet_rounds(&mut self, ports: &LearnerPorts) -> Result<(), String> {
-        let Some(link) = &mut self.fleet else {
-            return Ok(());
-        };
-        let share = &mut link.share;
-        link.inbox
-            .drain(|m| share.receive(m))
-            .map_err(|e| e.to_string())?;
-        let now = monotonic_ns();
-        let lanes: Vec<usize> = share.lanes_holding().collect();
-        if !lanes.is_empty() {
-            // A peer that subscribed since the last round gets the rounds it missed now,
-            // not at the next one: it may be the one this learner waits for.
-            link.outbox.connect_new_receivers();
-        }
-        for lane in lanes {
-            let Some(link) = &mut self.fleet else { break };
-            if let Some(sample) = link.share.complete(lane, &mut self.learners[lane], now) {
-                self.send(ports, &sample)?;
-            }
-        }
-        Ok(())
-    }
-
-    /// Says to the fleet that every run of this learner is over, and leaves the fleet's
-    /// stream (the last of the host's learners to go removes its files).
-    fn leave_fleet(&mut self) {
-        let Some(link) = self.fleet.take() else {
-            return;
-        };
-        for message in link.share.farewell() {
-            link.publish(message);
-        }
-        let (merged, joined) = link.share.counts();
-        tracing::info!(merged, joined, "left the fleet");
-        let prefix = link.prefix.clone();
-        drop(link);
-        phototaxis_runtime::ipc::clean_up_after_dead(&prefix);
     }
 
     /// A waiting successor whose wait is over becomes active: it reports ready and answers
@@ -545,9 +433,7 @@ impl Service for LearnerService {
                 Ticks::Every(Duration::from_millis((timeout_ms / 4).clamp(5, 100)))
             }
             // A held round looks for its peers' weights (they wake no one).
-            _ if self.fleet.as_ref().is_some_and(|f| f.share.waits()) => {
-                Ticks::Every(Duration::from_millis(1))
-            }
+            _ if self.fleet_waits() => Ticks::Every(Duration::from_millis(1)),
             _ => Ticks::Never,
         }
     }
