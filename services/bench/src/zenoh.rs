@@ -398,24 +398,29 @@ impl Variant<'_> {
     }
 }
 
-/// Subscribes to every key of the gateway on `port` until `done`; the JSON and the ROS 2
-/// samples received (ROS 2 keys begin with the domain id, JSON keys with `phototaxis/`).
-fn watch(port: u16, done: &AtomicBool) -> Result<(u64, u64)> {
+/// A Zenoh client of the gateway on `port`, once it listens (within 30 s, or until `done`).
+fn client_of(port: u16, done: &AtomicBool) -> Result<zenoh::Session> {
     let endpoints = Endpoints {
         connect: vec![format!("tcp/127.0.0.1:{port}")],
         insecure: true,
         ..Endpoints::default()
     };
     let deadline = Instant::now() + Duration::from_secs(30);
-    let session = loop {
+    loop {
         match session::open(&endpoints, zenoh::config::WhatAmI::Client) {
-            Ok(session) => break session,
+            Ok(session) => return Ok(session),
             Err(_) if Instant::now() < deadline && !done.load(Ordering::Relaxed) => {
                 std::thread::sleep(Duration::from_millis(50));
             }
             Err(e) => return Err(e.context("the gateway never listened")),
         }
-    };
+    }
+}
+
+/// Subscribes to every key of the gateway on `port` until `done`; the JSON and the ROS 2
+/// samples received (ROS 2 keys begin with the domain id, JSON keys with `phototaxis/`).
+fn watch(port: u16, done: &AtomicBool) -> Result<(u64, u64)> {
+    let session = client_of(port, done)?;
     let subscriber = session
         .declare_subscriber("**")
         .wait()
@@ -512,21 +517,7 @@ fn ping_pong(rounds: usize) -> Result<Vec<f64>> {
 
 /// Receives `robot`'s samples until `done`, keeping each one's delay in microseconds.
 fn subscribe(port: u16, robot: &str, done: &AtomicBool, delays: &Mutex<Vec<f64>>) -> Result<()> {
-    let endpoints = Endpoints {
-        connect: vec![format!("tcp/127.0.0.1:{port}")],
-        insecure: true,
-        ..Endpoints::default()
-    };
-    let deadline = Instant::now() + Duration::from_secs(30);
-    let session = loop {
-        match session::open(&endpoints, zenoh::config::WhatAmI::Client) {
-            Ok(session) => break session,
-            Err(_) if Instant::now() < deadline && !done.load(Ordering::Relaxed) => {
-                std::thread::sleep(Duration::from_millis(50));
-            }
-            Err(e) => return Err(e.context("the gateway never listened")),
-        }
-    };
+    let session = client_of(port, done)?;
     let subscriber = session
         .declare_subscriber(format!("phototaxis/{robot}/sample"))
         .wait()
