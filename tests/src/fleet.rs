@@ -89,3 +89,32 @@ pub fn said(output: &Output) -> String {
         String::from_utf8_lossy(&output.stderr)
     )
 }
+
+/// A tmux server of the test's own (`-L socket`), for `top` in a window of its own;
+/// killed when dropped.
+#[derive(Debug)]
+pub struct Tmux {
+    pub socket: String,
+}
+
+impl Tmux {
+    pub fn tmux(&self, args: &[&str]) -> Output {
+        Command::new("tmux")
+            .args(["-L", &self.socket])
+            .args(args)
+            .output_tied()
+            .expect("run tmux")
+    }
+
+    /// What the window named `top` shows.
+    pub fn screen(&self) -> String {
+        let out = self.tmux(&["capture-pane", "-p", "-t", "top"]);
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    }
+}
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = self.tmux(&["kill-server"]);
+    }
+}

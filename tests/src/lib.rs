@@ -21,6 +21,7 @@ pub mod children;
 pub mod fake_robot;
 pub mod fixtures;
 pub mod fleet;
+pub mod foxglove;
 pub mod kill;
 pub mod launcher;
 pub mod network;

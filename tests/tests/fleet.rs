@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use phototaxis_runtime::ipc;
 use phototaxis_runtime::registry::registered_robots;
-use phototaxis_system_tests::fleet::{said, FleetGuard};
+use phototaxis_system_tests::fleet::{said, FleetGuard, Tmux};
 use phototaxis_system_tests::{
     assert_no_leftovers, bin, children_of, is_alive, read_episodes, wait_until, EpisodeRow,
     TiedCommand,
@@ -154,32 +154,6 @@ fn rows_of(screen: &str, robots: &[String]) -> Vec<String> {
                 .map(String::from)
         })
         .collect()
-}
-
-/// A tmux server of the test's own, with `top` in an 80x24 window; killed when dropped.
-struct Tmux {
-    socket: String,
-}
-
-impl Tmux {
-    fn tmux(&self, args: &[&str]) -> std::process::Output {
-        Command::new("tmux")
-            .args(["-L", &self.socket])
-            .args(args)
-            .output_tied()
-            .expect("run tmux")
-    }
-
-    fn screen(&self) -> String {
-        let out = self.tmux(&["capture-pane", "-p", "-t", "top"]);
-        String::from_utf8_lossy(&out.stdout).into_owned()
-    }
-}
-
-impl Drop for Tmux {
-    fn drop(&mut self) {
-        let _ = self.tmux(&["kill-server"]);
-    }
 }
 
 #[test]

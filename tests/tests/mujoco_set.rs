@@ -16,7 +16,7 @@ use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
 use phototaxis_actuator::ActionCounters;
 use phototaxis_runtime::motor_log::{self, MotorEvent};
-use phototaxis_system_tests::fleet::{said, FleetGuard};
+use phototaxis_system_tests::fleet::{said, FleetGuard, Tmux};
 use phototaxis_system_tests::*;
 use phototaxis_types::payloads::bridge_to_sensor::{FRAME_IDLE, FRAME_PLACED};
 use phototaxis_types::payloads::{Handover, RawFrame, SensorSample};
@@ -395,42 +395,6 @@ fn hot_swaps_of_the_learner_in_a_mujoco_set_lose_no_step() {
 
 // --- top, view and the gateway -----------------------------------------------------------
 
-/// A tmux server of the test's own; killed when dropped.
-struct Tmux {
-    socket: String,
-}
-
-impl Tmux {
-    fn tmux(&self, args: &[&str]) -> std::process::Output {
-        Command::new("tmux")
-            .args(["-L", &self.socket])
-            .args(args)
-            .output_tied()
-            .expect("run tmux")
-    }
-
-    fn screen(&self) -> String {
-        let out = self.tmux(&["capture-pane", "-p", "-t", "top"]);
-        String::from_utf8_lossy(&out.stdout).into_owned()
-    }
-}
-
-impl Drop for Tmux {
-    fn drop(&mut self) {
-        let _ = self.tmux(&["kill-server"]);
-    }
-}
-
-/// The Foxglove client's folder, with its packages installed (the README's test command).
-fn foxglove_client() -> PathBuf {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("foxglove-client");
-    assert!(
-        dir.join("node_modules/@foxglove/ws-protocol").exists(),
-        "run `npm ci --prefix tests/foxglove-client` (the README's test command does)"
-    );
-    dir
-}
-
 /// `phototaxis top` on the robot: its row says running, at about 50 steps/s.
 fn top_shows(robot: &str) {
     let tmux = Tmux {
@@ -476,7 +440,7 @@ fn top_shows(robot: &str) {
 
 /// `phototaxis view` and a Foxglove client: samples the set published, and the scene.
 fn view_shows(robot: &str, published: StreamRecorder<SensorSample>) {
-    let client_dir = foxglove_client();
+    foxglove::client_dir();
     let mut view = Command::new(bin("phototaxis"))
         .args(["view", "--robot", robot, "--port", "0", "--insecure"])
         .stdout(Stdio::piped())
@@ -494,25 +458,9 @@ fn view_shows(robot: &str, published: StreamRecorder<SensorSample>) {
     });
     let url = url.expect("phototaxis view printed no ws:// address");
     let (sample, scene) = (format!("/{robot}/sample"), format!("/{robot}/scene"));
-    let client = Command::new("node")
-        .arg(client_dir.join("client.mjs"))
-        .args([&url, "20", &sample, &scene])
-        .current_dir(&client_dir)
-        .output_tied()
-        .expect("run the Foxglove client");
+    let events = foxglove::view_events(&url, 20, &[&sample, &scene]);
     let _ = view.kill();
     let _ = view.wait();
-    let stdout = String::from_utf8_lossy(&client.stdout);
-    assert!(
-        client.status.success(),
-        "the Foxglove client failed ({}): {}\n{stdout}",
-        client.status,
-        String::from_utf8_lossy(&client.stderr)
-    );
-    let events: Vec<serde_json::Value> = stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
-        .collect();
     let on = |topic: &str| {
         events
             .iter()
@@ -523,8 +471,17 @@ fn view_shows(robot: &str, published: StreamRecorder<SensorSample>) {
         .iter()
         .map(|e| serde_json::from_str(e["text"].as_str().expect("text")).expect("JSON"))
         .collect();
-    assert!(samples.len() >= 20, "{} samples: {stdout}", samples.len());
-    assert!(!on(&scene).is_empty(), "no scene: {stdout}");
+    assert!(
+        samples.len() >= 20,
+        "{} samples of {} events",
+        samples.len(),
+        events.len()
+    );
+    assert!(
+        !on(&scene).is_empty(),
+        "no scene in {} events",
+        events.len()
+    );
     let published = published.finish();
     for s in &samples {
         let seq = s["seq"].as_u64().expect("seq");

@@ -2,7 +2,6 @@
 //! package (what the Foxglove app speaks) under Node, in `tests/foxglove-client`.
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
@@ -11,26 +10,6 @@ use phototaxis_system_tests::*;
 use phototaxis_types::payloads::{LearnerState, SensorSample};
 
 const BOUND: Duration = Duration::from_secs(60);
-
-fn client_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("foxglove-client")
-}
-
-/// The client's folder, with its packages installed.
-fn foxglove_client() -> PathBuf {
-    let dir = client_dir();
-    let node = Command::new("node").arg("--version").output_tied();
-    assert!(
-        node.as_ref().is_ok_and(|o| o.status.success()),
-        "Node.js is needed for the Foxglove client (apt-get install nodejs npm): {node:?}"
-    );
-    assert!(
-        dir.join("node_modules/@foxglove/ws-protocol").exists(),
-        "the Foxglove client's packages are missing: run `npm ci --prefix tests/foxglove-client` \
-         (the README's test command does)"
-    );
-    dir
-}
 
 /// Lines of a child's stdout, read in a thread.
 fn lines_of(child: &mut Child) -> mpsc::Receiver<String> {
@@ -80,7 +59,7 @@ fn floats(value: &serde_json::Value) -> Vec<u64> {
 
 #[test]
 fn a_foxglove_client_receives_the_samples_the_set_published() {
-    let client_dir = foxglove_client();
+    foxglove::client_dir();
     let robot = unique_robot("view");
     let set = LauncherGuard::realtime(&robot, 20);
     set.wait_up(BOUND);
@@ -109,23 +88,7 @@ fn a_foxglove_client_receives_the_samples_the_set_published() {
         format!("/{robot}/scene"),
         format!("/{robot}/learner-state"),
     );
-    let client = Command::new("node")
-        .arg(client_dir.join("client.mjs"))
-        .args([&url, "30", &sample, &scene, &state])
-        .current_dir(&client_dir)
-        .output_tied()
-        .expect("run the Foxglove client");
-    let stdout = String::from_utf8_lossy(&client.stdout);
-    assert!(
-        client.status.success(),
-        "the Foxglove client failed ({}): {}\n{stdout}",
-        client.status,
-        String::from_utf8_lossy(&client.stderr)
-    );
-    let events: Vec<serde_json::Value> = stdout
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
-        .collect();
+    let events = foxglove::view_events(&url, 30, &[&sample, &scene, &state]);
 
     let advertised: Vec<&serde_json::Value> = events
         .iter()
@@ -163,7 +126,12 @@ fn a_foxglove_client_receives_the_samples_the_set_published() {
             .collect()
     };
     let received = messages(&sample);
-    assert!(received.len() >= 30, "{} samples: {stdout}", received.len());
+    assert!(
+        received.len() >= 30,
+        "{} samples of {} events",
+        received.len(),
+        events.len()
+    );
     let scenes = messages(&scene);
     assert!(
         scenes.iter().all(|s| s["bytes"].as_u64() > Some(0)) && !scenes.is_empty(),
@@ -206,7 +174,11 @@ fn a_foxglove_client_receives_the_samples_the_set_published() {
         assert_eq!(r["flags"].as_u64(), Some(p.flags as u64), "{r} vs {p:?}");
     }
     let published = published_states;
-    assert!(!states.is_empty(), "no learner state received: {stdout}");
+    assert!(
+        !states.is_empty(),
+        "no learner state in {} events",
+        events.len()
+    );
     for s in &states {
         let stamp = s["stamp_ns"].as_u64();
         let p = published
