@@ -361,3 +361,61 @@ fn folders_another_user_made_are_refused_before_anything_is_written() {
     );
     assert_no_leftovers(&robot);
 }
+
+/// A file of a fleet's learning stream that another user of the host made first: the
+/// learner refuses the stream, naming the file, and the robot learns alone (its run ends
+/// with every episode), so no weights of that user's reach its merge.
+#[test]
+fn a_fleet_stream_another_user_made_is_refused_and_the_robot_learns_alone() {
+    require_root_and_setpriv();
+    let fleet = format!("fi{}", std::process::id());
+    let planted = Path::new("/dev/shm").join(format!("pxf_{fleet}_planted"));
+    std::fs::write(&planted, b"").expect("plant a file");
+    give_to_nobody(&planted);
+    struct Removed<'a>(&'a Path);
+    impl Drop for Removed<'_> {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(self.0);
+        }
+    }
+    let _planted = Removed(&planted);
+
+    let dir = tempfile::tempdir().expect("temp dir");
+    let config = dir.path().join("config.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[learner.share]\nfleet = {fleet:?}\nindex = 0\nrobots = 2\n"
+        ),
+    )
+    .expect("write the config");
+    let robot = unique_robot("fli");
+    let out = dir.path().join("run");
+    let run = phototaxis(&[
+        "run",
+        "--robot",
+        &robot,
+        "--config",
+        &config.display().to_string(),
+        "--episodes",
+        "3",
+        "--out",
+        &out.display().to_string(),
+    ]);
+    let text = said(&run);
+    assert!(run.status.success(), "the run failed: {text}");
+    assert!(
+        text.contains("cannot open fleet") && text.contains("belongs to uid 65534"),
+        "the learner did not refuse the planted fleet stream: {text}"
+    );
+    assert!(
+        text.contains(&planted.display().to_string()),
+        "the refusal does not name {}: {text}",
+        planted.display()
+    );
+    assert_eq!(
+        std::fs::metadata(&planted).map(|m| m.len()).ok(),
+        Some(0),
+        "the planted file was written to"
+    );
+}

@@ -27,7 +27,10 @@ impl FleetLink {
         let share = FleetShare::from_config(config)?;
         let fleet = share.config().fleet.clone();
         let prefix = share.config().fleet_prefix();
-        let opened = RobotIpc::open_helper(&fleet, &prefix, Role::Learner, &config.robot)
+        // A fleet stream another user made first would let that user's weights into the
+        // merge: refused, as a robot's own prefix is.
+        let opened = phototaxis_runtime::ipc::check_owners(&fleet, &prefix)
+            .and_then(|()| RobotIpc::open_helper(&fleet, &prefix, Role::Learner, &config.robot))
             .and_then(|ipc| Ok((ipc.inbox()?, ipc.outbox()?, ipc)));
         match opened {
             Ok((inbox, outbox, ipc)) => {
