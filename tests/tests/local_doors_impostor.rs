@@ -384,9 +384,7 @@ fn a_fleet_stream_another_user_made_is_refused_and_the_robot_learns_alone() {
     let config = dir.path().join("config.toml");
     std::fs::write(
         &config,
-        format!(
-            "[learner.share]\nfleet = {fleet:?}\nindex = 0\nrobots = 2\n"
-        ),
+        format!("[learner.share]\nfleet = {fleet:?}\nindex = 0\nrobots = 2\n"),
     )
     .expect("write the config");
     let robot = unique_robot("fli");
