@@ -216,8 +216,10 @@ impl WatchdogService {
             last.unanswered_since_ns.map(stale),
             self.launcher.hung_from_ns(),
         ];
-        for at_ns in at.into_iter().flatten() {
-            due = due.min(now + Duration::from_nanos(at_ns.saturating_sub(now_ns)));
+        // A bound already passed has had its say (`check` just judged it): it sets no
+        // deadline, or the loop would wake at once, again and again, while the stop lasts.
+        for at_ns in at.into_iter().flatten().filter(|at_ns| *at_ns > now_ns) {
+            due = due.min(now + Duration::from_nanos(at_ns - now_ns));
         }
         if self.safety.stopped() || self.launcher.hung_from_ns().is_none() {
             due = due.min(now + self.check_every);
@@ -461,11 +463,20 @@ mod tests {
     }
 
     /// Milliseconds from now to the watchdog's next deadline, its clock at `now_ns` (the
-    /// samples' deadlines are then the same however late the test runs).
-    fn due_in_ms(w: &WatchdogService, now_ns: u64) -> f64 {
-        let from = Instant::now();
+    /// samples' deadlines are then the same however late the test runs): measured from just
+    /// after the call (at most what it meant) and from just before it (at least), so that
+    /// a test preempted in between still judges its bounds right.
+    fn due_in_ms(w: &WatchdogService, now_ns: u64) -> std::ops::RangeInclusive<f64> {
+        let before = Instant::now();
         let due = w.next_deadline(now_ns).expect("a deadline");
-        due.saturating_duration_since(from).as_secs_f64() * 1e3
+        let after = Instant::now();
+        let ms = |from: Instant| due.saturating_duration_since(from).as_secs_f64() * 1e3;
+        ms(after)..=ms(before)
+    }
+
+    /// Due within `bound` ms (up to `bound - 1` ms early).
+    fn due_about(due: &std::ops::RangeInclusive<f64>, bound: f64) -> bool {
+        *due.start() <= bound + 0.1 && *due.end() >= bound - 1.0
     }
 
     #[test]
@@ -481,24 +492,24 @@ mod tests {
         w.on_sample(&SensorSample::healthy(1, [60.0; 3]), now);
         // Never looked at the processes: at once.
         let due = due_in_ms(&w, now);
-        assert!(due < 1.0, "due in {due} ms");
+        assert!(*due.start() < 1.0, "due in {due:?} ms");
         assert_eq!(w.check(now), None, "all alive, samples fresh");
         // The sample unanswered: the learner's deadline, when the stream goes stale too.
         let due = due_in_ms(&w, now);
-        assert!(
-            (59.0..=60.1).contains(&due),
-            "stale in 60 ms, due in {due} ms"
-        );
+        assert!(due_about(&due, 60.0), "stale in 60 ms, due in {due:?} ms");
         w.on_action(1);
         let due = due_in_ms(&w, now);
-        assert!((59.0..=60.1).contains(&due), "answered: {due} ms");
+        assert!(due_about(&due, 60.0), "answered: {due:?} ms");
         // Processes looked at every 20 ms: that comes first.
         let mut w = watchdog(Duration::from_millis(20));
         w.launcher.on_status(1, now, 0, now);
         w.on_sample(&SensorSample::healthy(1, [60.0; 3]), now);
         w.check(now);
         let due = due_in_ms(&w, now);
-        assert!(due <= 20.1, "liveness every 20 ms, due in {due} ms");
+        assert!(
+            *due.start() <= 20.1,
+            "liveness every 20 ms, due in {due:?} ms"
+        );
         // Stopped, it looks at least every check interval (15 ms: a quarter of the stale
         // bound), to see what lifts the stop.
         let mut w = watchdog(Duration::from_secs(10));
@@ -507,6 +518,20 @@ mod tests {
         w.check(now);
         w.on_operator(true, now);
         let due = due_in_ms(&w, now);
-        assert!(due <= 15.1, "held: due in {due} ms");
+        assert!(due_about(&due, 15.0), "held: due in {due:?} ms");
+        // Past the stale bound, stopped for it: every check interval, not at once.
+        let mut w = watchdog(Duration::from_secs(10));
+        w.launcher.on_status(1, now, 0, now);
+        w.on_sample(&SensorSample::healthy(1, [60.0; 3]), now);
+        w.on_action(1);
+        let later = now + 100_000_000;
+        w.launcher.on_status(1, later, 0, later);
+        let stop = w.check(later).expect("stale after 100 ms: a safe stop");
+        assert_eq!(stop.reason, SafetyReason::SampleStale as u32, "{stop:?}");
+        let due = due_in_ms(&w, later);
+        assert!(
+            due_about(&due, 15.0),
+            "stopped for a stale stream: due in {due:?} ms, not at once"
+        );
     }
 }
