@@ -230,7 +230,9 @@ impl FleetShare {
             };
             let oldest = self.lanes.iter().map(|l| l.run).min().unwrap_or(0);
             self.received.retain(|m| m.run >= oldest);
-            if self.config.join {
+            // Only a learner that has decided nothing yet: a successor handed a state, or
+            // one resumed or read from a checkpoint, keeps what it learned.
+            if self.config.join && learner.decisions() == 0 {
                 self.join(learner);
             }
         }

@@ -33,12 +33,22 @@ pub const FLEET_RUN_DONE: u32 = 1 << 0;
 /// A gateway brought the message from another host: a gateway sends it on to no one else.
 pub const FLEET_RELAYED: u32 = 1 << 1;
 
+/// The largest weight a round may carry. A learner's weights map light readings (0 to
+/// 100) to expected readings, so they stay within a few units; a bound far above that
+/// keeps any mean of the fleet's rounds finite (two rounds of 1e308 would sum to infinity).
+pub const MAX_FLEET_WEIGHT: f64 = 1e6;
+
 impl FleetWeights {
     /// Why a learner must not merge this (one that came over the network), naming the field.
     pub fn unusable(&self) -> Option<String> {
         self.weights
             .iter()
-            .position(|w| !w.is_finite())
-            .map(|i| format!("weights[{i}] = {} is not finite", self.weights[i]))
+            .position(|w| !w.is_finite() || w.abs() > MAX_FLEET_WEIGHT)
+            .map(|i| {
+                format!(
+                    "weights[{i}] = {} is not a finite number of magnitude at most {MAX_FLEET_WEIGHT:e}",
+                    self.weights[i]
+                )
+            })
     }
 }

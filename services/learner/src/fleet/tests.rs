@@ -2,6 +2,7 @@
 //! out-of-step peers, the run's end and joining.
 
 use super::*;
+use phototaxis_types::payloads::learner_to_fleet::MAX_FLEET_WEIGHT;
 use phototaxis_types::config::Clock;
 
 fn config(index: u32, robots: u32, clock: Clock) -> RobotConfig {
@@ -199,4 +200,36 @@ fn a_joining_run_starts_from_the_mean_of_the_peers_newest_weights() {
         (w - 3.0).abs() < 1.0,
         "mean of 1, 3, 5 moved by one update: {w}"
     );
+}
+
+#[test]
+fn a_learner_that_has_learned_keeps_its_weights_when_it_joins() {
+    let mut c = config(2, 3, Clock::Realtime);
+    c.learner.share.join = true;
+    let mut share = FleetShare::from_config(&c).expect("on");
+    share.receive(&peer(0, 4, 1.0));
+    // A successor handed a state (or one resumed, or read from a checkpoint) has decided.
+    let mut learner = Learner::new(&c.learner, 1);
+    learner.on_sample(&sample(0)).expect("answered");
+    learner.set_weights(Weights::from_element(7.0));
+    assert_eq!(share.gate(0, &sample(1), &mut learner).0, Gate::Go);
+    assert_eq!(*learner.weights(), Weights::from_element(7.0));
+    assert_eq!(share.counts().1, 0, "no run joined");
+}
+
+#[test]
+fn rounds_of_weights_too_large_to_average_are_dropped() {
+    let mut c = config(2, 3, Clock::Realtime);
+    c.learner.share.join = true;
+    let mut share = FleetShare::from_config(&c).expect("on");
+    // Two of these would sum to infinity.
+    share.receive(&peer(0, 4, 1e308));
+    share.receive(&peer(1, 4, 1e308));
+    assert!(peer(0, 4, 1e308).unusable().is_some());
+    assert!(peer(0, 4, MAX_FLEET_WEIGHT).unusable().is_none());
+    let mut learner = Learner::new(&c.learner, 1);
+    let before = *learner.weights();
+    share.gate(0, &sample(0), &mut learner);
+    assert_eq!(*learner.weights(), before, "nothing to join");
+    assert!(learner.weights().iter().all(|w| w.is_finite()));
 }
