@@ -2,8 +2,8 @@
 //! out-of-step peers, the run's end and joining.
 
 use super::*;
-use phototaxis_types::payloads::learner_to_fleet::MAX_FLEET_WEIGHT;
 use phototaxis_types::config::Clock;
+use phototaxis_types::payloads::learner_to_fleet::MAX_FLEET_WEIGHT;
 
 fn config(index: u32, robots: u32, clock: Clock) -> RobotConfig {
     let mut c = RobotConfig::default();
