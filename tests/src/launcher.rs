@@ -117,6 +117,12 @@ impl LauncherGuard {
         )
     }
 
+    /// [`LauncherGuard::run`] with `env` set for the launcher and its set (e.g.
+    /// `PHOTOTAXIS_LOG`, for the counts a process logs at info).
+    pub fn run_with_env(robot: &str, args: &[&str], env: &[(&str, std::ffi::OsString)]) -> Self {
+        Self::start(None, robot, args, env)
+    }
+
     /// [`LauncherGuard::run`] on `host` (a network namespace the test made), or here.
     pub fn run_on(host: Option<&crate::Host>, robot: &str, args: &[&str]) -> Self {
         Self::start(host, robot, args, &[])

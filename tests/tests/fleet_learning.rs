@@ -220,6 +220,7 @@ fn robots_on_two_hosts_share_through_their_gateways_and_learn_on_when_one_is_cut
     let configs = tempfile::tempdir().unwrap();
     let fleet = unique_robot("zfl");
     let port = free_port();
+    let (a_name, b_name) = (unique_robot("zfa"), unique_robot("zfb"));
     // Two "hosts": each robot has its own fleet stream (its own prefix); only the gateways,
     // on loopback Zenoh, join them.
     let member = |index: u32, zenoh: String| {
@@ -227,7 +228,8 @@ fn robots_on_two_hosts_share_through_their_gateways_and_learn_on_when_one_is_cut
         let text = format!(
             "[run]\nepisodes = 40\nseed = {}\n\
              [learner.share]\nfleet = {fleet:?}\nindex = {index}\nrobots = 2\nwait_ms = 2000\n\
-             prefix = \"pxf_{fleet}_h{index}_\"\n[zenoh]\ninsecure = true\n{zenoh}\n",
+             prefix = \"pxf_{fleet}_h{index}_\"\nmembers = [{a_name:?}, {b_name:?}]\n\
+             [zenoh]\ninsecure = true\n{zenoh}\n",
             20 + index
         );
         std::fs::write(&path, text).expect("write the config");
@@ -236,7 +238,6 @@ fn robots_on_two_hosts_share_through_their_gateways_and_learn_on_when_one_is_cut
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let a_config = member(0, format!("listen = [{endpoint:?}]"));
     let b_config = member(1, format!("connect = [{endpoint:?}]"));
-    let (a_name, b_name) = (unique_robot("zfa"), unique_robot("zfb"));
     let mut a = LauncherGuard::run(&a_name, &["--config", a_config.to_str().unwrap()]);
     let mut b = LauncherGuard::run(&b_name, &["--config", b_config.to_str().unwrap()]);
     let prefix_a = format!("pxf_{fleet}_h0_");
@@ -283,6 +284,251 @@ fn robots_on_two_hosts_share_through_their_gateways_and_learn_on_when_one_is_cut
         let left = ipc::leftover_files(&prefix);
         ipc::remove_leftover_files(&prefix);
         assert!(left.is_empty(), "the fleet's files were left: {left:?}");
+    }
+}
+
+/// Every weight of the attacker's rounds (`fleet_rounds.py`): finite and within any bound a
+/// learner puts on a round's weights, so only the binding to its key can refuse it.
+const FORGED_WEIGHT: f64 = 500.0;
+
+/// What reached one host's fleet stream from other hosts while it was watched.
+#[derive(Debug, Default)]
+struct Relayed {
+    /// Rounds brought by a gateway, per robot index.
+    by_index: [u64; 2],
+    /// Rounds carrying the forged weight (500) in any field: none may get in.
+    forged: u64,
+}
+
+/// Watches the fleet stream of prefix `prefix` in a thread until `stop` is set.
+fn watch_fleet(
+    fleet: &str,
+    prefix: &str,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<Relayed> {
+    use phototaxis_types::payloads::learner_to_fleet::FLEET_RELAYED;
+    use phototaxis_types::payloads::FleetWeights;
+    let (fleet, prefix) = (fleet.to_owned(), prefix.to_owned());
+    std::thread::spawn(move || {
+        let tool = ipc::RobotIpc::open_tool(&fleet, &prefix, "fleet-test").expect("a tool node");
+        let inbox = tool.inbox::<FleetWeights>().expect("the fleet's stream");
+        let mut seen = Relayed::default();
+        loop {
+            let done = stop.load(std::sync::atomic::Ordering::Relaxed);
+            let _ = inbox.drain(|m| {
+                if m.flags & FLEET_RELAYED != 0 {
+                    if let Some(n) = seen.by_index.get_mut(m.index as usize) {
+                        *n += 1;
+                    }
+                }
+                seen.forged += u64::from(m.weights.contains(&FORGED_WEIGHT));
+            });
+            if done {
+                return seen;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    })
+}
+
+/// The number after `key=` on the log line that says `what`.
+fn logged(log: &str, what: &str, key: &str) -> u64 {
+    log.lines()
+        .filter(|l| l.contains(what))
+        .find_map(|l| {
+            let at = l.find(&format!("{key}="))? + key.len() + 1;
+            l[at..]
+                .split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("no {what:?} line with {key}= in:\n{log}"))
+}
+
+#[test]
+fn through_the_router_robots_learn_together_and_none_speaks_for_another() {
+    use phototaxis_types::payloads::LearnerState;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let names = [
+        unique_robot("rfa"),
+        unique_robot("rfb"),
+        unique_robot("rfc"),
+    ];
+    let [a_name, b_name, rogue] = &names;
+    let dir = tempfile::tempdir().unwrap();
+    let fleet_dir = dir.path().join("keys");
+    let file = |name: &str| fleet_dir.join(name).display().to_string();
+    let mut init = vec!["fleet", "init"];
+    let root = file("");
+    init.push(&root);
+    for name in &names {
+        init.extend(["--robot", name]);
+    }
+    phototaxis_ok(&init);
+    let router_port = free_port();
+    let endpoint = format!("tls/127.0.0.1:{router_port}");
+    let _router = std::process::Command::new(bin("phototaxis"))
+        .args([
+            "fleet",
+            "router",
+            "--config",
+            &file("router.json5"),
+            "--listen",
+        ])
+        .arg(&endpoint)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn_tied()
+        .map(ChildGuard)
+        .expect("start the router");
+    assert!(
+        wait_until(Duration::from_secs(30), || std::net::TcpStream::connect((
+            "127.0.0.1",
+            router_port
+        ))
+        .is_ok()),
+        "the router did not listen"
+    );
+    // Two "hosts": each robot its own fleet stream, its gateway connected only to the
+    // router, with its own certificate and the policy `fleet init` wrote.
+    let fleet = unique_robot("rfl");
+    let member = |index: usize| {
+        let path = dir.path().join(format!("robot{index}.toml"));
+        let text = format!(
+            "[run]\nepisodes = 25\nseed = {}\n\
+             [learner.share]\nfleet = {fleet:?}\nindex = {index}\nrobots = 2\nwait_ms = 2000\n\
+             prefix = \"pxf_{fleet}_h{index}_\"\nmembers = [{a_name:?}, {b_name:?}]\n\
+             [zenoh]\nconnect = [{endpoint:?}]\nconfig_file = {:?}\n",
+            40 + index,
+            file(&format!("{}.json5", names[index]))
+        );
+        std::fs::write(&path, text).expect("write the config");
+        path
+    };
+    let prefixes = [0, 1].map(|i| format!("pxf_{fleet}_h{i}_"));
+    // The counts the learner and the gateway log at info when they end.
+    let log = [(
+        "PHOTOTAXIS_LOG",
+        "warn,phototaxis_learner=info,phototaxis_gateway=info".into(),
+    )];
+    let mut sets = [0, 1].map(|i| {
+        LauncherGuard::run_with_env(&names[i], &["--config", member(i).to_str().unwrap()], &log)
+    });
+    for set in &sets {
+        set.wait_up(Duration::from_secs(30));
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let watches = prefixes
+        .clone()
+        .map(|prefix| watch_fleet(&fleet, &prefix, stop.clone()));
+    let states = [0, 1].map(|i| StreamRecorder::<LearnerState>::start(&names[i]));
+    // The third robot's certificate: forged rounds (every weight 500) claiming each
+    // victim's index, under the victim's key and under its own.
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fleet_rounds.py");
+    let victims = format!("{a_name}:0,{b_name}:1");
+    let mut attacker = std::process::Command::new("python3")
+        .arg(&script)
+        .args(["forge", &endpoint, &file(&format!("{rogue}.json5")), &fleet])
+        .args([rogue.as_str(), &victims])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::inherit())
+        .spawn_tied()
+        .expect("start python3");
+    let attack = gather_lines(attacker.stdout.take().expect("stdout"));
+    let outputs = sets.each_mut().map(|set| set.wait(BOUND));
+    let _ = attacker.kill();
+    let _ = attacker.wait();
+    stop.store(true, Ordering::Relaxed);
+    let [at_a, at_b] = watches.map(|w| w.join().expect("watch"));
+    let states = states.map(|s| s.finish());
+    let attack = attack.lock().expect("lines").clone();
+
+    for (i, (status, stdout, stderr)) in outputs.iter().enumerate() {
+        assert!(status.success(), "robot {i}: {status}\n{stdout}\n{stderr}");
+        let rows = read_episodes(&sets[i].episodes_csv());
+        assert_eq!(rows.len(), 25, "robot {i} finished {} of 25", rows.len());
+    }
+    let (log_a, log_b) = (&outputs[0].2, &outputs[1].2);
+    // The attack ran against both while they learned, and its path through the router
+    // works: it got the robots' real rounds.
+    let last = attack
+        .iter()
+        .rev()
+        .find_map(|l| {
+            let mut w = l.split(' ');
+            match (w.next(), w.next(), w.next(), w.next()) {
+                (Some("sent"), Some(s), Some("seen"), Some(n)) => {
+                    Some((s.parse::<u64>().ok()?, n.parse::<u64>().ok()?))
+                }
+                _ => None,
+            }
+        })
+        .unwrap_or_else(|| panic!("the attacker said nothing: {attack:?}"));
+    assert!(last.0 >= 40 && last.1 >= 5, "attacker: {attack:?}");
+    // Both shared: each host got the other's rounds through the router and merged them.
+    assert!(
+        at_a.by_index[1] >= 5 && at_b.by_index[0] >= 5,
+        "rounds relayed to robot 0's host {at_a:?}, to robot 1's {at_b:?}\n{log_a}\n{log_b}"
+    );
+    eprintln!(
+        "relayed: {} rounds of robot 1 to robot 0's host, {} of robot 0 to robot 1's; \
+         attacker: {} forged rounds sent, {} real ones heard",
+        at_a.by_index[1], at_b.by_index[0], last.0, last.1
+    );
+    for (i, log) in [log_a, log_b].into_iter().enumerate() {
+        let merged = logged(log, "left the fleet", "merged");
+        let refused = logged(log, "fleet relay ends", "refused");
+        eprintln!("robot {i}: {merged} rounds merged, {refused} forged rounds refused");
+        assert!(merged >= 5, "robot {i} merged {merged} rounds:\n{log}");
+        // The forgeries under the rogue's own key reached each gateway (the router lets a
+        // robot publish its rounds), which refused them, naming the forger.
+        assert!(refused > 0, "robot {i}'s gateway refused nothing:\n{log}");
+        assert!(
+            log.contains("fleet round refused")
+                && log.contains(&format!("robot {rogue:?} sent a round of index")),
+            "robot {i}'s gateway did not name the forger:\n{log}"
+        );
+    }
+    // Those under a victim's key never got through the router: a gateway would have taken
+    // them as the victim's own, and they would be in its host's stream.
+    assert_eq!(
+        (at_a.forged, at_b.forged),
+        (0, 0),
+        "a forged round reached a host's fleet stream"
+    );
+    // The victims' weights were never moved by the forgeries (a single one merged would
+    // put them near 250; a learner's stay within a few units).
+    for (i, states) in states.iter().enumerate() {
+        assert!(
+            states.len() >= 5,
+            "robot {i}: {} learner states",
+            states.len()
+        );
+        let most = states
+            .iter()
+            .flat_map(|s| s.weights)
+            .fold(0.0f64, |m, w| m.max(w.abs()));
+        assert!(most < 100.0, "robot {i}'s weights reached {most}");
+    }
+    for prefix in prefixes {
+        let left = ipc::leftover_files(&prefix);
+        ipc::remove_leftover_files(&prefix);
+        assert!(left.is_empty(), "the fleet's files were left: {left:?}");
+    }
+    for name in &names[..2] {
+        assert_no_leftovers(name);
+    }
+}
+
+/// A child killed when the test ends, however it ends.
+struct ChildGuard(std::process::Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
     }
 }
 

@@ -126,7 +126,7 @@ pub fn run(prepared: Prepared) -> Result<()> {
             None,
         )?,
     ];
-    let mut relay = crate::learning::FleetRelay::open(&session, &config)?;
+    let mut relay = crate::learning::FleetRelay::open(&session, &config, &zenoh)?;
     let mut status_tap = ipc.tap::<SetStatus>()?;
     let mut safety_tap = ipc.tap::<SafetyState>()?;
     let z = |e: zenoh::Error| anyhow!("zenoh: {e}");

@@ -40,6 +40,12 @@ pub struct ShareConfig {
     /// Robots of a fleet on one host share it; hosts are joined by their gateways.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub prefix: Option<String>,
+    /// The fleet's robots by name in index order (`members[i]` is the robot of `index = i`;
+    /// this robot's own name at its `index`). A gateway takes a round from another host
+    /// only when the robot whose key carried it is the member of the index it claims; with
+    /// no members it takes none (nothing would tell one robot from another).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub members: Vec<String>,
 }
 
 impl Default for ShareConfig {
@@ -53,6 +59,7 @@ impl Default for ShareConfig {
             wait_ms: None,
             join: false,
             prefix: None,
+            members: Vec::new(),
         }
     }
 }
@@ -79,6 +86,19 @@ impl ShareConfig {
         self.prefix
             .clone()
             .unwrap_or_else(|| format!("pxf_{}_", self.fleet))
+    }
+
+    /// Why `members` cannot bind rounds to robots for `robot`: it does not name `robot` at
+    /// its `index`. Checked where the robot's name is final (`run --robot` and a fleet
+    /// file name it after the file is read), by the gateway that binds the rounds.
+    pub fn members_refusal(&self, robot: &str) -> Option<String> {
+        let at = self.members.get(self.index as usize)?;
+        (at != robot).then(|| {
+            format!(
+                "learner.share.members[{}] is {at:?}, not this robot {robot:?}",
+                self.index
+            )
+        })
     }
 
     /// Each field in its range, checked only when sharing is on.
@@ -155,6 +175,26 @@ impl ShareConfig {
                      not look like a stalled learner"
                 ),
             )?;
+        }
+        if !self.members.is_empty() {
+            let members = format!("{:?}", self.members);
+            check(
+                self.members.len() == self.robots as usize,
+                "learner.share.members",
+                &members,
+                &format!("must name learner.share.robots ({}) robots", self.robots),
+            )?;
+            for (i, member) in self.members.iter().enumerate() {
+                if let Err(why) = crate::names::validate_robot_name(member) {
+                    check(false, "learner.share.members", &members, &why)?;
+                }
+                check(
+                    !self.members[..i].contains(member),
+                    "learner.share.members",
+                    &members,
+                    &format!("names {member:?} twice: a robot has one index"),
+                )?;
+            }
         }
         if let Some(prefix) = &self.prefix {
             check(
@@ -243,7 +283,38 @@ mod tests {
             bad.contains("`learner.share.wait_ms` = 5000:") && bad.contains("lockstep_stale_ms"),
             "{bad}"
         );
+        for (members, why) in [
+            ("[\"robot\"]", "must name learner.share.robots (2) robots"),
+            ("[\"robot\", \"robot\"]", "names \"robot\" twice"),
+            ("[\"robot\", \"a b\"]", ""),
+        ] {
+            let bad = refusal(&format!(
+                "[learner.share]\nfleet = \"lab\"\nrobots = 2\n\
+                 members = {members}\n"
+            ));
+            assert!(
+                bad.contains("`learner.share.members` = ") && bad.contains(why),
+                "{members}: {bad}"
+            );
+        }
         let bad = refusal("[learner.share]\nfleet = \"lab\"\nevery = 3\n");
         assert!(bad.contains("every"), "{bad}");
+    }
+
+    #[test]
+    fn members_bind_this_robot_to_its_index() {
+        let config = RobotConfig::parse(
+            "[learner.share]\nfleet = \"lab\"\nindex = 1\nrobots = 2\nmembers = [\"a\", \"b\"]\n",
+            Path::new("robot.toml"),
+        )
+        .expect("valid");
+        let share = &config.learner.share;
+        assert_eq!(share.members_refusal("b"), None);
+        let why = share.members_refusal("a").expect("a is index 0");
+        assert!(why.contains("learner.share.members[1] is \"b\""), "{why}");
+        assert_eq!(
+            RobotConfig::default().learner.share.members_refusal("a"),
+            None
+        );
     }
 }

@@ -140,7 +140,7 @@ impl Policy {
     /// client may, and is sent everything the robot publishes and answers.
     pub(super) fn router_at_gateway(&mut self, subject: &str, robot: &str) {
         let mut subscribed = with_ros_topics(streams("*"), "*");
-        subscribed.extend([learner_in(robot), learner_out(robot)]);
+        subscribed.extend([learner_in(robot), learner_out(robot), rounds()]);
         self.allow(subject, IN, &["declare_subscriber"], subscribed);
         let mut asked = answers("*");
         asked.extend([cmd(robot), learner_probe(robot)]);
@@ -158,11 +158,13 @@ impl Policy {
             &["liveliness_token"],
             vec![alive("*"), ros_graph_all()],
         );
+        // The other robots' fleet-learning rounds, which the gateway brings to its host
+        // only from the robot whose index they claim (`learning::FleetRelay`).
         self.allow(
             subject,
             IN,
             &["put"],
-            vec![learner_in(robot), learner_out(robot)],
+            vec![learner_in(robot), learner_out(robot), rounds()],
         );
         self.allow(
             subject,
@@ -186,7 +188,7 @@ impl Policy {
             subject,
             OUT,
             &["declare_subscriber"],
-            vec![learner_all(robot)],
+            vec![learner_all(robot), rounds()],
         );
         self.allow(subject, OUT, &["query"], vec![learner_probe(robot)]);
         // A peer asks its router too for the tokens its clients ask about, and waits for the
@@ -201,7 +203,9 @@ impl Policy {
 
     /// A robot's gateway (and its proxy), seen by the router: it publishes, answers,
     /// declares queryables and holds tokens under its own prefix only, and asks nothing but
-    /// its remote learner's probe: it never commands itself or another robot.
+    /// its remote learner's probe: it never commands itself or another robot. Of the other
+    /// robots it reads only their fleet-learning rounds (its own, under its prefix, are
+    /// the only ones it may send).
     pub(super) fn robot_at_router(&mut self, subject: &str, robot: &str) {
         self.allow(
             subject,
@@ -213,7 +217,7 @@ impl Policy {
             subject,
             IN,
             &["declare_subscriber"],
-            vec![learner_all(robot)],
+            vec![learner_all(robot), rounds()],
         );
         self.allow(subject, IN, &["query"], vec![learner_probe(robot)]);
         self.allow(
@@ -223,7 +227,7 @@ impl Policy {
             vec![alive("*"), ros_graph_all()],
         );
         self.allow(subject, OUT, &["query"], vec![own(robot), ros_own(robot)]);
-        self.allow(subject, OUT, &["put"], vec![learner_all(robot)]);
+        self.allow(subject, OUT, &["put"], vec![learner_all(robot), rounds()]);
         self.allow(
             subject,
             OUT,
@@ -231,7 +235,7 @@ impl Policy {
             vec![learner_probe(robot)],
         );
         let mut subscribed = with_ros_topics(streams("*"), "*");
-        subscribed.push(learner_all(robot));
+        subscribed.extend([learner_all(robot), rounds()]);
         self.allow(subject, OUT, &["declare_subscriber"], subscribed);
         self.allow(
             subject,
@@ -413,6 +417,13 @@ fn ros_graph(robot: &str) -> String {
 /// The whole ROS 2 graph (to read it).
 fn ros_graph_all() -> String {
     "@ros2_lv/**".into()
+}
+
+/// Every robot's fleet-learning rounds, `phototaxis/<robot>/fleet/<fleet>`
+/// (`learning::key`): what a robot's gateway reads of the other robots, and nothing else of
+/// theirs. A fleet's name is one chunk, so `*` is exactly the rounds.
+fn rounds() -> String {
+    "phototaxis/*/fleet/*".into()
 }
 
 fn learner_all(robot: &str) -> String {

@@ -326,3 +326,64 @@ fn ros_2_service_calls_are_the_operators_and_ros_2_topics_everyones() {
     assert!(operator.allows("r1", "ingress", "reply", &stop));
     assert!(!operator.allows("r2", "egress", "query", &stop));
 }
+
+#[test]
+fn a_robot_reads_the_fleets_rounds_and_sends_only_its_own() {
+    let (at_router, at_gateway) = (router(), gateway("r1"));
+    let ingress =
+        |acl: &Acl, who: &str, message: &str, key: &str| acl.allows(who, "ingress", message, key);
+    for key in ["phototaxis/*/fleet/lab", "phototaxis/r2/fleet/lab"] {
+        assert!(
+            ingress(&at_router, "r1", "declare_subscriber", key),
+            "{key}"
+        );
+        assert!(at_router.allows("r1", "egress", "put", key), "{key}");
+        assert!(ingress(&at_gateway, ROUTER, "put", key), "{key}");
+        assert!(at_gateway.allows(ROUTER, "egress", "declare_subscriber", key));
+    }
+    assert!(ingress(&at_router, "r1", "put", "phototaxis/r1/fleet/lab"));
+    assert!(at_gateway.allows(ROUTER, "egress", "put", "phototaxis/r1/fleet/lab"));
+    // Nobody but the robot itself sends its rounds, and the rule opens nothing else.
+    for who in ["r2", VIEWER, OPERATOR, "gpu", "cpu"] {
+        for message in ["put", "delete"] {
+            assert!(
+                !ingress(&at_router, who, message, "phototaxis/r1/fleet/lab"),
+                "{who} {message}"
+            );
+        }
+    }
+    for key in [
+        "phototaxis/**",
+        "phototaxis/*/fleet/**",
+        "phototaxis/r2/fleet/lab/more",
+        "phototaxis/r2/safety",
+        "phototaxis/r2/cmd/stop",
+    ] {
+        assert!(
+            !ingress(&at_router, "r1", "declare_subscriber", key),
+            "{key}"
+        );
+    }
+    // A viewer reads each robot's weights on `learner-state` already; nothing reads rounds
+    // but the gateways.
+    for who in [VIEWER, OPERATOR] {
+        assert!(!ingress(
+            &at_router,
+            who,
+            "declare_subscriber",
+            "phototaxis/*/fleet/lab"
+        ));
+        assert!(!ingress(
+            &at_gateway,
+            who,
+            "declare_subscriber",
+            "phototaxis/*/fleet/lab"
+        ));
+    }
+    assert!(!ingress(
+        &at_gateway,
+        "r2",
+        "put",
+        "phototaxis/r2/fleet/lab"
+    ));
+}
