@@ -177,12 +177,15 @@ impl FleetShare {
         if self.received.iter().any(same) {
             return;
         }
-        // A round older than the lane of its run has merged is of no more use.
-        let stale = self.lanes.iter().any(|l| {
-            l.run == message.run
-                && message.round != 0
-                && (message.round < l.opened || message.round == l.opened && l.held.is_none())
-        });
+        // Lockstep: a round older than the lane of its run has merged is of no more use. In
+        // real time rounds do not line up (a peer a few steps behind sends its round after
+        // this learner merged the same one): every round is kept for the next merge.
+        let stale = self.waits()
+            && self.lanes.iter().any(|l| {
+                l.run == message.run
+                    && message.round != 0
+                    && (message.round < l.opened || message.round == l.opened && l.held.is_none())
+            });
         if stale || self.lanes.iter().all(|l| l.run > message.run) {
             return;
         }

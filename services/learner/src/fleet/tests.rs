@@ -233,3 +233,30 @@ fn rounds_of_weights_too_large_to_average_are_dropped() {
     assert_eq!(*learner.weights(), before, "nothing to join");
     assert!(learner.weights().iter().all(|w| w.is_finite()));
 }
+
+#[test]
+fn in_real_time_a_peer_behind_is_merged_at_the_next_round() {
+    // The same steps with and without the peer's round: it moves the weights towards 4.
+    let weight_after = |hear_the_peer: bool| {
+        let c = config(0, 2, Clock::Realtime);
+        let mut share = FleetShare::from_config(&c).expect("on");
+        let mut learner = Learner::new(&c.learner, 1);
+        for seq in 0..3 {
+            assert_eq!(step(&mut share, &mut learner, seq).0, Gate::Go);
+        }
+        // This learner opened round 1 before the peer sent its round 1.
+        if hear_the_peer {
+            share.receive(&peer(1, 1, 4.0));
+        }
+        step(&mut share, &mut learner, 3);
+        learner.set_weights(Weights::from_element(2.0));
+        let (gate, sent) = step(&mut share, &mut learner, 4);
+        assert_eq!((gate, sent.map(|m| m.round)), (Gate::Go, Some(2)));
+        learner.weights()[(0, 0)]
+    };
+    let (alone, merged) = (weight_after(false), weight_after(true));
+    assert!(
+        merged > alone + 0.25,
+        "the peer's round 1 (4.0) was not merged: {merged} against {alone} alone"
+    );
+}
