@@ -496,8 +496,11 @@ impl Service for LearnerService {
     }
 
     fn finish(&mut self, _: &ServiceProcess, ports: &LearnerPorts, _: &LoopEnd) {
-        self.leave_fleet();
-        if matches!(self.phase, Phase::Retired) {
+        // Handed over, the successor goes on with the runs: the fleet must keep waiting
+        // for this robot's rounds, so no word that its runs are over.
+        let retired = matches!(self.phase, Phase::Retired);
+        self.leave_fleet(!retired);
+        if retired {
             stay_for_successor(ports, self.generation);
             return;
         }

@@ -122,14 +122,16 @@ impl LearnerService {
         Ok(())
     }
 
-    /// Says to the fleet that every run of this learner is over, and leaves the fleet's
-    /// stream (the last of the host's learners to go removes its files).
-    pub(super) fn leave_fleet(&mut self) {
+    /// Leaves the fleet's stream (the last of the host's learners to go removes its files),
+    /// with `farewell` first saying to the fleet that every run of this learner is over.
+    pub(super) fn leave_fleet(&mut self, farewell: bool) {
         let Some(link) = self.fleet.take() else {
             return;
         };
-        for message in link.share.farewell() {
-            link.publish(message);
+        if farewell {
+            for message in link.share.farewell() {
+                link.publish(message);
+            }
         }
         let (merged, joined) = link.share.counts();
         tracing::info!(merged, joined, "left the fleet");
