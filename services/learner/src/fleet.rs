@@ -39,7 +39,8 @@ const MAX_RECEIVED: usize = 4096;
 
 /// A lockstep round waits for a peer it has never heard this share of the watchdog's
 /// lockstep deadline (at least `wait_ms`): the sets of a fleet start one after the other.
-pub const FIRST_CONTACT_SHARE: f64 = 0.8;
+/// The longest hold the config allows.
+pub const FIRST_CONTACT_SHARE: f64 = phototaxis_types::config::MAX_HOLD_SHARE;
 
 /// A sample held until its round is complete.
 #[derive(Debug, Clone, Copy)]

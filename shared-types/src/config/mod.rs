@@ -34,7 +34,7 @@ pub use learner::{
 pub use mujoco::{MujocoConfig, MujocoLight};
 pub use run::{Clock, RunConfig, SeedStream, MAX_IN_FLIGHT, MAX_PERIOD_MS, MIN_PERIOD_MS};
 pub use sensor::{Channel, FaultConfig, SensorConfig};
-pub use share::{ShareConfig, DEFAULT_SHARE_WAIT_MS, MAX_FLEET_ROBOTS};
+pub use share::{ShareConfig, DEFAULT_SHARE_WAIT_MS, MAX_FLEET_ROBOTS, MAX_HOLD_SHARE};
 pub use supervisor::{RestartPolicy, SupervisorConfig, WatchdogConfig};
 pub use validation::{FieldError, MAX_WAIT_S};
 pub use world::{LampMove, LightConfig, MotionConfig, ScanConfig, WorldConfig};

@@ -64,6 +64,12 @@ impl Default for ShareConfig {
     }
 }
 
+/// The longest a lockstep round may hold a sample, as a share of the watchdog's lockstep
+/// deadline (`watchdog.lockstep_stale_ms`): the rest is the margin for the sample's way to
+/// the learner and the answer's to the actuator, whose deadlines count from before the
+/// hold began.
+pub const MAX_HOLD_SHARE: f64 = 0.8;
+
 /// A lockstep round's default wait for a peer.
 pub const DEFAULT_SHARE_WAIT_MS: u64 = 2000;
 
@@ -166,13 +172,15 @@ impl ShareConfig {
                 wait,
                 "must be 0 under run.clock = \"realtime\": a round never holds a real-time loop",
             )?;
+            let most = (stale_ms as f64 * MAX_HOLD_SHARE) as u64;
             check(
-                clock != Clock::Lockstep || wait < stale_ms,
+                clock != Clock::Lockstep || wait <= most,
                 "learner.share.wait_ms",
                 wait,
                 &format!(
-                    "must be below watchdog.lockstep_stale_ms ({stale_ms}): a held round must \
-                     not look like a stalled learner"
+                    "must be at most {most}, {:.0} % of watchdog.lockstep_stale_ms ({stale_ms}): \
+                     a held round must not look like a stalled learner",
+                    MAX_HOLD_SHARE * 100.0
                 ),
             )?;
         }
@@ -278,9 +286,11 @@ mod tests {
             bad.contains("`learner.share.wait_ms` = 100:") && bad.contains("realtime"),
             "{bad}"
         );
-        let bad = refusal("[learner.share]\nfleet = \"lab\"\nwait_ms = 5000\n");
+        let bad = refusal("[learner.share]\nfleet = \"lab\"\nwait_ms = 4001\n");
         assert!(
-            bad.contains("`learner.share.wait_ms` = 5000:") && bad.contains("lockstep_stale_ms"),
+            bad.contains("`learner.share.wait_ms` = 4001:")
+                && bad.contains("at most 4000")
+                && bad.contains("lockstep_stale_ms"),
             "{bad}"
         );
         for (members, why) in [
