@@ -98,6 +98,33 @@ pub struct Tmux {
 }
 
 impl Tmux {
+    /// A server named `name` (made unique by the test's pid) running `phototaxis top
+    /// --filter filter` in a window `top` of `width` x 24; what `top` exits with is then
+    /// shown as `top-exited-<status>`.
+    pub fn with_top(name: &str, filter: &str, width: u16) -> Self {
+        let tmux = Self {
+            socket: format!("{name}-{}", std::process::id()),
+        };
+        let command = format!(
+            "{} top --filter {filter}; echo top-exited-$?; sleep 60",
+            bin("phototaxis").display()
+        );
+        let width = width.to_string();
+        let started = tmux.tmux(&[
+            "new-session",
+            "-d",
+            "-s",
+            "top",
+            "-x",
+            &width,
+            "-y",
+            "24",
+            &command,
+        ]);
+        assert!(started.status.success(), "tmux: {}", said(&started));
+        tmux
+    }
+
     pub fn tmux(&self, args: &[&str]) -> Output {
         Command::new("tmux")
             .args(["-L", &self.socket])

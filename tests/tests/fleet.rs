@@ -176,25 +176,7 @@ fn top_shows_the_running_fleet_live_and_down_stops_every_process() {
     let running = launchers(&fleet.robots);
     assert_eq!(running.len(), 4, "{running:?}\n{}", said(&up));
 
-    let tmux = Tmux {
-        socket: format!("px-top-{}", std::process::id()),
-    };
-    let command = format!(
-        "{} top --filter {filter}; echo top-exited-$?; sleep 60",
-        bin("phototaxis").display()
-    );
-    let started = tmux.tmux(&[
-        "new-session",
-        "-d",
-        "-s",
-        "top",
-        "-x",
-        "80",
-        "-y",
-        "24",
-        &command,
-    ]);
-    assert!(started.status.success(), "tmux: {}", said(&started));
+    let tmux = Tmux::with_top("px-top", &filter, 80);
     let mut first = String::new();
     let all_shown = wait_until(Duration::from_secs(20), || {
         first = tmux.screen();

@@ -397,25 +397,7 @@ fn hot_swaps_of_the_learner_in_a_mujoco_set_lose_no_step() {
 
 /// `phototaxis top` on the robot: its row says running, at about 50 steps/s.
 fn top_shows(robot: &str) {
-    let tmux = Tmux {
-        socket: format!("px-mjtop-{}", std::process::id()),
-    };
-    let command = format!(
-        "{} top --filter {robot}; echo top-exited-$?; sleep 60",
-        bin("phototaxis").display()
-    );
-    let started = tmux.tmux(&[
-        "new-session",
-        "-d",
-        "-s",
-        "top",
-        "-x",
-        "100",
-        "-y",
-        "24",
-        &command,
-    ]);
-    assert!(started.status.success(), "tmux: {}", said(&started));
+    let tmux = Tmux::with_top("px-mjtop", robot, 100);
     let mut screen = String::new();
     let shown = wait_until(Duration::from_secs(20), || {
         screen = tmux.screen();
