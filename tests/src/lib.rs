@@ -135,6 +135,19 @@ pub fn wait_until(timeout: Duration, mut condition: impl FnMut() -> bool) -> boo
     }
 }
 
+/// Asserts that `phototaxis chaos` printed each of `invariants` as held (`[ok] ...: `) and
+/// that every invariant held, none broken.
+pub fn assert_chaos_held(report: &str, invariants: &[&str]) {
+    for invariant in invariants {
+        assert!(
+            report.contains(&format!("[ok] {invariant}: ")),
+            "{invariant}: not held\n{report}"
+        );
+    }
+    assert!(report.contains("every invariant held"), "{report}");
+    assert!(!report.contains("BROKEN"), "{report}");
+}
+
 /// Asserts that no iceoryx2 file of `robot` is left in /dev/shm or iceoryx2's folder.
 pub fn assert_no_leftovers(robot: &str) {
     let left = ipc::leftover_files(&names::default_prefix(robot));

@@ -81,21 +81,17 @@ fn chaos_keeps_every_invariant(tag: &str, args: &[&str], planned: &[&str]) {
     for line in planned {
         assert!(stdout.contains(line), "no {line:?} in\n{stdout}");
     }
-    for invariant in [
-        "no motor interval ran on a command past its deadline",
-        "no motor interval ran while a stop was held",
-        "every short freeze went on without a restart",
-        "every long freeze was killed as hung before its SIGCONT",
-        "the launcher went on after every freeze",
-        "no process is left over",
-    ] {
-        assert!(
-            stdout.contains(&format!("[ok] {invariant}: ")),
-            "{invariant}: not held\n{stdout}"
-        );
-    }
-    assert!(stdout.contains("every invariant held"), "{stdout}");
-    assert!(!stdout.contains("BROKEN"), "{stdout}");
+    assert_chaos_held(
+        &stdout,
+        &[
+            "no motor interval ran on a command past its deadline",
+            "no motor interval ran while a stop was held",
+            "every short freeze went on without a restart",
+            "every long freeze was killed as hung before its SIGCONT",
+            "the launcher went on after every freeze",
+            "no process is left over",
+        ],
+    );
     assert_no_leftovers(&robot);
 }
 

@@ -126,8 +126,7 @@ fn chaos_run_of_fifty_kills_keeps_every_invariant() {
         stdout.contains("[ok] every planned kill happened: 50 of 50 kills"),
         "{stdout}"
     );
-    assert!(stdout.contains("every invariant held"), "{stdout}");
-    assert!(!stdout.contains("BROKEN"), "{stdout}");
+    assert_chaos_held(&stdout, &[]);
     eprintln!("{stdout}");
     assert_no_leftovers(&robot);
 }

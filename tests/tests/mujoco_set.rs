@@ -188,18 +188,14 @@ fn chaos_over_a_mujoco_set_holds_every_invariant() {
         bridge_kills.is_some_and(|n| n >= 1),
         "the plan of seed 9 kills the bridge: {stdout}"
     );
-    for invariant in [
-        "no motor interval ran on a command past its deadline",
-        "no motor interval ran while a stop was held",
-        "no process is left over",
-    ] {
-        assert!(
-            stdout.contains(&format!("[ok] {invariant}: ")),
-            "{invariant}: not held\n{stdout}"
-        );
-    }
-    assert!(stdout.contains("every invariant held"), "{stdout}");
-    assert!(!stdout.contains("BROKEN"), "{stdout}");
+    assert_chaos_held(
+        &stdout,
+        &[
+            "no motor interval ran on a command past its deadline",
+            "no motor interval ran while a stop was held",
+            "no process is left over",
+        ],
+    );
     assert_no_leftovers(&robot);
 }
 
